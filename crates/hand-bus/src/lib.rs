@@ -1,0 +1,1 @@
+//! Shared transport and timing layer of the hand stack.

@@ -1,0 +1,80 @@
+//! Parameters of the hand model, in SI units, defaulted to the paper's
+//! Table II and the completions of `PHYSICS.md`.
+
+/// Degrees to radians.
+pub const DEG: f64 = std::f64::consts::PI / 180.0;
+
+/// Everything the hand model needs to know, in SI units (m, kg, s, rad, N).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandParams {
+    /// Gravitational acceleration along −y, m/s².
+    pub gravity: f64,
+    /// Object width W_o (the distance between the two grasped faces), m.
+    pub object_width: f64,
+    /// Object height H_o (only its inertia depends on it), m.
+    pub object_height: f64,
+    /// Object mass M_o, kg.
+    pub object_mass: f64,
+    /// Half the base distance, W_B (Table II gives 2W_B), m.
+    pub base_half_distance: f64,
+    /// Fingertip radius a, m.
+    pub fingertip_radius: f64,
+    /// Young's modulus E of the soft fingertip, Pa.
+    pub young_modulus: f64,
+    /// Index finger link masses m₁₁..m₁₄, kg.
+    pub index_link_mass: [f64; 4],
+    /// Thumb link masses m₂₁..m₂₃, kg.
+    pub thumb_link_mass: [f64; 3],
+    /// Index finger full link lengths 2l₁₁..2l₁₄, m.
+    pub index_link_length: [f64; 4],
+    /// Thumb full link lengths 2l₂₁..2l₂₃, m.
+    pub thumb_link_length: [f64; 3],
+    /// Link width w used for the link inertia I = m((2l)² + w²)/12, m.
+    pub link_width: f64,
+    /// Fingertip viscous resistance in the normal direction c_n, N·s/m.
+    pub fingertip_damping_normal: f64,
+    /// Fingertip viscous resistance in the tangential direction c_t, N·s/m.
+    pub fingertip_damping_tangential: f64,
+    /// Viscous friction of the two actuated finger DOFs (θ₁₁ and θ₂₁ with
+    /// their coupled joints), N·m·s/rad. Zero for the STP controller, whose
+    /// K_D damps the joints.
+    pub joint_viscous_friction: f64,
+    /// Fixed last joint of the index, θ₁₄, rad.
+    pub index_fixed_joint: f64,
+    /// Fixed last joint of the thumb, θ₂₃, rad.
+    pub thumb_fixed_joint: f64,
+    /// The Table II pose: θ₁₁, θ₁₂, θ₁₃, rad. The mechanical coupling of
+    /// Eq. (11), integrated, keeps θ₁₂ − θ₁₁ and θ₁₃ − θ₁₁ at their values here.
+    pub initial_index_joints: [f64; 3],
+    /// The Table II pose: θ₂₁, θ₂₂, rad (θ₂₂ − θ₂₁ stays at its value here).
+    pub initial_thumb_joints: [f64; 2],
+    /// Initial object orientation θ_o, rad.
+    pub initial_object_orientation: f64,
+}
+
+impl Default for HandParams {
+    fn default() -> Self {
+        Self {
+            gravity: 9.81,
+            object_width: 51.7e-3,
+            object_height: 80e-3,
+            object_mass: 86e-3,
+            base_half_distance: 65e-3,
+            fingertip_radius: 10e-3,
+            young_modulus: 0.232e6,
+            index_link_mass: [88e-3, 88e-3, 88e-3, 60e-3],
+            thumb_link_mass: [88e-3, 88e-3, 60e-3],
+            index_link_length: [50e-3, 40e-3, 40e-3, 30e-3],
+            thumb_link_length: [50e-3, 50e-3, 30e-3],
+            link_width: 20e-3,
+            fingertip_damping_normal: 10.0,
+            fingertip_damping_tangential: 10.0,
+            joint_viscous_friction: 0.0,
+            index_fixed_joint: 15.0 * DEG,
+            thumb_fixed_joint: 10.0 * DEG,
+            initial_index_joints: [-40.0 * DEG, 40.0 * DEG, 70.0 * DEG],
+            initial_thumb_joints: [-40.0 * DEG, 80.0 * DEG],
+            initial_object_orientation: 0.0,
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Supervisor library: configuration, the in-process closed loop, reports.
