@@ -39,6 +39,17 @@ pub struct HandParams {
     /// their coupled joints), N·m·s/rad. Zero for the STP controller, whose
     /// K_D damps the joints.
     pub joint_viscous_friction: f64,
+    /// Passive stiffness at the two finger coordinates (θ₁₁, θ₂₁), N·m/rad:
+    /// the antagonistic MP wire pairs (motors 1, 2, 5, 6 of Fig. 5) held
+    /// under bias co-contraction act as a spring about `joint_rest`. Zero
+    /// for the STP controller, whose K_P holds the joints. The encoderless
+    /// controller of Eq. (12) needs it: with constant joint torques alone
+    /// the rolling mode of the grasp has a negative stiffness (about
+    /// −0.08 N·m/rad at the paper's grasp), which no integral action can
+    /// stabilise.
+    pub joint_stiffness: f64,
+    /// Rest angles of that spring, θ₁₁ and θ₂₁, rad.
+    pub joint_rest: [f64; 2],
     /// Fixed last joint of the index, θ₁₄, rad.
     pub index_fixed_joint: f64,
     /// Fixed last joint of the thumb, θ₂₃, rad.
@@ -70,6 +81,8 @@ impl Default for HandParams {
             fingertip_damping_normal: 10.0,
             fingertip_damping_tangential: 10.0,
             joint_viscous_friction: 0.0,
+            joint_stiffness: 0.0,
+            joint_rest: [-40.0 * DEG, -40.0 * DEG],
             index_fixed_joint: 15.0 * DEG,
             thumb_fixed_joint: 10.0 * DEG,
             initial_index_joints: [-40.0 * DEG, 40.0 * DEG, 70.0 * DEG],
