@@ -1,0 +1,211 @@
+//! Real-time set-up of a process: `SCHED_FIFO`, locked memory, CPU affinity.
+//!
+//! Each step is best effort. A developer machine or a container usually
+//! refuses `SCHED_FIFO` and `mlockall`; the stack must still run there
+//! (with worse jitter, which the histograms then show), so a refused step
+//! becomes a warning in the [`RtReport`], never an error or a panic.
+
+use thread_priority::{
+    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadPriority,
+    ThreadSchedulePolicy,
+};
+
+/// What real-time treatment to ask for. The default asks for nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RtConfig {
+    /// `SCHED_FIFO` priority 1..=99 for the calling thread (threads it
+    /// spawns afterwards inherit it); `None` keeps normal scheduling.
+    pub priority: Option<u8>,
+    /// Lock all current and future memory (`mlockall`) so that the loop
+    /// never waits for a page fault served from disk.
+    ///
+    /// With `MCL_FUTURE` every later mapping counts against the memlock
+    /// limit too, including the shared memory of a peer that connects
+    /// later (e.g. a restarted publisher): under a finite `ulimit -l` that
+    /// mapping can fail. Run with `CAP_IPC_LOCK` or an unlimited memlock
+    /// limit when locking memory.
+    pub lock_memory: bool,
+    /// Pin the calling thread to this CPU.
+    pub cpu: Option<usize>,
+}
+
+/// What [`apply_rt`] obtained.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct RtReport {
+    /// The thread runs under `SCHED_FIFO` at the requested priority.
+    pub fifo_granted: bool,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` succeeded.
+    pub memory_locked: bool,
+    /// The thread is pinned to the requested CPU.
+    pub affinity_set: bool,
+    /// One line per step that was requested but not obtained, saying how to
+    /// obtain it.
+    pub warnings: Vec<String>,
+}
+
+/// Applies `config` to the calling thread (scheduling, affinity) and the
+/// process (memory locking). Call it from the thread that runs the cycle,
+/// after opening the ports (they allocate) and before the loop.
+pub fn apply_rt(config: &RtConfig) -> RtReport {
+    let mut report = RtReport::default();
+
+    if config.lock_memory {
+        match lock_memory() {
+            Ok(()) => report.memory_locked = true,
+            Err(w) => report.warnings.push(w),
+        }
+    }
+    if let Some(cpu) = config.cpu {
+        match pin_to_cpu(cpu) {
+            Ok(()) => report.affinity_set = true,
+            Err(w) => report.warnings.push(w),
+        }
+    }
+    if let Some(priority) = config.priority {
+        match set_fifo(priority) {
+            Ok(()) => report.fifo_granted = true,
+            Err(w) => report.warnings.push(w),
+        }
+    }
+    report
+}
+
+fn errno() -> i32 {
+    std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
+}
+
+fn lock_memory() -> Result<(), String> {
+    // SAFETY: mlockall takes flags only.
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc != 0 {
+        let e = errno();
+        return Err(format!(
+            "memory not locked: mlockall failed ({}); grant CAP_IPC_LOCK or raise the memlock limit \
+             (ulimit -l unlimited, or 'memlock' in /etc/security/limits.conf); continuing with pageable memory",
+            std::io::Error::from_raw_os_error(e)
+        ));
+    }
+    prefault_stack();
+    Ok(())
+}
+
+/// Touches the next 256 KiB of stack so that the pages the loop will use
+/// are mapped (and, with `MCL_FUTURE`, locked) now rather than faulted in
+/// during the first cycles.
+#[inline(never)]
+fn prefault_stack() {
+    let mut buf = [0u8; 256 * 1024];
+    for i in (0..buf.len()).step_by(4096) {
+        buf[i] = 1;
+    }
+    std::hint::black_box(&mut buf);
+}
+
+fn pin_to_cpu(cpu: usize) -> Result<(), String> {
+    let max = libc::CPU_SETSIZE as usize;
+    if cpu >= max {
+        return Err(format!(
+            "affinity not set: CPU {cpu} is beyond the {max} CPUs a cpu set can name; continuing unpinned"
+        ));
+    }
+    // SAFETY: an all-zero cpu_set_t is a valid empty set; CPU_SET stays in
+    // bounds as checked above; pid 0 is the calling thread.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc != 0 {
+        let e = errno();
+        // SAFETY: sysconf has no preconditions.
+        let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+        return Err(format!(
+            "affinity not set: sched_setaffinity(CPU {cpu}) failed ({}); this machine has {online} online CPUs \
+             and the process may be restricted by its cgroup or taskset: pick an allowed CPU; continuing unpinned",
+            std::io::Error::from_raw_os_error(e)
+        ));
+    }
+    Ok(())
+}
+
+fn set_fifo(priority: u8) -> Result<(), String> {
+    if !(1..=99).contains(&priority) {
+        return Err(format!(
+            "SCHED_FIFO not set: priority {priority} is outside 1..=99; continuing with normal scheduling"
+        ));
+    }
+    let value = priority.try_into().map_err(|e| {
+        format!("SCHED_FIFO not set: priority {priority} refused ({e}); continuing with normal scheduling")
+    })?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| {
+        let hint = match e {
+            thread_priority::Error::OS(code) if code == libc::EPERM => {
+                "not permitted: grant CAP_SYS_NICE (e.g. setcap cap_sys_nice+ep on the binary) or an rtprio limit \
+                 ('rtprio' in /etc/security/limits.conf); in a container also --cap-add=SYS_NICE"
+                    .to_owned()
+            }
+            other => other.to_string(),
+        };
+        format!(
+            "SCHED_FIFO priority {priority} not granted ({hint}); continuing with normal scheduling"
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nothing_requested_nothing_done() {
+        let r = apply_rt(&RtConfig::default());
+        assert_eq!(r, RtReport::default());
+    }
+
+    #[test]
+    fn impossible_requests_warn_instead_of_failing() {
+        // Run in a thread of its own: a granted FIFO or pinning must not
+        // leak into the other tests' threads.
+        let r = std::thread::spawn(|| {
+            apply_rt(&RtConfig {
+                priority: Some(0),
+                lock_memory: false,
+                cpu: Some(1 << 20),
+            })
+        })
+        .join()
+        .unwrap();
+        assert!(!r.fifo_granted && !r.affinity_set && !r.memory_locked);
+        assert_eq!(r.warnings.len(), 2, "{:?}", r.warnings);
+        assert!(r.warnings.iter().any(|w| w.contains("1..=99")));
+        assert!(r.warnings.iter().any(|w| w.contains("affinity")));
+    }
+
+    #[test]
+    fn fifo_request_is_granted_or_explained() {
+        let r = std::thread::spawn(|| {
+            apply_rt(&RtConfig {
+                priority: Some(10),
+                lock_memory: false,
+                cpu: Some(0),
+            })
+        })
+        .join()
+        .unwrap();
+        // Either outcome is legitimate on a test machine; a refusal must
+        // come with a warning that says how to get it.
+        assert_eq!(
+            r.fifo_granted,
+            !r.warnings.iter().any(|w| w.contains("SCHED_FIFO"))
+        );
+        assert_eq!(
+            r.affinity_set,
+            !r.warnings.iter().any(|w| w.contains("affinity"))
+        );
+    }
+}

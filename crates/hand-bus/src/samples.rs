@@ -1,0 +1,565 @@
+//! The samples that travel between the processes of the stack.
+//!
+//! Every type is `#[repr(C)]`, `Copy` and holds no pointer, so that iceoryx2
+//! can place it in shared memory and another process can read it in place.
+//! Every iceoryx2 type name carries [`LAYOUT_VERSION`] (`…@vN`): iceoryx2
+//! compares the type name and the size of the payload when a process opens
+//! an existing service, so a process built from an older layout meets a
+//! clear [`BusError::IncompatibleService`](crate::BusError) instead of
+//! reading garbage. **Whenever a field is added, removed, reordered or
+//! retyped, bump [`LAYOUT_VERSION`] and every `type_name` below** (a unit
+//! test checks that they agree, and the size assertions at the bottom of
+//! this file fail to compile until the new sizes are written down).
+//!
+//! Times are `u64` nanoseconds of `CLOCK_MONOTONIC` (see
+//! [`monotonic_ns`](crate::monotonic_ns)) in real-time mode, or simulated
+//! nanoseconds in lockstep mode; angles are radians, lengths metres,
+//! torques N·m, all SI.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Version of the memory layout of every sample type of this module. It is
+/// part of each iceoryx2 type name, see the module documentation.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Marker of a `u64` time or duration field that holds no measurement (for
+/// instance the estimate age before the first camera frame arrived).
+pub const NOT_MEASURED: u64 = u64::MAX;
+
+/// Which process of the stack a record comes from. In samples it is stored
+/// as a `u32` (see [`ProcessKind::from_u32`]) so that an unknown value sent
+/// by a newer peer is an `Option::None`, never undefined behaviour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ProcessKind {
+    /// The hand (simulated or real I/O).
+    Plant = 1,
+    /// The simulated camera and orientation estimator.
+    Vision = 2,
+    /// The STP / integral controller.
+    Controller = 3,
+    /// The operator's supervisor.
+    Supervisor = 4,
+}
+
+impl ProcessKind {
+    /// All processes, in the order of the data flow.
+    pub const ALL: [ProcessKind; 4] = [
+        ProcessKind::Plant,
+        ProcessKind::Vision,
+        ProcessKind::Controller,
+        ProcessKind::Supervisor,
+    ];
+
+    /// The name used as the `<process>` part of the service names.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            ProcessKind::Plant => "plant",
+            ProcessKind::Vision => "vision",
+            ProcessKind::Controller => "controller",
+            ProcessKind::Supervisor => "supervisor",
+        }
+    }
+
+    /// The value stored in [`CycleTelemetry::process`].
+    pub const fn as_u32(self) -> u32 {
+        self as u32
+    }
+
+    /// Decodes [`CycleTelemetry::process`]; `None` for an unknown value.
+    pub const fn from_u32(value: u32) -> Option<Self> {
+        match value {
+            1 => Some(ProcessKind::Plant),
+            2 => Some(ProcessKind::Vision),
+            3 => Some(ProcessKind::Controller),
+            4 => Some(ProcessKind::Supervisor),
+            _ => None,
+        }
+    }
+}
+
+impl core::fmt::Display for ProcessKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The state of the hand and the object, published by the plant once per
+/// physics step (1 kHz in real time, once per step in lockstep).
+///
+/// Joint order everywhere is θ11, θ12, θ13 (finger 1, base to tip), θ21,
+/// θ22 (finger 2), as in the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hand_bus::PlantState@v1")]
+#[repr(C)]
+pub struct PlantState {
+    /// Step number, 0 for the initial grasp, +1 per published state.
+    pub seq: u64,
+    /// When the state was sampled (monotonic ns, or simulated ns in lockstep).
+    pub t_sample_ns: u64,
+    /// Simulated time of the physics in ns (equals `t_sample_ns` in lockstep).
+    pub sim_time_ns: u64,
+    /// `seq` of the [`TorqueCommand`] applied during the step that led to this
+    /// state; [`NOT_MEASURED`] before the first command arrived.
+    pub applied_command_seq: u64,
+    /// Watchdog trips so far (no fresh command in time → safe output).
+    pub watchdog_trips: u64,
+    /// Commands refused so far (non-finite or out of range).
+    pub refused_commands: u64,
+    /// Object position x (m).
+    pub x_o: f64,
+    /// Object position y (m).
+    pub y_o: f64,
+    /// Object orientation θo (rad).
+    pub theta_o: f64,
+    /// Object velocity ẋo (m/s).
+    pub dx_o: f64,
+    /// Object velocity ẏo (m/s).
+    pub dy_o: f64,
+    /// Object angular rate θ̇o (rad/s).
+    pub dtheta_o: f64,
+    /// Joint angle θ11 (rad).
+    pub theta11: f64,
+    /// Joint angle θ12 (rad).
+    pub theta12: f64,
+    /// Joint angle θ13 (rad).
+    pub theta13: f64,
+    /// Joint angle θ21 (rad).
+    pub theta21: f64,
+    /// Joint angle θ22 (rad).
+    pub theta22: f64,
+    /// Joint rate θ̇11 (rad/s).
+    pub dtheta11: f64,
+    /// Joint rate θ̇12 (rad/s).
+    pub dtheta12: f64,
+    /// Joint rate θ̇13 (rad/s).
+    pub dtheta13: f64,
+    /// Joint rate θ̇21 (rad/s).
+    pub dtheta21: f64,
+    /// Joint rate θ̇22 (rad/s).
+    pub dtheta22: f64,
+    /// Normal deformation of the soft fingertips d_n (m), per finger.
+    pub d_n: [f64; 2],
+    /// Tangential displacement of the contact d_t (m), per finger.
+    pub d_t: [f64; 2],
+    /// Bitfield of `PlantState::WATCHDOG_SAFE_OUTPUT` etc.
+    pub flags: u32,
+}
+
+impl PlantState {
+    /// The watchdog fired: the plant applies the safe output (bias torque only).
+    pub const WATCHDOG_SAFE_OUTPUT: u32 = 1 << 0;
+    /// The last command was refused (non-finite or out of range).
+    pub const COMMAND_REFUSED: u32 = 1 << 1;
+    /// The object left the grasp (contact lost).
+    pub const GRASP_LOST: u32 = 1 << 2;
+    /// The plant is stopping; this is one of its last states.
+    pub const STOPPING: u32 = 1 << 3;
+
+    /// True when every bit of `flag` is set.
+    pub const fn has_flag(&self, flag: u32) -> bool {
+        self.flags & flag == flag
+    }
+
+    /// Joint angles in the order θ11, θ12, θ13, θ21, θ22.
+    pub const fn joint_angles(&self) -> [f64; 5] {
+        [
+            self.theta11,
+            self.theta12,
+            self.theta13,
+            self.theta21,
+            self.theta22,
+        ]
+    }
+
+    /// Joint rates in the order θ̇11, θ̇12, θ̇13, θ̇21, θ̇22.
+    pub const fn joint_rates(&self) -> [f64; 5] {
+        [
+            self.dtheta11,
+            self.dtheta12,
+            self.dtheta13,
+            self.dtheta21,
+            self.dtheta22,
+        ]
+    }
+
+    /// Sets the joint angles from the order θ11, θ12, θ13, θ21, θ22.
+    pub fn set_joint_angles(&mut self, q: [f64; 5]) {
+        [
+            self.theta11,
+            self.theta12,
+            self.theta13,
+            self.theta21,
+            self.theta22,
+        ] = q;
+    }
+
+    /// Sets the joint rates from the order θ̇11, θ̇12, θ̇13, θ̇21, θ̇22.
+    pub fn set_joint_rates(&mut self, dq: [f64; 5]) {
+        [
+            self.dtheta11,
+            self.dtheta12,
+            self.dtheta13,
+            self.dtheta21,
+            self.dtheta22,
+        ] = dq;
+    }
+}
+
+/// The orientation of the object as the (simulated) camera sees it,
+/// published by vision once per delivered frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hand_bus::VisionEstimate@v1")]
+#[repr(C)]
+pub struct VisionEstimate {
+    /// Number of this estimate, +1 per published estimate.
+    pub seq: u64,
+    /// `seq` of the newest [`PlantState`] vision had seen when it published;
+    /// in lockstep the controller waits for the estimate answering its state.
+    pub answers_state_seq: u64,
+    /// Number of the camera frame the estimate was computed from (gaps are
+    /// dropped frames).
+    pub frame_seq: u64,
+    /// Exposure time stamp of the frame (monotonic or simulated ns).
+    pub capture_time_ns: u64,
+    /// When the estimate left the delay line (monotonic or simulated ns).
+    pub delivery_time_ns: u64,
+    /// Measured object orientation θo (rad); meaningful only when `valid != 0`.
+    pub theta_o_measured: f64,
+    /// The mean delay in force when the frame was delivered (ms).
+    pub delay_ms: f64,
+    /// 1 when `theta_o_measured` holds a measurement, 0 when no frame was
+    /// usable yet (e.g. before the first frame left the delay line).
+    pub valid: u32,
+}
+
+impl VisionEstimate {
+    /// True when the estimate holds a measurement.
+    pub const fn is_valid(&self) -> bool {
+        self.valid != 0
+    }
+}
+
+/// The joint torques computed by the controller for one plant state.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hand_bus::TorqueCommand@v1")]
+#[repr(C)]
+pub struct TorqueCommand {
+    /// Number of this command, +1 per published command.
+    pub seq: u64,
+    /// `seq` of the [`PlantState`] the torques were computed from; in lockstep
+    /// the plant steps only with the command answering its state.
+    pub answers_state_seq: u64,
+    /// `seq` of the [`VisionEstimate`] used, [`NOT_MEASURED`] if none.
+    pub estimate_seq: u64,
+    /// When the command was computed (monotonic or simulated ns).
+    pub t_computed_ns: u64,
+    /// Age of the vision estimate at use: `t_computed_ns − capture_time_ns`
+    /// of the estimate, [`NOT_MEASURED`] if none.
+    pub estimate_age_ns: u64,
+    /// Torque of joint 11 (N·m).
+    pub u11: f64,
+    /// Torque of joint 12 (N·m).
+    pub u12: f64,
+    /// Torque of joint 13 (N·m).
+    pub u13: f64,
+    /// Torque of joint 21 (N·m).
+    pub u21: f64,
+    /// Torque of joint 22 (N·m).
+    pub u22: f64,
+    /// Desired θ11 of the controller (rad), for reporting.
+    pub theta11_desired: f64,
+    /// Desired θ21 of the controller (rad), for reporting.
+    pub theta21_desired: f64,
+    /// Desired object orientation θo,d (rad), for reporting.
+    pub theta_o_desired: f64,
+}
+
+impl TorqueCommand {
+    /// Torques in the order u11, u12, u13, u21, u22.
+    pub const fn torques(&self) -> [f64; 5] {
+        [self.u11, self.u12, self.u13, self.u21, self.u22]
+    }
+
+    /// Sets the torques from the order u11, u12, u13, u21, u22.
+    pub fn set_torques(&mut self, u: [f64; 5]) {
+        [self.u11, self.u12, self.u13, self.u21, self.u22] = u;
+    }
+
+    /// True when every torque is finite. The plant refuses anything else;
+    /// the range check is the plant's, it knows the drives' limits.
+    pub fn is_finite(&self) -> bool {
+        self.torques().iter().all(|u| u.is_finite())
+    }
+}
+
+/// One record per cycle of a process, for the supervisor's histograms.
+///
+/// Build it with [`CycleTelemetry::from_cycle`] (real-time cycle) or
+/// [`CycleTelemetry::new`] (lockstep) and fill the process-specific fields.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hand_bus::CycleTelemetry@v1")]
+#[repr(C)]
+pub struct CycleTelemetry {
+    /// Index of the cycle, from 0 (gaps are cycles skipped or records lost).
+    pub cycle: u64,
+    /// The absolute deadline (wake-up time) the cycle was scheduled for.
+    pub deadline_ns: u64,
+    /// When the process actually woke up.
+    pub wake_ns: u64,
+    /// When the work of the cycle ended.
+    pub work_end_ns: u64,
+    /// Overruns so far: cycles whose work ended after the next deadline.
+    pub overruns: u64,
+    /// Deadlines skipped so far because they had passed.
+    pub skipped_cycles: u64,
+    /// Duration of the work itself (`work_end_ns − wake_ns` unless the
+    /// process measures a narrower section).
+    pub compute_ns: u64,
+    /// A process-specific latency: for the plant the sensor-to-actuator
+    /// latency (state sampled → command for it applied); [`NOT_MEASURED`]
+    /// where it does not apply.
+    pub latency_ns: u64,
+    /// Age of the vision estimate at use (controller); [`NOT_MEASURED`]
+    /// where it does not apply.
+    pub estimate_age_ns: u64,
+    /// [`ProcessKind`] as `u32`, see [`CycleTelemetry::process_kind`].
+    pub process: u32,
+}
+
+impl CycleTelemetry {
+    /// A record of cycle `cycle` with every time zero and the optional
+    /// measurements at [`NOT_MEASURED`].
+    pub const fn new(process: ProcessKind, cycle: u64) -> Self {
+        Self {
+            cycle,
+            deadline_ns: 0,
+            wake_ns: 0,
+            work_end_ns: 0,
+            overruns: 0,
+            skipped_cycles: 0,
+            compute_ns: 0,
+            latency_ns: NOT_MEASURED,
+            estimate_age_ns: NOT_MEASURED,
+            process: process.as_u32(),
+        }
+    }
+
+    /// The record of a real-time cycle, from what
+    /// [`PeriodicCycle`](crate::PeriodicCycle) measured.
+    pub const fn from_cycle(
+        process: ProcessKind,
+        start: &crate::CycleStart,
+        end: &crate::CycleEnd,
+    ) -> Self {
+        let mut t = Self::new(process, start.cycle);
+        t.deadline_ns = start.deadline_ns;
+        t.wake_ns = start.wake_ns;
+        t.work_end_ns = end.work_end_ns;
+        t.overruns = end.overruns;
+        t.skipped_cycles = end.skipped_cycles;
+        t.compute_ns = end.work_end_ns.saturating_sub(start.wake_ns);
+        t
+    }
+
+    /// Decodes [`CycleTelemetry::process`].
+    pub const fn process_kind(&self) -> Option<ProcessKind> {
+        ProcessKind::from_u32(self.process)
+    }
+
+    /// Wake-up latency of the cycle: `wake_ns − deadline_ns` (0 if negative).
+    pub const fn wake_latency_ns(&self) -> u64 {
+        self.wake_ns.saturating_sub(self.deadline_ns)
+    }
+}
+
+/// A live change of the vision delay, published by the supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hand_bus::ControlRequest@v1")]
+#[repr(C)]
+pub struct ControlRequest {
+    /// Number of the request; the reply carries it back.
+    pub seq: u64,
+    /// New mean delay of the camera pipeline (ms).
+    pub delay_ms: f64,
+    /// New jitter of the delay (ms).
+    pub jitter_ms: f64,
+    /// New probability of dropping a frame, in [0, 1].
+    pub drop_probability: f64,
+}
+
+impl ControlRequest {
+    /// The checks any receiver applies before its own range checks: all
+    /// values finite, delays non-negative, probability within [0, 1].
+    /// Returns [`ControlReply::OK`] or the error code of the first failure.
+    pub fn basic_check(&self) -> u32 {
+        if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
+            ControlReply::ERR_DELAY
+        } else if !(self.jitter_ms.is_finite() && self.jitter_ms >= 0.0) {
+            ControlReply::ERR_JITTER
+        } else if !(self.drop_probability.is_finite()
+            && (0.0..=1.0).contains(&self.drop_probability))
+        {
+            ControlReply::ERR_DROP_PROBABILITY
+        } else {
+            ControlReply::OK
+        }
+    }
+}
+
+/// The answer to a [`ControlRequest`], published by the process that
+/// handles it (vision).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hand_bus::ControlReply@v1")]
+#[repr(C)]
+pub struct ControlReply {
+    /// `seq` of the request answered.
+    pub answers_seq: u64,
+    /// Delay in force after the request (ms).
+    pub delay_ms: f64,
+    /// Jitter in force after the request (ms).
+    pub jitter_ms: f64,
+    /// Drop probability in force after the request.
+    pub drop_probability: f64,
+    /// 1 when the request was applied, 0 when refused.
+    pub accepted: u32,
+    /// [`ControlReply::OK`] or one of the `ERR_*` codes.
+    pub error_code: u32,
+}
+
+impl ControlReply {
+    /// Applied.
+    pub const OK: u32 = 0;
+    /// `delay_ms` not finite, negative, or beyond what the receiver accepts.
+    pub const ERR_DELAY: u32 = 1;
+    /// `jitter_ms` not finite, negative, or beyond what the receiver accepts.
+    pub const ERR_JITTER: u32 = 2;
+    /// `drop_probability` not finite or outside [0, 1].
+    pub const ERR_DROP_PROBABILITY: u32 = 3;
+    /// The receiver cannot change this setting while running.
+    pub const ERR_NOT_SUPPORTED: u32 = 4;
+
+    /// True when the request was applied.
+    pub const fn is_accepted(&self) -> bool {
+        self.accepted != 0
+    }
+
+    /// A human-readable meaning of [`ControlReply::error_code`].
+    pub const fn error_text(code: u32) -> &'static str {
+        match code {
+            Self::OK => "ok",
+            Self::ERR_DELAY => "delay_ms must be finite, >= 0 and within the receiver's limit",
+            Self::ERR_JITTER => "jitter_ms must be finite, >= 0 and within the receiver's limit",
+            Self::ERR_DROP_PROBABILITY => "drop_probability must be finite and within [0, 1]",
+            Self::ERR_NOT_SUPPORTED => "the receiver cannot change this setting while running",
+            _ => "unknown error code",
+        }
+    }
+}
+
+// Layout guards: a change of any sample type makes these fail to compile.
+// Bump LAYOUT_VERSION and the `type_name`s, then write the new sizes here.
+const _: () = assert!(core::mem::size_of::<PlantState>() == 6 * 8 + 16 * 8 + 4 * 8 + 8);
+const _: () = assert!(core::mem::size_of::<VisionEstimate>() == 5 * 8 + 2 * 8 + 8);
+const _: () = assert!(core::mem::size_of::<TorqueCommand>() == 5 * 8 + 8 * 8);
+const _: () = assert!(core::mem::size_of::<CycleTelemetry>() == 9 * 8 + 8);
+const _: () = assert!(core::mem::size_of::<ControlRequest>() == 4 * 8);
+const _: () = assert!(core::mem::size_of::<ControlReply>() == 4 * 8 + 8);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn name<T: ZeroCopySend>() -> &'static str {
+        // SAFETY: `type_name` is `unsafe` only because a wrong manual
+        // implementation could lie about the type; ours come from the derive.
+        unsafe { <T as ZeroCopySend>::type_name() }
+    }
+
+    #[test]
+    fn type_names_carry_the_layout_version() {
+        let suffix = format!("@v{LAYOUT_VERSION}");
+        for n in [
+            name::<PlantState>(),
+            name::<VisionEstimate>(),
+            name::<TorqueCommand>(),
+            name::<CycleTelemetry>(),
+            name::<ControlRequest>(),
+            name::<ControlReply>(),
+        ] {
+            assert!(n.starts_with("hand_bus::"), "{n}");
+            assert!(n.ends_with(&suffix), "{n} lacks {suffix}");
+        }
+    }
+
+    #[test]
+    fn process_kind_round_trips_and_rejects_unknown() {
+        for p in ProcessKind::ALL {
+            assert_eq!(ProcessKind::from_u32(p.as_u32()), Some(p));
+        }
+        assert_eq!(ProcessKind::from_u32(0), None);
+        assert_eq!(ProcessKind::from_u32(99), None);
+    }
+
+    #[test]
+    fn joint_and_torque_accessors_keep_the_paper_order() {
+        let mut s = PlantState::default();
+        s.set_joint_angles([1.0, 2.0, 3.0, 4.0, 5.0]);
+        s.set_joint_rates([6.0, 7.0, 8.0, 9.0, 10.0]);
+        assert_eq!(s.theta13, 3.0);
+        assert_eq!(s.theta21, 4.0);
+        assert_eq!(s.dtheta22, 10.0);
+        assert_eq!(s.joint_angles(), [1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(s.joint_rates(), [6.0, 7.0, 8.0, 9.0, 10.0]);
+
+        let mut c = TorqueCommand::default();
+        c.set_torques([0.1, 0.2, 0.3, 0.4, 0.5]);
+        assert_eq!(c.u21, 0.4);
+        assert!(c.is_finite());
+        c.u13 = f64::NAN;
+        assert!(!c.is_finite());
+    }
+
+    #[test]
+    fn flags_are_distinct_bits() {
+        let all = [
+            PlantState::WATCHDOG_SAFE_OUTPUT,
+            PlantState::COMMAND_REFUSED,
+            PlantState::GRASP_LOST,
+            PlantState::STOPPING,
+        ];
+        let s = PlantState {
+            flags: PlantState::GRASP_LOST | PlantState::STOPPING,
+            ..Default::default()
+        };
+        assert!(s.has_flag(PlantState::GRASP_LOST));
+        assert!(!s.has_flag(PlantState::WATCHDOG_SAFE_OUTPUT));
+        assert_eq!(all.iter().fold(0, |a, f| a | f).count_ones(), 4);
+    }
+
+    #[test]
+    fn control_request_basic_check() {
+        let ok = ControlRequest {
+            seq: 1,
+            delay_ms: 50.0,
+            jitter_ms: 2.0,
+            drop_probability: 0.1,
+        };
+        assert_eq!(ok.basic_check(), ControlReply::OK);
+        let bad = ControlRequest {
+            delay_ms: -1.0,
+            ..ok
+        };
+        assert_eq!(bad.basic_check(), ControlReply::ERR_DELAY);
+        let bad = ControlRequest {
+            jitter_ms: f64::INFINITY,
+            ..ok
+        };
+        assert_eq!(bad.basic_check(), ControlReply::ERR_JITTER);
+        let bad = ControlRequest {
+            drop_probability: 1.5,
+            ..ok
+        };
+        assert_eq!(bad.basic_check(), ControlReply::ERR_DROP_PROBABILITY);
+    }
+}

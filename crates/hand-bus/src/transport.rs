@@ -1,0 +1,675 @@
+//! Ports over iceoryx2 0.10: one [`Bus`] (an iceoryx2 node) per process,
+//! typed [`Publisher`]s and [`Subscriber`]s, each paired with an iceoryx2
+//! event service of the same name so that a receiver can block instead of
+//! polling.
+//!
+//! # Why this shape
+//!
+//! - **One node per process (per thread).** iceoryx2 tracks resources per
+//!   node; when a process dies, another process finds its node dead and
+//!   removes what it left ([`cleanup_stale_resources`]). The `ipc::Service`
+//!   flavour used here is single-threaded, so a [`Bus`] and its ports are not
+//!   `Send`: open them in the thread that uses them (a second thread opens
+//!   a second `Bus`).
+//! - **Event beside each topic.** A publish-subscribe service alone can only
+//!   be polled. [`Publisher::publish`] sends the sample and then notifies the
+//!   event; [`Subscriber::wait`] checks the buffer, then sleeps on the
+//!   event. Notifications are latched, so a sample sent between the check
+//!   and the sleep still wakes the sleeper; a notification of a sample
+//!   already read only causes one spurious re-check.
+//! - **Fixed iceoryx2 configuration.** Every node is created with iceoryx2's
+//!   built-in default configuration, not a config file found on the
+//!   machine, so that every process of the stack agrees on directories and
+//!   defaults whatever the working directory or user is.
+//! - **No signal handlers.** Nodes are created with signal handling
+//!   disabled: stopping on SIGINT/SIGTERM is the process's own business.
+//!   A wait interrupted by a signal returns [`WaitOutcome::Interrupted`].
+//! - **Wait functions always return by the timeout**, so a loop can check
+//!   its shutdown flag.
+//!
+//! Publishing and receiving do not allocate (iceoryx2 pre-allocates the
+//! shared memory); opening ports does.
+
+use core::fmt::Debug;
+use core::time::Duration;
+use std::sync::OnceLock;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::NodeState;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::{
+    ipc, CallbackProgression, Node, NodeBuilder, NodeName, PortFactory as _, ServiceName,
+    SignalHandlingMode, ZeroCopySend,
+};
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+use crate::clock::monotonic_ns;
+use crate::error::BusError;
+use crate::names::{Qos, ServiceNames, Topic};
+
+/// A type that can travel on the bus: `#[repr(C)]`, `Copy`, derived
+/// `ZeroCopySend`. Every type of [`samples`](crate::samples) is one.
+pub trait BusSample: ZeroCopySend + Debug + Copy + 'static {}
+impl<T: ZeroCopySend + Debug + Copy + 'static> BusSample for T {}
+
+/// How a [`Subscriber`] waits for the next sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WaitStrategy {
+    /// Sleep on the iceoryx2 event until the publisher notifies. Costs no
+    /// CPU while waiting; the wake-up goes through the scheduler (tens of
+    /// µs on a loaded machine).
+    #[default]
+    Block,
+    /// Poll the buffer in a busy loop with `spin_loop` hints. Lowest
+    /// latency, but burns a whole CPU; only sensible with a core to spare.
+    Spin,
+    /// Spin for up to `spin_ns`, then block for the rest of the timeout:
+    /// fast when the sample comes soon, cheap when it does not.
+    SpinThenBlock {
+        /// How long to spin before blocking, in ns.
+        spin_ns: u64,
+    },
+}
+
+/// How a wait ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitOutcome {
+    /// A sample is in the buffer.
+    Ready,
+    /// The timeout passed without a sample.
+    TimedOut,
+    /// A signal interrupted the wait (check the shutdown flag).
+    Interrupted,
+}
+
+/// The configuration every node of the stack uses, see the module docs.
+fn iox_config() -> &'static Config {
+    static CONFIG: OnceLock<Config> = OnceLock::new();
+    CONFIG.get_or_init(Config::default)
+}
+
+/// The bus as one process (or thread) sees it: an iceoryx2 node and the
+/// service names of its stack instance.
+#[derive(Debug)]
+pub struct Bus {
+    node: Node<ipc::Service>,
+    names: ServiceNames,
+}
+
+impl Bus {
+    /// Joins stack `instance` as `node_name` (e.g. `"plant"`; shown by
+    /// iceoryx2's tools, need not be unique).
+    pub fn open(instance: &str, node_name: &str) -> Result<Self, BusError> {
+        let names = ServiceNames::new(instance)?;
+        let full_name = format!("{instance}/{node_name}");
+        let node_err = |detail: String| BusError::Node {
+            node: full_name.clone(),
+            detail,
+        };
+        let name = NodeName::new(&full_name).map_err(|e| node_err(format!("{e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(iox_config())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| node_err(e.to_string()))?;
+        Ok(Self { node, names })
+    }
+
+    /// The service names of this instance.
+    pub fn names(&self) -> &ServiceNames {
+        &self.names
+    }
+
+    /// A publisher on `topic`, creating the service if it does not exist.
+    pub fn publisher<T: BusSample>(&self, topic: &Topic<T>) -> Result<Publisher<T>, BusError> {
+        let (factory, event) = self.open_services(topic)?;
+        let publisher = factory
+            .publisher_builder()
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| capacity_or(topic, "creating a publisher", e.to_string()))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| capacity_or(topic, "creating a notifier", e.to_string()))?;
+        Ok(Publisher {
+            service: topic.name().to_owned(),
+            factory,
+            publisher,
+            notifier,
+        })
+    }
+
+    /// A subscriber on `topic`, creating the service if it does not exist.
+    pub fn subscriber<T: BusSample>(&self, topic: &Topic<T>) -> Result<Subscriber<T>, BusError> {
+        let (factory, event) = self.open_services(topic)?;
+        let subscriber = factory
+            .subscriber_builder()
+            .buffer_size(topic.qos().subscriber_buffer)
+            .create()
+            .map_err(|e| capacity_or(topic, "creating a subscriber", e.to_string()))?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| capacity_or(topic, "creating a listener", e.to_string()))?;
+        Ok(Subscriber {
+            service: topic.name().to_owned(),
+            factory,
+            subscriber,
+            listener,
+        })
+    }
+
+    fn open_services<T: BusSample>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<(PubSubFactory<ipc::Service, T, ()>, EventFactory), BusError> {
+        let qos = topic.qos();
+        let name = ServiceName::new(topic.name()).map_err(|e| BusError::Transport {
+            action: "naming the service",
+            service: topic.name().to_owned(),
+            detail: e.to_string(),
+        })?;
+
+        let factory = retry_in_flux(|| {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<T>()
+                .enable_safe_overflow(true)
+                .history_size(qos.history)
+                .subscriber_max_buffer_size(qos.subscriber_buffer)
+                .subscriber_max_borrowed_samples(1)
+                .max_publishers(qos.max_publishers)
+                .max_subscribers(qos.max_subscribers)
+                .max_nodes(qos.max_nodes)
+                .open_or_create()
+        })
+        .map_err(|e| pubsub_error(topic, e))?;
+
+        let event = retry_in_flux(|| {
+            self.node
+                .service_builder(&name)
+                .event()
+                .max_notifiers(qos.max_publishers)
+                .max_listeners(qos.max_subscribers)
+                .max_nodes(qos.max_nodes)
+                .open_or_create()
+        })
+        .map_err(|e| event_error(topic.name(), qos, e))?;
+        Ok((factory, event))
+    }
+}
+
+/// Errors of `open_or_create` that mean "another process is creating or
+/// removing this service right now"; worth a few retries at set-up.
+trait InFlux {
+    fn in_flux(&self) -> bool;
+}
+
+impl InFlux for PublishSubscribeOpenOrCreateError {
+    fn in_flux(&self) -> bool {
+        use PublishSubscribeOpenError as O;
+        matches!(
+            self,
+            Self::SystemInFlux
+                | Self::PublishSubscribeOpenError(O::IsMarkedForDestruction | O::DoesNotExist)
+                | Self::PublishSubscribeCreateError(
+                    PublishSubscribeCreateError::AlreadyExists
+                        | PublishSubscribeCreateError::IsBeingCreatedByAnotherInstance
+                )
+        )
+    }
+}
+
+impl InFlux for EventOpenOrCreateError {
+    fn in_flux(&self) -> bool {
+        matches!(
+            self,
+            Self::SystemInFlux
+                | Self::EventOpenError(EventOpenError::DoesNotExist)
+                | Self::EventCreateError(
+                    EventCreateError::AlreadyExists
+                        | EventCreateError::IsBeingCreatedByAnotherInstance
+                )
+        )
+    }
+}
+
+fn retry_in_flux<R, E: InFlux>(mut f: impl FnMut() -> Result<R, E>) -> Result<R, E> {
+    let mut attempt = 0;
+    loop {
+        match f() {
+            Err(e) if e.in_flux() && attempt < 50 => {
+                attempt += 1;
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            other => return other,
+        }
+    }
+}
+
+fn type_name_of<T: ZeroCopySend>() -> String {
+    // SAFETY: `type_name` is unsafe only because a hand-written impl could
+    // lie; ours are derived.
+    unsafe { <T as ZeroCopySend>::type_name() }.to_owned()
+}
+
+fn pubsub_error<T: BusSample>(topic: &Topic<T>, e: PublishSubscribeOpenOrCreateError) -> BusError {
+    use PublishSubscribeCreateError as C;
+    use PublishSubscribeOpenError as O;
+    use PublishSubscribeOpenOrCreateError as E;
+    let service = topic.name().to_owned();
+    let incompatible = |detail: &str| BusError::IncompatibleService {
+        service: service.clone(),
+        expected_type: type_name_of::<T>(),
+        expected_size: core::mem::size_of::<T>(),
+        detail: detail.to_owned(),
+    };
+    let q = topic.qos();
+    match e {
+        E::PublishSubscribeOpenError(o) => match o {
+            O::IncompatibleTypes => incompatible("it carries another sample type or layout"),
+            O::IncompatibleMessagingPattern => {
+                incompatible("it exists with another messaging pattern")
+            }
+            O::IncompatibleAttributes => incompatible("it has other attributes"),
+            O::IncompatibleOverflowBehavior => incompatible("it has another overflow behaviour"),
+            O::DoesNotSupportRequestedMinBufferSize
+            | O::DoesNotSupportRequestedMinHistorySize
+            | O::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+            | O::DoesNotSupportRequestedAmountOfPublishers
+            | O::DoesNotSupportRequestedAmountOfSubscribers
+            | O::DoesNotSupportRequestedAmountOfNodes => incompatible(&format!(
+                "its QoS is smaller than this build's {q:?} ({o:?})"
+            )),
+            O::VersionMismatch => incompatible("it was made by another iceoryx2 version"),
+            O::InsufficientPermissions => BusError::Permission {
+                service,
+                detail: o.to_string(),
+            },
+            O::ExceedsMaxNumberOfNodes => BusError::Capacity {
+                service,
+                detail: o.to_string(),
+            },
+            O::ServiceInCorruptedState | O::HangsInCreation | O::IsMarkedForDestruction => {
+                BusError::StaleService {
+                    service,
+                    detail: o.to_string(),
+                }
+            }
+            other => BusError::Transport {
+                action: "opening the publish-subscribe service",
+                service,
+                detail: other.to_string(),
+            },
+        },
+        E::PublishSubscribeCreateError(c) => match c {
+            C::InsufficientPermissions => BusError::Permission {
+                service,
+                detail: c.to_string(),
+            },
+            C::ServiceInCorruptedState | C::HangsInCreation => BusError::StaleService {
+                service,
+                detail: c.to_string(),
+            },
+            other => BusError::Transport {
+                action: "creating the publish-subscribe service",
+                service,
+                detail: other.to_string(),
+            },
+        },
+        other => BusError::Transport {
+            action: "opening or creating the publish-subscribe service",
+            service,
+            detail: format!("{other} (another process kept creating and removing it)"),
+        },
+    }
+}
+
+fn event_error(service: &str, qos: Qos, e: EventOpenOrCreateError) -> BusError {
+    let service = service.to_owned();
+    match e {
+        EventOpenOrCreateError::EventOpenError(o) => match o {
+            EventOpenError::InsufficientPermissions => BusError::Permission {
+                service,
+                detail: o.to_string(),
+            },
+            EventOpenError::ExceedsMaxNumberOfNodes => BusError::Capacity {
+                service,
+                detail: o.to_string(),
+            },
+            EventOpenError::ServiceInCorruptedState | EventOpenError::HangsInCreation => {
+                BusError::StaleService {
+                    service,
+                    detail: o.to_string(),
+                }
+            }
+            other => BusError::IncompatibleService {
+                service,
+                expected_type: "an event service".to_owned(),
+                expected_size: 0,
+                detail: format!("its event service differs from this build's {qos:?} ({other})"),
+            },
+        },
+        EventOpenOrCreateError::EventCreateError(c) => match c {
+            EventCreateError::InsufficientPermissions => BusError::Permission {
+                service,
+                detail: c.to_string(),
+            },
+            EventCreateError::ServiceInCorruptedState => BusError::StaleService {
+                service,
+                detail: c.to_string(),
+            },
+            other => BusError::Transport {
+                action: "creating the event service",
+                service,
+                detail: other.to_string(),
+            },
+        },
+        other => BusError::Transport {
+            action: "opening or creating the event service",
+            service,
+            detail: other.to_string(),
+        },
+    }
+}
+
+fn capacity_or<T>(topic: &Topic<T>, action: &'static str, detail: String) -> BusError {
+    if detail.contains("ExceedsMax") {
+        BusError::Capacity {
+            service: topic.name().to_owned(),
+            detail,
+        }
+    } else {
+        BusError::Transport {
+            action,
+            service: topic.name().to_owned(),
+            detail,
+        }
+    }
+}
+
+/// Sends samples of type `T` on one topic and wakes its subscribers.
+pub struct Publisher<T: BusSample> {
+    service: String,
+    factory: PubSubFactory<ipc::Service, T, ()>,
+    publisher: IoxPublisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl<T: BusSample> Debug for Publisher<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Publisher")
+            .field("service", &self.service)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T: BusSample> Publisher<T> {
+    /// Writes `value` into a shared-memory sample, sends it to every
+    /// subscriber and notifies their listeners, in that order (so that a
+    /// woken subscriber always finds the sample). Returns the number of
+    /// subscribers that received it.
+    pub fn publish(&self, value: T) -> Result<usize, BusError> {
+        let err = |action, detail: String| BusError::Transport {
+            action,
+            service: self.service.clone(),
+            detail,
+        };
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| err("loaning a sample", e.to_string()))?;
+        let delivered = sample
+            .write_payload(value)
+            .send()
+            .map_err(|e| err("sending a sample", e.to_string()))?;
+        self.notifier
+            .notify()
+            .map_err(|e| err("notifying the event", e.to_string()))?;
+        Ok(delivered)
+    }
+
+    /// Subscribers currently connected to the service (of every process).
+    ///
+    /// A lockstep master waits with it for its peers before publishing the
+    /// first state: a sample published before a subscriber exists reaches
+    /// it only through the history, which is handed over at the next
+    /// publish or [`update_connections`](Self::update_connections).
+    pub fn subscriber_count(&self) -> usize {
+        self.factory.dynamic_config().number_of_subscribers()
+    }
+
+    /// Connects subscribers that appeared since the last publish and hands
+    /// them the history (the last sample). `publish` does this anyway; call
+    /// it while waiting for a late peer without publishing.
+    pub fn update_connections(&self) -> Result<(), BusError> {
+        self.publisher
+            .update_connections()
+            .map_err(|e| BusError::Transport {
+                action: "connecting to new subscribers",
+                service: self.service.clone(),
+                detail: format!("{e:?}"),
+            })
+    }
+
+    /// The service name.
+    pub fn service_name(&self) -> &str {
+        &self.service
+    }
+}
+
+/// Receives samples of type `T` from one topic.
+pub struct Subscriber<T: BusSample> {
+    service: String,
+    factory: PubSubFactory<ipc::Service, T, ()>,
+    subscriber: IoxSubscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+}
+
+impl<T: BusSample> Debug for Subscriber<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Subscriber")
+            .field("service", &self.service)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T: BusSample> Subscriber<T> {
+    fn err(&self, action: &'static str, detail: String) -> BusError {
+        BusError::Transport {
+            action,
+            service: self.service.clone(),
+            detail,
+        }
+    }
+
+    /// The oldest sample not yet received, if any.
+    pub fn receive(&self) -> Result<Option<T>, BusError> {
+        match self.subscriber.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(self.err("receiving a sample", e.to_string())),
+        }
+    }
+
+    /// Drains the buffer and returns the newest sample, if any: what a
+    /// real-time reader wants (zero-order hold on the freshest value).
+    pub fn receive_latest(&self) -> Result<Option<T>, BusError> {
+        let mut latest = None;
+        self.drain(|s| latest = Some(s))?;
+        Ok(latest)
+    }
+
+    /// Hands every buffered sample, oldest first, to `f`; returns how many.
+    pub fn drain(&self, mut f: impl FnMut(T)) -> Result<usize, BusError> {
+        let mut n = 0;
+        while let Some(s) = self.receive()? {
+            f(s);
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Appends every buffered sample, oldest first, to `out`; returns how
+    /// many. Reserve `out` beforehand to keep a real-time loop allocation-free.
+    pub fn receive_all(&self, out: &mut Vec<T>) -> Result<usize, BusError> {
+        self.drain(|s| out.push(s))
+    }
+
+    /// True when a sample is waiting in the buffer.
+    pub fn has_samples(&self) -> Result<bool, BusError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| self.err("checking the buffer", format!("{e:?}")))
+    }
+
+    /// Waits until a sample is in the buffer or `timeout` has passed. Does
+    /// not consume the sample: follow with [`receive`](Self::receive) or
+    /// [`receive_latest`](Self::receive_latest).
+    pub fn wait(&self, strategy: WaitStrategy, timeout: Duration) -> Result<WaitOutcome, BusError> {
+        let timeout_ns = u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX);
+        let deadline = monotonic_ns().saturating_add(timeout_ns);
+        match strategy {
+            WaitStrategy::Block => self.block_until(deadline),
+            WaitStrategy::Spin => self.spin_until(deadline),
+            WaitStrategy::SpinThenBlock { spin_ns } => {
+                let spin_deadline = monotonic_ns().saturating_add(spin_ns).min(deadline);
+                match self.spin_until(spin_deadline)? {
+                    WaitOutcome::TimedOut => self.block_until(deadline),
+                    other => Ok(other),
+                }
+            }
+        }
+    }
+
+    /// [`wait`](Self::wait), then [`receive`](Self::receive): the oldest
+    /// sample, or `None` on timeout or interruption.
+    pub fn wait_receive(
+        &self,
+        strategy: WaitStrategy,
+        timeout: Duration,
+    ) -> Result<Option<T>, BusError> {
+        match self.wait(strategy, timeout)? {
+            WaitOutcome::Ready => self.receive(),
+            WaitOutcome::TimedOut | WaitOutcome::Interrupted => Ok(None),
+        }
+    }
+
+    fn spin_until(&self, deadline_ns: u64) -> Result<WaitOutcome, BusError> {
+        loop {
+            if self.has_samples()? {
+                return Ok(WaitOutcome::Ready);
+            }
+            if monotonic_ns() >= deadline_ns {
+                return Ok(WaitOutcome::TimedOut);
+            }
+            for _ in 0..64 {
+                core::hint::spin_loop();
+            }
+        }
+    }
+
+    fn block_until(&self, deadline_ns: u64) -> Result<WaitOutcome, BusError> {
+        loop {
+            if self.has_samples()? {
+                return Ok(WaitOutcome::Ready);
+            }
+            let now = monotonic_ns();
+            if now >= deadline_ns {
+                return Ok(WaitOutcome::TimedOut);
+            }
+            let remaining = Duration::from_nanos(deadline_ns - now);
+            match self.listener.timed_wait(|_| {}, remaining) {
+                Ok(_) => {}
+                Err(ListenerWaitError::InterruptSignal) => return Ok(WaitOutcome::Interrupted),
+                Err(e) => return Err(self.err("waiting on the event", e.to_string())),
+            }
+        }
+    }
+
+    /// Publishers currently connected to the service (of every process).
+    pub fn publisher_count(&self) -> usize {
+        self.factory.dynamic_config().number_of_publishers()
+    }
+
+    /// The service name.
+    pub fn service_name(&self) -> &str {
+        &self.service
+    }
+}
+
+/// What [`cleanup_stale_resources`] found and did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Nodes of live processes (left alone).
+    pub alive_nodes: usize,
+    /// Dead nodes whose resources were removed.
+    pub removed_dead_nodes: usize,
+    /// Dead nodes that could not be removed (see `warnings`).
+    pub failed_dead_nodes: usize,
+    /// Nodes whose state could not be read (another user, or damaged).
+    pub inaccessible_nodes: usize,
+    /// One line per problem, saying what to do.
+    pub warnings: Vec<String>,
+}
+
+/// Removes the iceoryx2 resources (shared memory, service entries, ports)
+/// left by processes that died without cleaning up, e.g. after a crash or
+/// `SIGKILL`. Nodes of live processes are not touched, so this is safe to
+/// call while another stack runs. The supervisor calls it at start.
+///
+/// iceoryx2 also removes dead nodes when a node is created; calling this
+/// explicitly makes it happen before anything is opened, and reports it.
+pub fn cleanup_stale_resources() -> Result<CleanupReport, BusError> {
+    let mut report = CleanupReport::default();
+    let mut dead = Vec::new();
+    Node::<ipc::Service>::list(iox_config(), |state| {
+        match state {
+            NodeState::Alive(_) => report.alive_nodes += 1,
+            NodeState::Dead(view) => dead.push(view),
+            NodeState::Inaccessible(id) | NodeState::Undefined(id) => {
+                report.inaccessible_nodes += 1;
+                report.warnings.push(format!(
+                    "node {id:?} cannot be inspected (it belongs to another user or is damaged); \
+                     if it is yours and no stack runs, remove /tmp/iceoryx2 by hand"
+                ));
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::Transport {
+        action: "listing iceoryx2 nodes",
+        service: String::from("(all)"),
+        detail: format!("{e}; check that /tmp/iceoryx2 is readable by this user"),
+    })?;
+
+    for view in dead {
+        let id = format!("{:?}", iceoryx2::node::NodeView::id(&view));
+        match view.try_remove_stale_resources() {
+            Ok(()) => report.removed_dead_nodes += 1,
+            Err(iceoryx2::node::NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {
+                report.removed_dead_nodes += 1
+            }
+            Err(e) => {
+                report.failed_dead_nodes += 1;
+                report.warnings.push(format!(
+                    "stale resources of dead node {id} not removed ({e}); \
+                     run the cleanup again as the user that ran the stack"
+                ));
+            }
+        }
+    }
+    Ok(report)
+}
