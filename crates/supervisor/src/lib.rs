@@ -1,1 +1,10 @@
-//! Supervisor library: configuration, the in-process closed loop, reports.
+//! Supervisor library: configuration, the closed loop's parts, the
+//! in-process simulation, reports, histograms and plots. The binaries of
+//! the stack are thin layers over it.
+
+pub mod config;
+pub mod histogram;
+pub mod plot;
+pub mod report;
+pub mod simulate;
+pub mod stack;
