@@ -146,6 +146,10 @@ struct Finger {
     rate: [f64; 4],
     /// φ⁰ⱼ.
     offset: [f64; 4],
+    /// sin φ⁰ⱼ and cos φ⁰ⱼ, so that sin φⱼ and cos φⱼ follow from
+    /// sin θ and cos θ by the multiple-angle and addition formulas: one
+    /// `sin_cos` per finger instead of one per link, on the hot path.
+    offset_sin_cos: [(f64, f64); 4],
 }
 
 /// Kinematic quantities of one finger at one angle.
@@ -154,6 +158,7 @@ struct FingerKin {
     tip: [f64; 2],
     tip_jac: [f64; 2],
     phi_last: f64,
+    phi_last_sin_cos: (f64, f64),
     /// Effective inertia about the finger's coordinate.
     inertia: f64,
     /// Its derivative with respect to the coordinate.
@@ -167,11 +172,17 @@ struct FingerKin {
 impl Finger {
     fn kin(&self, theta: f64, g: f64) -> FingerKin {
         let mut k = FingerKin::default();
+        // sin and cos of nθ for n = 0..3 (the rates of the coupled chain).
+        let (s1, c1) = theta.sin_cos();
+        let (s2, c2) = (2.0 * s1 * c1, c1 * c1 - s1 * s1);
+        let (s3, c3) = (s2 * c1 + c2 * s1, c2 * c1 - s2 * s1);
+        let multiple = [(0.0, 1.0), (s1, c1), (s2, c2), (s3, c3)];
         let (mut p, mut jp, mut hp) = ([self.base_x, 0.0], [0.0; 2], [0.0; 2]);
         for j in 0..self.links {
             let n = self.rate[j];
-            let phi = n * theta + self.offset[j];
-            let (s, c) = phi.sin_cos();
+            let (sn, cn) = multiple[n as usize];
+            let (so, co) = self.offset_sin_cos[j];
+            let (s, c) = (sn * co + cn * so, cn * co - sn * so);
             let u = [self.sigma * s, c];
             let du = [self.sigma * c, -s];
             let (l, half) = (self.length[j], 0.5 * self.length[j]);
@@ -188,7 +199,8 @@ impl Finger {
                 jp[a] += l * n * du[a];
                 hp[a] -= l * n * n * u[a];
             }
-            k.phi_last = phi;
+            k.phi_last = n * theta + self.offset[j];
+            k.phi_last_sin_cos = (s, c);
         }
         k.tip = p;
         k.tip_jac = jp;
@@ -210,6 +222,8 @@ pub struct Contact {
     pub d_t: f64,
     /// Fingertip tilt θ_p against the face normal, rad.
     pub theta_p: f64,
+    /// sin θ_p and cos θ_p.
+    pub theta_p_sin_cos: (f64, f64),
     /// ∂d_n/∂r.
     pub grad_d_n: [f64; NR],
     /// ∂d_t/∂r.
@@ -221,8 +235,12 @@ pub struct Contact {
 /// The soft-fingertip potential P of one fingertip and its partial
 /// derivatives (∂P/∂d_n, ∂P/∂d_t, ∂P/∂θ_p).
 pub fn fingertip_potential(young: f64, d_n: f64, d_t: f64, theta_p: f64) -> (f64, [f64; 3]) {
+    fingertip_potential_sc(young, d_n, d_t, theta_p.sin_cos())
+}
+
+/// [`fingertip_potential`] with sin θ_p and cos θ_p given.
+fn fingertip_potential_sc(young: f64, d_n: f64, d_t: f64, (s, c): (f64, f64)) -> (f64, [f64; 3]) {
     let k = std::f64::consts::PI * young;
-    let (s, c) = theta_p.sin_cos();
     let sec2 = 1.0 / (c * c);
     let tan = s / c;
     let p = k * (d_n * d_n * d_n * sec2 / 3.0 + d_n * d_n * d_t * tan + d_n * d_t * d_t);
@@ -302,6 +320,7 @@ impl Hand {
                 coupling[0] + coupling[1],
                 coupling[0] + coupling[1] + p.index_fixed_joint,
             ],
+            offset_sin_cos: [(0.0, 1.0); 4],
         };
         let mut thumb_mass = [0.0; 4];
         let mut thumb_length = [0.0; 4];
@@ -317,7 +336,12 @@ impl Hand {
             inertia: std::array::from_fn(|j| inertia(thumb_mass[j], thumb_length[j])),
             rate: [1.0, 2.0, 2.0, 0.0],
             offset: [0.0, coupling[2], coupling[2] + p.thumb_fixed_joint, 0.0],
+            offset_sin_cos: [(0.0, 1.0); 4],
         };
+        let (mut index, mut thumb) = (index, thumb);
+        for f in [&mut index, &mut thumb] {
+            f.offset_sin_cos = f.offset.map(f64::sin_cos);
+        }
         let object_inertia = p.object_mass
             * (p.object_width * p.object_width + p.object_height * p.object_height)
             / 12.0;
@@ -402,14 +426,20 @@ impl Hand {
     /// The contact of finger `i` (0 index, 1 thumb) at configuration r.
     pub fn contact(&self, i: usize, r: &[f64; NR]) -> Contact {
         let kin = self.fingers[i].kin(r[3 + i], self.params.gravity);
-        self.contact_from_kin(i, r, &kin)
+        self.contact_from_kin(i, r, &kin, r[idx::THETA_O].sin_cos())
     }
 
-    fn contact_from_kin(&self, i: usize, r: &[f64; NR], kin: &FingerKin) -> Contact {
+    /// The contact from the finger's kinematics and sin θ_o, cos θ_o.
+    fn contact_from_kin(
+        &self,
+        i: usize,
+        r: &[f64; NR],
+        kin: &FingerKin,
+        (s, c): (f64, f64),
+    ) -> Contact {
         let f = &self.fingers[i];
         let p = &self.params;
         let side = f.side;
-        let (s, c) = r[idx::THETA_O].sin_cos();
         let ex = [c, -s];
         let ey = [s, c];
         let rel = [kin.tip[0] - r[idx::X_O], kin.tip[1] - r[idx::Y_O]];
@@ -419,6 +449,10 @@ impl Hand {
         let jac_ey = kin.tip_jac[0] * ey[0] + kin.tip_jac[1] * ey[1];
         let a = p.fingertip_radius;
         let theta_p = kin.phi_last + side * r[idx::THETA_O] - FRAC_PI_2;
+        // θ_p = φ + side·θ_o − π/2: sin θ_p = −cos(φ + side·θ_o),
+        // cos θ_p = sin(φ + side·θ_o).
+        let (sf, cf) = kin.phi_last_sin_cos;
+        let theta_p_sin_cos = (-(cf * c - side * sf * s), sf * c + side * cf * s);
         let d_n = 0.5 * p.object_width + a - side * rel_ex;
         let d_t = -rel_ey + a * theta_p - self.rolling_offset[i];
         let joint = 3 + i;
@@ -439,6 +473,7 @@ impl Hand {
             d_n,
             d_t,
             theta_p,
+            theta_p_sin_cos,
             grad_d_n,
             grad_d_t,
             grad_theta_p,
@@ -472,14 +507,15 @@ impl Hand {
         let mut v = p.object_mass * g * r[idx::Y_O];
         let mut grad = [0.0; NR];
         grad[idx::Y_O] = p.object_mass * g;
+        let object_sin_cos = r[idx::THETA_O].sin_cos();
         for i in 0..2 {
             let kin = self.fingers[i].kin(r[3 + i], g);
             let stretch = r[3 + i] - p.joint_rest[i];
             v += kin.gravity_potential + 0.5 * p.joint_stiffness * stretch * stretch;
             grad[3 + i] += kin.gravity_torque + p.joint_stiffness * stretch;
-            let c = self.contact_from_kin(i, r, &kin);
+            let c = self.contact_from_kin(i, r, &kin, object_sin_cos);
             Self::check_contact(i, &c)?;
-            let (pe, dp) = fingertip_potential(p.young_modulus, c.d_n, c.d_t, c.theta_p);
+            let (pe, dp) = fingertip_potential_sc(p.young_modulus, c.d_n, c.d_t, c.theta_p_sin_cos);
             v += pe;
             for k in 0..NR {
                 grad[k] +=
@@ -500,12 +536,13 @@ impl Hand {
         let mut force = [0.0; NR];
         force[idx::Y_O] -= p.object_mass * g;
         let mut finger_inertia = [0.0; 2];
+        let object_sin_cos = r[idx::THETA_O].sin_cos();
         for i in 0..2 {
             let joint = 3 + i;
             let kin = self.fingers[i].kin(r[joint], g);
-            let c = self.contact_from_kin(i, r, &kin);
+            let c = self.contact_from_kin(i, r, &kin, object_sin_cos);
             Self::check_contact(i, &c)?;
-            let (_, dp) = fingertip_potential(p.young_modulus, c.d_n, c.d_t, c.theta_p);
+            let (_, dp) = fingertip_potential_sc(p.young_modulus, c.d_n, c.d_t, c.theta_p_sin_cos);
             let dn_rate = dot(&c.grad_d_n, v);
             let dt_rate = dot(&c.grad_d_t, v);
             // Contact forces along d_n and d_t: elastic plus viscous.
@@ -565,7 +602,18 @@ impl Hand {
             s.r[k] += h / 6.0 * (k1v[k] + 2.0 * k2v[k] + 2.0 * k3v[k] + k4v[k]);
             s.v[k] += h / 6.0 * (k1a[k] + 2.0 * k2a[k] + 2.0 * k3a[k] + k4a[k]);
         }
-        // The step's end state must itself be a valid grasp.
+        // The end state is checked by the next step's first stage, or by
+        // `advance` after its last step: checking here too would cost a
+        // fifth of the step.
+        Ok(())
+    }
+
+    /// Whether `s` is a valid grasp (both fingertips pressed in, tilts
+    /// below 90°).
+    pub fn check_state(&self, s: &HandState) -> Result<(), ModelError> {
+        if !s.r.iter().chain(&s.v).all(|x| x.is_finite()) {
+            return Err(ModelError::NonFinite);
+        }
         for i in 0..2 {
             Self::check_contact(i, &self.contact(i, &s.r))?;
         }
@@ -573,7 +621,8 @@ impl Hand {
     }
 
     /// Advances `substeps` RK4 steps of `h` with the torques held
-    /// (zero-order hold over one control sample).
+    /// (zero-order hold over one control sample), then checks that the
+    /// grasp still holds at the end of the sample.
     pub fn advance(
         &self,
         s: &mut HandState,
@@ -584,7 +633,7 @@ impl Hand {
         for _ in 0..substeps {
             self.step_rk4(s, u, h)?;
         }
-        Ok(())
+        self.check_state(s)
     }
 
     /// Outputs, forces and energies at a state.
@@ -602,10 +651,11 @@ impl Hand {
         o.kinetic_energy = 0.5 * p.object_mass * (s.v[0] * s.v[0] + s.v[1] * s.v[1])
             + 0.5 * self.object_inertia * s.v[2] * s.v[2];
         o.potential_energy = p.object_mass * g * s.r[1];
+        let object_sin_cos = s.r[idx::THETA_O].sin_cos();
         for i in 0..2 {
             let kin = self.fingers[i].kin(s.r[3 + i], g);
-            let c = self.contact_from_kin(i, &s.r, &kin);
-            let (pe, dp) = fingertip_potential(p.young_modulus, c.d_n, c.d_t, c.theta_p);
+            let c = self.contact_from_kin(i, &s.r, &kin, object_sin_cos);
+            let (pe, dp) = fingertip_potential_sc(p.young_modulus, c.d_n, c.d_t, c.theta_p_sin_cos);
             o.d_n[i] = c.d_n;
             o.d_t[i] = c.d_t;
             o.tips[i] = kin.tip;
