@@ -505,7 +505,7 @@ mod tests {
             for k in 0..=(10_000 * MS) / dt {
                 let now = k * dt;
                 let e = line.step(now, truth(now));
-                if now % (5 * MS) == 0 {
+                if now.is_multiple_of(5 * MS) {
                     at_5ms.push(e);
                 }
             }

@@ -12,17 +12,27 @@
 //! - [`DelayLine`] — the camera plus the link to the controller: frames in
 //!   flight in a bounded ring, and the newest delivered [`Estimate`].
 //!
-//! The orientation "estimator" is the ground truth plus Gaussian noise: the
-//! study is about the timing of the measurement, and a pose estimator's
-//! error is well summarised, for a rigid planar object, by its noise.
+//! - [`Renderer`] and [`estimate_orientation`] — the image path: a mono8
+//!   frame of the object as a camera above the hand plane sees it
+//!   (anti-aliased edges, sensor noise, blur), and θ_o recovered from the
+//!   principal axis of its image moments.
+//!
+//! The delay line's own estimate is the ground truth plus Gaussian noise
+//! (estimator mode `truth`): exact, for tests and delay studies whose
+//! subject is the timing of the measurement. The image path replaces it
+//! where the estimator's own error matters.
 //!
 //! Pure code: no clock, no I/O, no allocation after construction.
 
 mod delay;
+pub mod estimator;
 mod frames;
+pub mod image;
 
 pub use delay::{Counters, DelayLine, Estimate};
+pub use estimator::{estimate_orientation, EstimatorConfig, OrientationEstimate};
 pub use frames::{Frame, FrameSource};
+pub use image::{CameraModel, ImageConfig, ImageError, Renderer};
 
 use std::fmt;
 
