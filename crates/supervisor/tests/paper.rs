@@ -28,7 +28,10 @@ fn stp_reproduces_fig3() {
     assert_eq!(steps.len(), 5, "initial hold and four steps: {steps:?}");
     for (k, e) in steps.iter().enumerate() {
         let e = e.expect("every segment reached");
-        assert!(e < 0.25, "segment {k}: |θ_o − θ_o^d| = {e}° in its last second");
+        assert!(
+            e < 0.25,
+            "segment {k}: |θ_o − θ_o^d| = {e}° in its last second"
+        );
     }
     assert!(s.min_abs_joint_error_11_deg.unwrap() > 0.01, "{s:?}");
     assert!(s.min_abs_joint_error_21_deg.unwrap() > 0.01, "{s:?}");
@@ -37,7 +40,11 @@ fn stp_reproduces_fig3() {
     let csv = std::fs::read_to_string(dir.path().join("timeseries.csv")).unwrap();
     let mut overshoot: f64 = 0.0;
     for line in csv.lines().skip(1) {
-        let c: Vec<f64> = line.split(',').take(3).map(|v| v.parse().unwrap()).collect();
+        let c: Vec<f64> = line
+            .split(',')
+            .take(3)
+            .map(|v| v.parse().unwrap())
+            .collect();
         let (t, theta, desired) = (c[0], c[1], c[2]);
         // After the step to 6° (up) the response must stay below it, after
         // the step to −3° (down) above it.
@@ -65,7 +72,11 @@ fn stp_sign_follows_the_static_gain_and_the_printed_sign_diverges() {
     };
     let gain = stp_static_gain(&start.hand, &sp, &start.grasp).unwrap();
     assert!(gain < -1.0, "dθ_o/dθ₁₁^d = {gain}");
-    assert_eq!(g.integrator_sign, gain.signum(), "the default sign is the stabilising one");
+    assert_eq!(
+        g.integrator_sign,
+        gain.signum(),
+        "the default sign is the stabilising one"
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let corrected = simulate(&cfg, dir.path()).unwrap();
@@ -78,7 +89,11 @@ fn stp_sign_follows_the_static_gain_and_the_printed_sign_diverges() {
     let dir = tempfile::tempdir().unwrap();
     let printed = simulate(&printed, dir.path()).unwrap();
     // It turns the object away from the target until the grasp is lost.
-    assert!(printed.stopped.is_some(), "the printed sign must diverge: {:?}", printed.summary);
+    assert!(
+        printed.stopped.is_some(),
+        "the printed sign must diverge: {:?}",
+        printed.summary
+    );
     let lost_at = printed.summary.grasp_lost_at_s.unwrap();
     assert!(lost_at > 1.0 && lost_at < 6.0, "lost at {lost_at} s");
 }
@@ -97,7 +112,11 @@ fn integral_controller_follows_the_staircase() {
     let report = simulate(&cfg, dir.path()).unwrap();
     assert!(report.stopped.is_none(), "{:?}", report.stopped);
     let s = &report.summary;
-    for (k, e) in s.max_abs_error_last_second_of_each_step_deg.iter().enumerate() {
+    for (k, e) in s
+        .max_abs_error_last_second_of_each_step_deg
+        .iter()
+        .enumerate()
+    {
         let e = e.unwrap();
         assert!(e < 0.25, "segment {k}: {e}°");
     }
@@ -136,7 +155,11 @@ fn simulate_writes_the_report_files() {
         .arg(dir.path())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let csv = std::fs::read_to_string(dir.path().join("timeseries.csv")).unwrap();
     assert!(csv.starts_with(
         "t_s,theta_o_deg,theta_o_desired_deg,theta_o_measured_deg,theta_11_deg,theta_11_desired_deg,\
@@ -144,7 +167,8 @@ fn simulate_writes_the_report_files() {
     ));
     assert_eq!(csv.lines().count(), 1 + 1500);
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
+            .unwrap();
     for key in [
         "final_abs_error_deg",
         "max_abs_error_last_second_of_each_step_deg",
@@ -180,7 +204,10 @@ fn a_bad_configuration_is_refused_with_the_field_value_and_range() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("plant.object_width_mm = -3"), "{err}");
     assert!(err.contains("accepted: 1 to 500"), "{err}");
-    assert!(!dir.path().join("run").exists(), "nothing may start on a bad configuration");
+    assert!(
+        !dir.path().join("run").exists(),
+        "nothing may start on a bad configuration"
+    );
 
     std::fs::write(&file, "[plant]\nobject_widht_mm = 50\n").unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
@@ -199,7 +226,12 @@ fn a_bad_configuration_is_refused_with_the_field_value_and_range() {
         .arg(dir.path().join("run"))
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -210,7 +242,11 @@ fn the_printed_grasp_procedure_matches_the_start_point() {
     let g = cfg.stp_gains();
     let direct = initial_grasp(
         &plant::Hand::new(cfg.hand_params()),
-        &GraspSetpoints { kp_index: g.kp_index, kp_thumb: g.kp_thumb, thumb_squeeze: cfg.thumb_squeeze_rad() },
+        &GraspSetpoints {
+            kp_index: g.kp_index,
+            kp_thumb: g.kp_thumb,
+            thumb_squeeze: cfg.thumb_squeeze_rad(),
+        },
     )
     .unwrap();
     assert_eq!(start.grasp, direct);
