@@ -188,20 +188,30 @@ fn simulate_writes_the_report_files() {
     assert_eq!(effective.to_toml_string(), expected.to_toml_string());
 }
 
+/// `supervisor simulate --out DIR/run` with `extra` arguments: its exit
+/// code and standard error.
+fn simulate_cli(dir: &std::path::Path, extra: &[&std::ffi::OsStr]) -> (Option<i32>, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .args(["simulate", "--out"])
+        .arg(dir.join("run"))
+        .args(extra)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 #[test]
 fn a_bad_configuration_is_refused_with_the_field_value_and_range() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("bad.toml");
+    let with_file = [std::ffi::OsStr::new("--config"), file.as_os_str()];
+
     std::fs::write(&file, "[plant]\nobject_width_mm = -3\n").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .args(["simulate", "--out"])
-        .arg(dir.path().join("run"))
-        .arg("--config")
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (code, err) = simulate_cli(dir.path(), &with_file);
+    assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("plant.object_width_mm = -3"), "{err}");
     assert!(err.contains("accepted: 1 to 500"), "{err}");
     assert!(
@@ -210,28 +220,13 @@ fn a_bad_configuration_is_refused_with_the_field_value_and_range() {
     );
 
     std::fs::write(&file, "[plant]\nobject_widht_mm = 50\n").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .args(["simulate", "--out"])
-        .arg(dir.path().join("run"))
-        .arg("--config")
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (code, err) = simulate_cli(dir.path(), &with_file);
+    assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("object_widht_mm"), "{err}");
 
-    let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .args(["simulate", "--duration", "nan", "--out"])
-        .arg(dir.path().join("run"))
-        .output()
-        .unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (code, err) = simulate_cli(dir.path(), &["--duration".as_ref(), "nan".as_ref()]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("supervisor.duration_s"), "{err}");
 }
 
 #[test]
