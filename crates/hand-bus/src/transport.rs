@@ -146,6 +146,7 @@ impl Bus {
         Ok(Publisher {
             service: topic.name().to_owned(),
             factory,
+            event,
             publisher,
             notifier,
         })
@@ -159,15 +160,12 @@ impl Bus {
             .buffer_size(topic.qos().subscriber_buffer)
             .create()
             .map_err(|e| capacity_or(topic, "creating a subscriber", e.to_string()))?;
-        let listener = event
-            .listener_builder()
-            .create()
-            .map_err(|e| capacity_or(topic, "creating a listener", e.to_string()))?;
         Ok(Subscriber {
             service: topic.name().to_owned(),
             factory,
+            event,
             subscriber,
-            listener,
+            listener: std::cell::OnceCell::new(),
         })
     }
 
@@ -404,6 +402,7 @@ fn capacity_or<T>(topic: &Topic<T>, action: &'static str, detail: String) -> Bus
 pub struct Publisher<T: BusSample> {
     service: String,
     factory: PubSubFactory<ipc::Service, T, ()>,
+    event: EventFactory,
     publisher: IoxPublisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
 }
@@ -421,6 +420,12 @@ impl<T: BusSample> Publisher<T> {
     /// subscriber and notifies their listeners, in that order (so that a
     /// woken subscriber always finds the sample). Returns the number of
     /// subscribers that received it.
+    ///
+    /// The notification is a system call per listener; subscribers that
+    /// only spin never create a listener (see [`Subscriber::wait`]), so
+    /// when none exists the call is skipped and a spinning peer pays no
+    /// kernel entry. A listener created after the sample was sent is safe:
+    /// its owner checks the buffer after creating it, before sleeping.
     pub fn publish(&self, value: T) -> Result<usize, BusError> {
         let err = |action, detail: String| BusError::Transport {
             action,
@@ -435,9 +440,11 @@ impl<T: BusSample> Publisher<T> {
             .write_payload(value)
             .send()
             .map_err(|e| err("sending a sample", e.to_string()))?;
-        self.notifier
-            .notify()
-            .map_err(|e| err("notifying the event", e.to_string()))?;
+        if self.event.dynamic_config().number_of_listeners() > 0 {
+            self.notifier
+                .notify()
+                .map_err(|e| err("notifying the event", e.to_string()))?;
+        }
         Ok(delivered)
     }
 
@@ -474,8 +481,11 @@ impl<T: BusSample> Publisher<T> {
 pub struct Subscriber<T: BusSample> {
     service: String,
     factory: PubSubFactory<ipc::Service, T, ()>,
+    event: EventFactory,
     subscriber: IoxSubscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    /// Created on the first blocking wait, so that a subscriber that only
+    /// spins costs its publisher no notification.
+    listener: std::cell::OnceCell<Listener<ipc::Service>>,
 }
 
 impl<T: BusSample> Debug for Subscriber<T> {
@@ -581,7 +591,29 @@ impl<T: BusSample> Subscriber<T> {
         }
     }
 
+    fn listener(&self) -> Result<&Listener<ipc::Service>, BusError> {
+        if let Some(l) = self.listener.get() {
+            return Ok(l);
+        }
+        let l = self.event.listener_builder().create().map_err(|e| {
+            let detail = e.to_string();
+            if detail.contains("ExceedsMax") {
+                BusError::Capacity {
+                    service: self.service.clone(),
+                    detail,
+                }
+            } else {
+                self.err("creating a listener", detail)
+            }
+        })?;
+        Ok(self.listener.get_or_init(|| l))
+    }
+
     fn block_until(&self, deadline_ns: u64) -> Result<WaitOutcome, BusError> {
+        // Create the listener before the first check of the buffer: a
+        // sample sent before it existed is then found by that check, and
+        // one sent after notifies it.
+        let listener = self.listener()?;
         loop {
             if self.has_samples()? {
                 return Ok(WaitOutcome::Ready);
@@ -591,7 +623,7 @@ impl<T: BusSample> Subscriber<T> {
                 return Ok(WaitOutcome::TimedOut);
             }
             let remaining = Duration::from_nanos(deadline_ns - now);
-            match self.listener.timed_wait(|_| {}, remaining) {
+            match listener.timed_wait(|_| {}, remaining) {
                 Ok(_) => {}
                 Err(ListenerWaitError::InterruptSignal) => return Ok(WaitOutcome::Interrupted),
                 Err(e) => return Err(self.err("waiting on the event", e.to_string())),
