@@ -1,0 +1,1382 @@
+//! An emulator of the hand's 8 CiA 402 drives, backed by the simulated
+//! hand through the tendon mapping, so that the master can be proven here
+//! where no CAN hardware exists.
+//!
+//! Each emulated drive has the object dictionary the master touches
+//! (identity, supported modes, rated torque, cycle period, heartbeat
+//! producer and consumer, PDO communication and mapping, abort connection
+//! option, controlword/statusword, modes, position, torques), an NMT state
+//! machine with boot-up, an expedited SDO server, the CiA 402 state
+//! machine, synchronous PDOs (RPDO data acted on at the next SYNC, TPDOs
+//! sampled at every SYNC), a heartbeat producer, and the drive-side
+//! watchdog: when the master's heartbeat stops for the consumer time of
+//! 0x1016, the drive sends EMCY 0x8130 and applies 0x6007 (quick stop by
+//! default).
+//!
+//! The motor torques the drives apply move [`HandSim`], the paper's hand
+//! (`plant::Hand`) integrated by RK4, and the encoder positions they
+//! report come from its joint angles through the same tendon geometry.
+//! The hand is SYNC-driven: each SYNC advances it by the cycle period of
+//! 0x1006 with the torques applied since the previous SYNC, so the
+//! emulator runs in lockstep with the master however fast or slow the
+//! master cycles. It starts at the paper's initial grasp and is held there
+//! (as by a fixture) until every drive has reached Operation enabled:
+//! without torque the fingers would drop the object before the master had
+//! a chance to hold it.
+//!
+//! [`Emulator`] is pure (time is passed in); [`EmulatorBus`] puts it behind
+//! [`CanTransport`] in memory for tests, and [`run`] serves it over a
+//! cannelloni UDP endpoint with fault injection (frame drop, delay,
+//! reorder), which is what the `drive-emu` binary does.
+
+// Index loops over joints, motors and pairs read as the maths they implement.
+#![allow(clippy::needless_range_loop)]
+
+use crate::can::{CanFrame, CanTransport, TransportError};
+use crate::cannelloni::CannelloniTransport;
+use crate::canopen::cia402::DriveState;
+use crate::canopen::emcy::{self, Emergency};
+use crate::canopen::master::{EMULATOR_PRODUCT_CODE, EMULATOR_VENDOR_ID};
+use crate::canopen::nmt::{self, NmtCommand, NmtState};
+use crate::canopen::pdo::{Tpdo1, COB_ID_INVALID};
+use crate::canopen::sdo::{self, Request};
+use crate::canopen::{cob, obj, MODE_CST, SUPPORTED_CST};
+use crate::tendon::{TendonConfig, TendonError, TendonMap, JOINTS, MOTORS};
+use plant::{
+    initial_grasp, GraspError, GraspSetpoints, Hand, HandParams, HandState, InitialGrasp,
+    JointTorques, ModelError, Observation, DEG,
+};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The paper's start: the hand, its initial grasp, and what holds it.
+#[derive(Debug, Clone)]
+pub struct PaperStart {
+    /// The hand model (with the MP co-contraction stiffness resting at the
+    /// grasp).
+    pub hand: Hand,
+    /// The initial grasp.
+    pub grasp: InitialGrasp,
+    /// θ₁₁, θ₁₂, θ₁₃, θ₂₁, θ₂₂ at the grasp: where the encoders are zeroed.
+    pub joint_angles: [f64; JOINTS],
+    /// The joint torques that hold the grasp, carried by the PIP and IP
+    /// joints as in Eq. (12) (a PIP torque acts on the finger with unit
+    /// lever, so the generalised holding torques go there unchanged).
+    pub hold_torques: [f64; JOINTS],
+}
+
+/// The initial grasp of `PHYSICS.md` under the STP set-points (K_P1 = 50,
+/// K_P2 = 12 N·m/rad, 2° thumb squeeze), as the stack finds it, with a
+/// passive MP stiffness `joint_stiffness` (N·m/rad) and viscous friction
+/// `joint_friction` (N·m·s/rad) resting at the grasp. The stiffness stands
+/// for the antagonistic MP pairs under bias co-contraction (motors 1, 2, 5,
+/// 6): without it the grasp under constant torques has a negative
+/// stiffness and drifts away (see `plant::HandParams::joint_stiffness`).
+pub fn paper_start(joint_stiffness: f64, joint_friction: f64) -> Result<PaperStart, GraspError> {
+    let params = HandParams::default();
+    let springless = Hand::new(HandParams {
+        joint_stiffness: 0.0,
+        ..params.clone()
+    });
+    let grasp = initial_grasp(
+        &springless,
+        &GraspSetpoints {
+            kp_index: 50.0,
+            kp_thumb: 12.0,
+            thumb_squeeze: 2.0 * DEG,
+        },
+    )?;
+    let hand = Hand::new(HandParams {
+        joint_rest: [grasp.state.r[3], grasp.state.r[4]],
+        joint_stiffness,
+        joint_viscous_friction: joint_friction,
+        ..params
+    });
+    let o = hand.observe(&grasp.state);
+    let joint_angles = [
+        o.index_joints[0],
+        o.index_joints[1],
+        o.index_joints[2],
+        o.thumb_joints[0],
+        o.thumb_joints[1],
+    ];
+    let h = grasp.holding_torque;
+    Ok(PaperStart {
+        hand,
+        grasp,
+        joint_angles,
+        hold_torques: [0.0, h[0], 0.0, 0.0, h[1]],
+    })
+}
+
+/// The simulated hand behind the drives: motor torques in, encoder
+/// positions out.
+///
+/// The passive MP stiffness of the hand model (`HandParams::joint_stiffness`)
+/// stands for the antagonistic MP wire pairs under co-contraction, so it
+/// scales here with the MP wires' mean tension over the bias tension
+/// (capped at 1): it is all there while the master holds the bias, and
+/// gone when the drives let go, when the fingers drop the object as the
+/// real ones would.
+#[derive(Debug, Clone)]
+pub struct HandSim {
+    hand: Hand,
+    params: HandParams,
+    stiffness: f64,
+    stiffness_share: f64,
+    mp_motors: Vec<usize>,
+    state: HandState,
+    map: TendonMap,
+    rated_nm: f64,
+    increments_per_rad: f64,
+    step: f64,
+    time: f64,
+    lost: Option<ModelError>,
+}
+
+impl HandSim {
+    /// At `state`, with the drives' rated torque (mN·m), encoder
+    /// resolution and the physics step (s; the period is split into whole
+    /// steps no longer than it).
+    pub fn new(
+        hand: Hand,
+        state: HandState,
+        tendon: TendonConfig,
+        rated_torque_mnm: u32,
+        encoder_increments_per_rev: f64,
+        step: f64,
+    ) -> Result<Self, TendonError> {
+        let mp_motors = (0..MOTORS)
+            .filter(|&i| tendon.moment_arms[i][0] != 0.0 || tendon.moment_arms[i][3] != 0.0)
+            .collect();
+        let params = hand.params().clone();
+        Ok(HandSim {
+            stiffness: params.joint_stiffness,
+            stiffness_share: 1.0,
+            params,
+            mp_motors,
+            hand,
+            state,
+            map: TendonMap::new(tendon)?,
+            rated_nm: f64::from(rated_torque_mnm) * 1e-3,
+            increments_per_rad: encoder_increments_per_rev / std::f64::consts::TAU,
+            step,
+            time: 0.0,
+            lost: None,
+        })
+    }
+
+    /// The joint torques the motors' per-mille torques produce through the
+    /// wires (a motor pushing leaves its wire slack).
+    pub fn joint_torques(&self, torque_per_mille: &[i16; MOTORS]) -> JointTorques {
+        let j = self.map.joint_torques(&self.tensions(torque_per_mille));
+        JointTorques {
+            index: [j[0], j[1], j[2]],
+            thumb: [j[3], j[4]],
+        }
+    }
+
+    /// The wire tensions of the motors' per-mille torques, N.
+    pub fn tensions(&self, torque_per_mille: &[i16; MOTORS]) -> [f64; MOTORS] {
+        let t: [f64; MOTORS] =
+            std::array::from_fn(|i| f64::from(torque_per_mille[i]) * 1e-3 * self.rated_nm);
+        self.map.tensions_from_motor_torques(&t)
+    }
+
+    /// Advances `period` seconds with the torques held. Once the grasp is
+    /// lost the hand stays where it was (the model is not valid beyond).
+    pub fn advance(&mut self, torque_per_mille: &[i16; MOTORS], period: f64) {
+        if self.lost.is_some() {
+            return;
+        }
+        let f = self.tensions(torque_per_mille);
+        let bias = self.map.config().bias_tension;
+        let mean =
+            self.mp_motors.iter().map(|&i| f[i]).sum::<f64>() / self.mp_motors.len().max(1) as f64;
+        let share = if bias > 0.0 {
+            (mean / bias).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        if share != self.stiffness_share {
+            self.stiffness_share = share;
+            self.hand = Hand::new(HandParams {
+                joint_stiffness: self.stiffness * share,
+                ..self.params.clone()
+            });
+        }
+        let u = self.joint_torques(torque_per_mille);
+        let n = (period / self.step).ceil().max(1.0) as u32;
+        let mut s = self.state;
+        match self.hand.advance(&mut s, &u, period / f64::from(n), n) {
+            Ok(()) => {
+                self.state = s;
+                self.time += period;
+            }
+            Err(e) => self.lost = Some(e),
+        }
+    }
+
+    /// Joint angles θ₁₁, θ₁₂, θ₁₃, θ₂₁, θ₂₂.
+    pub fn joint_angles(&self) -> [f64; JOINTS] {
+        let o = self.hand.observe(&self.state);
+        [
+            o.index_joints[0],
+            o.index_joints[1],
+            o.index_joints[2],
+            o.thumb_joints[0],
+            o.thumb_joints[1],
+        ]
+    }
+
+    /// The encoder positions (increments) of the 8 motors.
+    pub fn motor_increments(&self) -> [i32; MOTORS] {
+        let phi = self.map.motor_positions(&self.joint_angles());
+        phi.map(|p| (p * self.increments_per_rad).round() as i32)
+    }
+
+    /// Everything the model shows of the current state.
+    pub fn observe(&self) -> Observation {
+        self.hand.observe(&self.state)
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Why the simulation stopped, if it did.
+    pub fn lost(&self) -> Option<&ModelError> {
+        self.lost.as_ref()
+    }
+}
+
+/// A per-drive departure from the emulator's defaults, to test the
+/// master's start-up checks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NodeOverride {
+    /// The drive.
+    pub node: u8,
+    /// A different 0x1018:1.
+    pub vendor_id: Option<u32>,
+    /// A different 0x6502.
+    pub supported_modes: Option<u32>,
+}
+
+/// An overcurrent to inject.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Overcurrent {
+    /// The drive that faults.
+    pub node: u8,
+    /// When, in simulated time since the hand started moving, s.
+    pub at_s: f64,
+}
+
+/// The emulator's configuration.
+#[derive(Debug, Clone)]
+pub struct EmuConfig {
+    /// Node ids of motors 1..8.
+    pub node_ids: [u8; MOTORS],
+    /// 0x1018:1.
+    pub vendor_id: u32,
+    /// 0x1018:2.
+    pub product_code: u32,
+    /// 0x1018:3.
+    pub revision: u32,
+    /// 0x6502: CSP, CSV and CST by default.
+    pub supported_modes: u32,
+    /// Per-drive departures.
+    pub overrides: Vec<NodeOverride>,
+    /// 0x6076, mN·m.
+    pub rated_torque_mnm: u32,
+    /// Encoder increments per motor turn.
+    pub encoder_increments_per_rev: f64,
+    /// The wires (encoders zeroed at `tendon.joint_zero`).
+    pub tendon: TendonConfig,
+    /// The hand.
+    pub hand: Hand,
+    /// Where it starts.
+    pub start: HandState,
+    /// Cycle period used while 0x1006 is 0.
+    pub default_period: Duration,
+    /// Physics step, s.
+    pub physics_step: f64,
+    /// An overcurrent fault to inject.
+    pub overcurrent: Option<Overcurrent>,
+}
+
+impl EmuConfig {
+    /// The paper's hand at its initial grasp, encoders zeroed there, drives
+    /// 1..8 on nodes 1..8, 30 mN·m rated, 4096 increments per turn.
+    pub fn paper(start: &PaperStart) -> Self {
+        EmuConfig {
+            node_ids: [1, 2, 3, 4, 5, 6, 7, 8],
+            vendor_id: EMULATOR_VENDOR_ID,
+            product_code: EMULATOR_PRODUCT_CODE,
+            revision: 0x0001_0000,
+            supported_modes: SUPPORTED_CST | 1 << 8 | 1 << 7,
+            overrides: Vec::new(),
+            rated_torque_mnm: 30,
+            encoder_increments_per_rev: 4096.0,
+            tendon: TendonConfig {
+                joint_zero: start.joint_angles,
+                ..TendonConfig::paper()
+            },
+            hand: start.hand.clone(),
+            start: start.grasp.state,
+            default_period: Duration::from_millis(4),
+            physics_step: 1e-4,
+            overcurrent: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Pdo {
+    cob_id: u32,
+    transmission: u8,
+    map: [u32; 8],
+    count: u8,
+}
+
+impl Pdo {
+    fn new(cob: u16) -> Self {
+        Pdo {
+            cob_id: u32::from(cob) | COB_ID_INVALID,
+            transmission: 0xFF,
+            map: [0; 8],
+            count: 0,
+        }
+    }
+    fn valid(&self) -> bool {
+        self.cob_id & COB_ID_INVALID == 0
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Drive {
+    node: u8,
+    identity: [u32; 4],
+    supported_modes: u32,
+    rated_torque: u32,
+    nmt: NmtState,
+    cycle_period_us: u32,
+    consumer: u32,
+    producer_ms: u16,
+    rpdo: Pdo,
+    tpdo: Pdo,
+    abort_option: i16,
+    error_code: u16,
+    error_register: u8,
+    controlword: u16,
+    state: DriveState,
+    mode: i8,
+    position: i32,
+    target_torque: i16,
+    torque_actual: i16,
+    latched: Option<[u8; 8]>,
+    master_seen: Option<Instant>,
+    hb_tripped: bool,
+    next_heartbeat: Option<Instant>,
+    sync_count: u32,
+}
+
+/// Object sizes and access: (size in bytes, writable, RPDO-mappable,
+/// TPDO-mappable).
+fn object(index: u16, sub: u8) -> Result<(u8, bool, bool, bool), u32> {
+    let r = match (index, sub) {
+        (0x1000, 0) => (4, false, false, false),
+        (0x1001, 0) => (1, false, false, true),
+        (0x1006, 0) => (4, true, false, false),
+        (0x1016, 0) => (1, false, false, false),
+        (0x1016, 1) => (4, true, false, false),
+        (0x1017, 0) => (2, true, false, false),
+        (0x1018, 0) => (1, false, false, false),
+        (0x1018, 1..=4) => (4, false, false, false),
+        (0x1400 | 0x1800, 0) => (1, false, false, false),
+        (0x1400 | 0x1800, 1) => (4, true, false, false),
+        (0x1400 | 0x1800, 2) => (1, true, false, false),
+        (0x1600 | 0x1A00, 0) => (1, true, false, false),
+        (0x1600 | 0x1A00, 1..=8) => (4, true, false, false),
+        (0x6007, 0) => (2, true, false, false),
+        (0x603F, 0) => (2, false, false, true),
+        (0x6040, 0) => (2, true, true, false),
+        (0x6041, 0) => (2, false, false, true),
+        (0x6060, 0) => (1, true, true, false),
+        (0x6061, 0) => (1, false, false, true),
+        (0x6064, 0) => (4, false, false, true),
+        (0x6071, 0) => (2, true, true, false),
+        (0x6076, 0) => (4, false, false, false),
+        (0x6077, 0) => (2, false, false, true),
+        (0x6502, 0) => (4, false, false, false),
+        (0x1000 | 0x1001 | 0x1006 | 0x1016 | 0x1017 | 0x1018, _)
+        | (0x1400 | 0x1600 | 0x1800 | 0x1A00, _)
+        | (0x6007 | 0x603F | 0x6040 | 0x6041 | 0x6060 | 0x6061, _)
+        | (0x6064 | 0x6071 | 0x6076 | 0x6077 | 0x6502, _) => return Err(sdo::ABORT_NO_SUB),
+        _ => return Err(sdo::ABORT_NO_OBJECT),
+    };
+    Ok(r)
+}
+
+impl Drive {
+    fn new(node: u8, cfg: &EmuConfig) -> Self {
+        let o = cfg.overrides.iter().find(|o| o.node == node);
+        Drive {
+            node,
+            identity: [
+                o.and_then(|o| o.vendor_id).unwrap_or(cfg.vendor_id),
+                cfg.product_code,
+                cfg.revision,
+                0x0000_1000 + u32::from(node),
+            ],
+            supported_modes: o
+                .and_then(|o| o.supported_modes)
+                .unwrap_or(cfg.supported_modes),
+            rated_torque: cfg.rated_torque_mnm,
+            nmt: NmtState::PreOperational,
+            cycle_period_us: 0,
+            consumer: 0,
+            producer_ms: 0,
+            rpdo: Pdo::new(cob::RPDO1 + u16::from(node)),
+            tpdo: Pdo::new(cob::TPDO1 + u16::from(node)),
+            abort_option: 1,
+            error_code: 0,
+            error_register: 0,
+            controlword: 0,
+            state: DriveState::SwitchOnDisabled,
+            mode: 0,
+            position: 0,
+            target_torque: 0,
+            torque_actual: 0,
+            latched: None,
+            master_seen: None,
+            hb_tripped: false,
+            next_heartbeat: None,
+            sync_count: 0,
+        }
+    }
+
+    fn get(&self, index: u16, sub: u8) -> Result<u32, u32> {
+        object(index, sub)?;
+        let pdo = |p: &Pdo, s: u8| match s {
+            0 => 2,
+            1 => p.cob_id,
+            _ => u32::from(p.transmission),
+        };
+        let map = |p: &Pdo, s: u8| {
+            if s == 0 {
+                u32::from(p.count)
+            } else {
+                p.map[s as usize - 1]
+            }
+        };
+        Ok(match index {
+            0x1000 => 0x0002_0192,
+            0x1001 => u32::from(self.error_register),
+            0x1006 => self.cycle_period_us,
+            0x1016 => {
+                if sub == 0 {
+                    1
+                } else {
+                    self.consumer
+                }
+            }
+            0x1017 => u32::from(self.producer_ms),
+            0x1018 => {
+                if sub == 0 {
+                    4
+                } else {
+                    self.identity[sub as usize - 1]
+                }
+            }
+            0x1400 => pdo(&self.rpdo, sub),
+            0x1800 => pdo(&self.tpdo, sub),
+            0x1600 => map(&self.rpdo, sub),
+            0x1A00 => map(&self.tpdo, sub),
+            0x6007 => self.abort_option as u16 as u32,
+            0x603F => u32::from(self.error_code),
+            0x6040 => u32::from(self.controlword),
+            0x6041 => u32::from(self.statusword()),
+            0x6060 | 0x6061 => self.mode as u8 as u32,
+            0x6064 => self.position as u32,
+            0x6071 => self.target_torque as u16 as u32,
+            0x6076 => self.rated_torque,
+            0x6077 => self.torque_actual as u16 as u32,
+            0x6502 => self.supported_modes,
+            _ => return Err(sdo::ABORT_NO_OBJECT),
+        })
+    }
+
+    fn statusword(&self) -> u16 {
+        // Bit 9 (remote): the controlword is obeyed.
+        self.state.statusword_bits() | 0x0200
+    }
+
+    fn set(
+        &mut self,
+        index: u16,
+        sub: u8,
+        v: u32,
+        now: Instant,
+        ev: &mut Vec<String>,
+    ) -> Result<(), u32> {
+        let (_, writable, _, _) = object(index, sub)?;
+        if !writable {
+            return Err(sdo::ABORT_READ_ONLY);
+        }
+        match (index, sub) {
+            (0x1006, _) => self.cycle_period_us = v,
+            (0x1016, _) => {
+                self.consumer = v;
+                self.master_seen = None;
+                self.hb_tripped = false;
+            }
+            (0x1017, _) => {
+                self.producer_ms = v as u16;
+                self.next_heartbeat = (v > 0).then(|| now + Duration::from_millis(u64::from(v)));
+            }
+            (0x1400 | 0x1800, 1) => {
+                let p = if index == 0x1400 {
+                    &mut self.rpdo
+                } else {
+                    &mut self.tpdo
+                };
+                if p.valid() && v & COB_ID_INVALID == 0 && (v & 0x7FF) != (p.cob_id & 0x7FF) {
+                    return Err(sdo::ABORT_VALUE);
+                }
+                p.cob_id = v;
+            }
+            (0x1400 | 0x1800, _) => {
+                let p = if index == 0x1400 {
+                    &mut self.rpdo
+                } else {
+                    &mut self.tpdo
+                };
+                p.transmission = v as u8;
+            }
+            (0x1600 | 0x1A00, s) => {
+                let rx = index == 0x1600;
+                let p = if rx { &mut self.rpdo } else { &mut self.tpdo };
+                if p.valid() {
+                    return Err(sdo::ABORT_DEVICE_STATE);
+                }
+                if s == 0 {
+                    if v > 8 {
+                        return Err(0x0609_0031);
+                    }
+                    let mut bits = 0u32;
+                    for &e in &p.map[..v as usize] {
+                        let (size, _, rmap, tmap) = object((e >> 16) as u16, (e >> 8) as u8)
+                            .map_err(|_| sdo::ABORT_NOT_MAPPABLE)?;
+                        if !(if rx { rmap } else { tmap }) || u32::from(size) * 8 != e & 0xFF {
+                            return Err(sdo::ABORT_NOT_MAPPABLE);
+                        }
+                        bits += e & 0xFF;
+                    }
+                    if bits > 64 {
+                        return Err(sdo::ABORT_PDO_LENGTH);
+                    }
+                    p.count = v as u8;
+                } else {
+                    if p.count != 0 {
+                        return Err(sdo::ABORT_DEVICE_STATE);
+                    }
+                    p.map[s as usize - 1] = v;
+                }
+            }
+            (0x6007, _) => {
+                let o = v as u16 as i16;
+                if o > 3 {
+                    return Err(sdo::ABORT_VALUE);
+                }
+                self.abort_option = o;
+            }
+            (0x6040, _) => self.controlword_in(v as u16, ev),
+            (0x6060, _) => {
+                let m = v as u8 as i8;
+                if !(1..=10).contains(&m) || self.supported_modes & (1 << (m - 1)) == 0 {
+                    return Err(sdo::ABORT_VALUE);
+                }
+                self.mode = m;
+            }
+            (0x6071, _) => self.target_torque = v as u16 as i16,
+            _ => return Err(sdo::ABORT_READ_ONLY),
+        }
+        Ok(())
+    }
+
+    fn controlword_in(&mut self, word: u16, ev: &mut Vec<String>) {
+        let before = self.state;
+        self.state = self.state.on_controlword(word, self.controlword);
+        self.controlword = word;
+        if before == DriveState::Fault && self.state != DriveState::Fault {
+            self.error_code = 0;
+            self.error_register = 0;
+            ev.push(format!("node {}: fault reset", self.node));
+        }
+        self.update_torque();
+    }
+
+    fn update_torque(&mut self) {
+        self.torque_actual = if self.state.torque_enabled() && self.mode == MODE_CST {
+            self.target_torque
+        } else {
+            0
+        };
+    }
+
+    fn emergency(&mut self, code: u16, register: u8, out: &mut Vec<CanFrame>) {
+        self.error_register |= register;
+        out.push(
+            Emergency {
+                node: self.node,
+                code,
+                register: self.error_register,
+                vendor: [0; 5],
+            }
+            .frame(),
+        );
+    }
+
+    fn fault(&mut self, code: u16, register: u8, out: &mut Vec<CanFrame>) {
+        self.error_code = code;
+        self.state = DriveState::Fault;
+        self.emergency(code, register, out);
+        self.update_torque();
+    }
+
+    /// What 0x6007 says to do when the master is lost.
+    fn abort_connection(&mut self, out: &mut Vec<CanFrame>) {
+        match self.abort_option {
+            1 => self.fault(emcy::HEARTBEAT_ERROR, 0x11, out),
+            2 if !matches!(
+                self.state,
+                DriveState::Fault | DriveState::NotReadyToSwitchOn
+            ) =>
+            {
+                self.state = DriveState::SwitchOnDisabled;
+            }
+            3 => {
+                self.state = match self.state {
+                    DriveState::OperationEnabled => DriveState::QuickStopActive,
+                    DriveState::ReadyToSwitchOn | DriveState::SwitchedOn => {
+                        DriveState::SwitchOnDisabled
+                    }
+                    s => s,
+                }
+            }
+            _ => {}
+        }
+        self.update_torque();
+    }
+
+    fn nmt_command(&mut self, c: NmtCommand, cfg: &EmuConfig, out: &mut Vec<CanFrame>) {
+        let operational = self.nmt == NmtState::Operational;
+        match c {
+            NmtCommand::Start => self.nmt = NmtState::Operational,
+            NmtCommand::Stop => self.nmt = NmtState::Stopped,
+            NmtCommand::PreOperational => self.nmt = NmtState::PreOperational,
+            NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
+                let app = (
+                    self.state,
+                    self.mode,
+                    self.error_code,
+                    self.error_register,
+                    self.abort_option,
+                );
+                *self = Drive::new(self.node, cfg);
+                if c == NmtCommand::ResetCommunication {
+                    (
+                        self.state,
+                        self.mode,
+                        self.error_code,
+                        self.error_register,
+                        self.abort_option,
+                    ) = app;
+                }
+                out.push(nmt::heartbeat_frame(self.node, NmtState::BootUp));
+                return;
+            }
+        }
+        if operational
+            && self.nmt != NmtState::Operational
+            && self.state == DriveState::OperationEnabled
+        {
+            self.abort_connection(out);
+        }
+    }
+
+    fn sdo_request(
+        &mut self,
+        r: Request,
+        now: Instant,
+        out: &mut Vec<CanFrame>,
+        ev: &mut Vec<String>,
+    ) {
+        let node = self.node;
+        match r {
+            Request::Upload { index, sub } => match self.get(index, sub) {
+                Ok(v) => {
+                    let size = object(index, sub).map(|o| o.0).unwrap_or(4);
+                    out.push(sdo::upload_reply(
+                        node,
+                        index,
+                        sub,
+                        &v.to_le_bytes()[..size as usize],
+                    ));
+                }
+                Err(code) => out.push(sdo::abort_frame(node, index, sub, code, false)),
+            },
+            Request::Download {
+                index,
+                sub,
+                data,
+                len,
+            } => {
+                let res = object(index, sub).and_then(|(size, ..)| {
+                    if len != size {
+                        return Err(sdo::ABORT_LENGTH);
+                    }
+                    self.set(index, sub, u32::from_le_bytes(data), now, ev)
+                });
+                out.push(match res {
+                    Ok(()) => sdo::download_reply(node, index, sub),
+                    Err(code) => sdo::abort_frame(node, index, sub, code, false),
+                });
+            }
+            Request::Unsupported { index, sub } => out.push(sdo::abort_frame(
+                node,
+                index,
+                sub,
+                sdo::ABORT_COMMAND,
+                false,
+            )),
+            Request::Abort => {}
+        }
+    }
+
+    fn rpdo_data(&mut self, data: &[u8], out: &mut Vec<CanFrame>, ev: &mut Vec<String>) {
+        let need: u32 = self.rpdo.map[..self.rpdo.count as usize]
+            .iter()
+            .map(|e| e & 0xFF)
+            .sum::<u32>()
+            / 8;
+        if (data.len() as u32) < need {
+            self.emergency(emcy::PDO_LENGTH, 0x10, out);
+            return;
+        }
+        let mut d = [0u8; 8];
+        d[..data.len()].copy_from_slice(data);
+        if self.rpdo.transmission <= 240 {
+            self.latched = Some(d);
+        } else {
+            self.apply_rpdo(&d, ev);
+        }
+    }
+
+    fn apply_rpdo(&mut self, d: &[u8; 8], ev: &mut Vec<String>) {
+        let mut at = 0usize;
+        let mut new_cw = None;
+        for &e in &self.rpdo.map[..self.rpdo.count as usize] {
+            let bytes = (e & 0xFF) as usize / 8;
+            let mut v = [0u8; 4];
+            v[..bytes].copy_from_slice(&d[at..at + bytes]);
+            at += bytes;
+            let v = u32::from_le_bytes(v);
+            match (e >> 16) as u16 {
+                obj::CONTROLWORD => new_cw = Some(v as u16),
+                obj::TARGET_TORQUE => self.target_torque = v as u16 as i16,
+                obj::MODES_OF_OPERATION => {
+                    let m = v as u8 as i8;
+                    if (1..=10).contains(&m) && self.supported_modes & (1 << (m - 1)) != 0 {
+                        self.mode = m;
+                    }
+                }
+                _ => {}
+            }
+        }
+        match new_cw {
+            Some(c) => self.controlword_in(c, ev),
+            None => self.update_torque(),
+        }
+    }
+
+    fn tpdo_frame(&self) -> CanFrame {
+        if self.tpdo.count == 3 && self.tpdo.map[..3] == crate::canopen::pdo::TPDO1_MAPPING {
+            return Tpdo1 {
+                statusword: self.statusword(),
+                position: self.position,
+                torque: self.torque_actual,
+            }
+            .frame(self.node);
+        }
+        let mut d = Vec::with_capacity(8);
+        for &e in &self.tpdo.map[..self.tpdo.count as usize] {
+            let v = self.get((e >> 16) as u16, (e >> 8) as u8).unwrap_or(0);
+            d.extend_from_slice(&v.to_le_bytes()[..(e & 0xFF) as usize / 8]);
+        }
+        CanFrame::data((self.tpdo.cob_id & 0x7FF) as u16, &d).expect("at most 64 mapped bits")
+    }
+}
+
+/// The 8 emulated drives and the hand behind them.
+#[derive(Debug, Clone)]
+pub struct Emulator {
+    cfg: EmuConfig,
+    drives: Vec<Drive>,
+    sim: HandSim,
+    running: bool,
+    overcurrent_done: bool,
+    syncs: u64,
+    events: Vec<String>,
+}
+
+impl Emulator {
+    /// The drives booting (their boot-up messages come from the first
+    /// [`Emulator::poll`]).
+    pub fn new(cfg: EmuConfig) -> Result<Self, TendonError> {
+        let sim = HandSim::new(
+            cfg.hand.clone(),
+            cfg.start,
+            cfg.tendon.clone(),
+            cfg.rated_torque_mnm,
+            cfg.encoder_increments_per_rev,
+            cfg.physics_step,
+        )?;
+        let mut drives: Vec<Drive> = cfg.node_ids.iter().map(|&n| Drive::new(n, &cfg)).collect();
+        let pos = sim.motor_increments();
+        for (d, p) in drives.iter_mut().zip(pos) {
+            d.position = p;
+        }
+        Ok(Emulator {
+            drives,
+            sim,
+            running: false,
+            overcurrent_done: false,
+            syncs: 0,
+            events: vec!["booting".into()],
+            cfg,
+        })
+    }
+
+    /// Handles one frame from the master; replies go to `out`.
+    pub fn on_frame(&mut self, f: &CanFrame, now: Instant, out: &mut Vec<CanFrame>) {
+        let Some(id) = f.cob_id() else { return };
+        if let Some((c, target)) = nmt::parse_command(f) {
+            for d in &mut self.drives {
+                if target == 0 || target == d.node {
+                    d.nmt_command(c, &self.cfg, out);
+                }
+            }
+            let pos = self.sim.motor_increments();
+            for (d, p) in self.drives.iter_mut().zip(pos) {
+                d.position = p;
+            }
+            return;
+        }
+        if id == cob::SYNC && f.payload().len() <= 1 {
+            self.on_sync(out);
+            return;
+        }
+        let events = &mut self.events;
+        for d in &mut self.drives {
+            if let Some((node, _)) = nmt::parse_heartbeat(f) {
+                if d.consumer != 0 && u32::from(node) == (d.consumer >> 16) & 0x7F {
+                    d.master_seen = Some(now);
+                    if d.hb_tripped {
+                        d.hb_tripped = false;
+                        events.push(format!("node {}: master heartbeat back", d.node));
+                    }
+                }
+                continue;
+            }
+            if d.nmt == NmtState::Stopped {
+                continue;
+            }
+            if let Some(r) = sdo::parse_request(d.node, f) {
+                d.sdo_request(r, now, out, events);
+            } else if d.nmt == NmtState::Operational
+                && d.rpdo.valid()
+                && u32::from(id) == d.rpdo.cob_id & 0x7FF
+            {
+                d.rpdo_data(f.payload(), out, events);
+            }
+        }
+    }
+
+    fn on_sync(&mut self, out: &mut Vec<CanFrame>) {
+        self.syncs += 1;
+        if self.running {
+            let period = match self.drives[0].cycle_period_us {
+                0 => self.cfg.default_period.as_secs_f64(),
+                us => f64::from(us) * 1e-6,
+            };
+            let torques: [i16; MOTORS] = std::array::from_fn(|k| self.drives[k].torque_actual);
+            self.sim.advance(&torques, period);
+            if let Some(e) = self.sim.lost() {
+                self.events.push(format!(
+                    "hand at t = {:.3} s: {e}; the hand stays where it was",
+                    self.sim.time()
+                ));
+                self.running = false;
+            }
+        }
+        if let Some(oc) = self.cfg.overcurrent {
+            if !self.overcurrent_done && self.running && self.sim.time() >= oc.at_s - 1e-9 {
+                self.overcurrent_done = true;
+                if let Some(d) = self.drives.iter_mut().find(|d| d.node == oc.node) {
+                    d.fault(emcy::OVERCURRENT, 0x03, out);
+                    self.events.push(format!(
+                        "node {}: overcurrent injected at t = {:.3} s (EMCY 0x2310, Fault)",
+                        oc.node,
+                        self.sim.time()
+                    ));
+                }
+            }
+        }
+        let pos = self.sim.motor_increments();
+        let events = &mut self.events;
+        for (d, p) in self.drives.iter_mut().zip(pos) {
+            if d.nmt != NmtState::Operational {
+                continue;
+            }
+            if let Some(data) = d.latched.take() {
+                d.apply_rpdo(&data, events);
+            }
+            d.position = p;
+        }
+        if !self.running
+            && self.sim.lost().is_none()
+            && self
+                .drives
+                .iter()
+                .all(|d| d.state == DriveState::OperationEnabled && d.mode == MODE_CST)
+        {
+            self.running = true;
+            self.events
+                .push("every drive enabled: the hand is released and moves".into());
+        }
+        for d in &mut self.drives {
+            if d.nmt != NmtState::Operational
+                || !d.tpdo.valid()
+                || !(1..=240).contains(&d.tpdo.transmission)
+            {
+                continue;
+            }
+            d.sync_count += 1;
+            if d.sync_count % u32::from(d.tpdo.transmission) == 0 {
+                out.push(d.tpdo_frame());
+            }
+        }
+    }
+
+    /// Time-driven work: boot-up after start, heartbeats, the watchdog.
+    pub fn poll(&mut self, now: Instant, out: &mut Vec<CanFrame>) {
+        if self.events.first().is_some_and(|e| e == "booting") {
+            self.events.remove(0);
+            for d in &self.drives {
+                out.push(nmt::heartbeat_frame(d.node, NmtState::BootUp));
+            }
+        }
+        for d in &mut self.drives {
+            if let Some(t) = d.next_heartbeat {
+                if now >= t {
+                    out.push(nmt::heartbeat_frame(d.node, d.nmt));
+                    let p = Duration::from_millis(u64::from(d.producer_ms));
+                    let next = t + p;
+                    d.next_heartbeat = Some(if next <= now { now + p } else { next });
+                }
+            }
+            let timeout = Duration::from_millis(u64::from(d.consumer & 0xFFFF));
+            if let Some(seen) = d.master_seen {
+                if !d.hb_tripped
+                    && !timeout.is_zero()
+                    && now.saturating_duration_since(seen) > timeout
+                {
+                    d.hb_tripped = true;
+                    d.emergency(emcy::HEARTBEAT_ERROR, 0x11, out);
+                    let before = d.state;
+                    d.abort_connection(out);
+                    self.events.push(format!(
+                        "node {}: master heartbeat lost (EMCY 0x8130); abort connection option {}: {before} → {}",
+                        d.node, d.abort_option, d.state
+                    ));
+                }
+            }
+        }
+    }
+
+    /// The earliest time [`Emulator::poll`] has work, if any.
+    pub fn next_deadline(&self) -> Option<Instant> {
+        self.drives
+            .iter()
+            .flat_map(|d| {
+                let watchdog = d
+                    .master_seen
+                    .filter(|_| !d.hb_tripped && d.consumer & 0xFFFF != 0)
+                    .map(|s| s + Duration::from_millis(u64::from(d.consumer & 0xFFFF) + 1));
+                [d.next_heartbeat, watchdog]
+            })
+            .flatten()
+            .min()
+    }
+
+    /// Messages about what happened (faults, watchdog trips, the hand),
+    /// taken out.
+    pub fn take_events(&mut self) -> Vec<String> {
+        let keep_boot = self.events.first().is_some_and(|e| e == "booting");
+        let start = usize::from(keep_boot);
+        self.events.drain(start..).collect()
+    }
+
+    /// The CiA 402 state of each drive.
+    pub fn drive_states(&self) -> Vec<(u8, DriveState)> {
+        self.drives.iter().map(|d| (d.node, d.state)).collect()
+    }
+
+    /// The NMT state of each drive.
+    pub fn nmt_states(&self) -> Vec<(u8, NmtState)> {
+        self.drives.iter().map(|d| (d.node, d.nmt)).collect()
+    }
+
+    /// The hand.
+    pub fn sim(&self) -> &HandSim {
+        &self.sim
+    }
+
+    /// SYNCs received.
+    pub fn syncs(&self) -> u64 {
+        self.syncs
+    }
+
+    /// Whether the hand is moving (every drive was enabled, grasp held).
+    pub fn running(&self) -> bool {
+        self.running
+    }
+}
+
+/// Decides which frames from the drives an [`EmulatorBus`] loses.
+pub type DropFilter = Box<dyn FnMut(&CanFrame) -> bool + Send>;
+
+/// The emulator behind [`CanTransport`], in memory: what the master sends
+/// goes straight in, what the drives answer comes straight back. For tests
+/// of the master without sockets.
+pub struct EmulatorBus {
+    emu: Emulator,
+    rx: VecDeque<CanFrame>,
+    /// Frames from the drives for which this returns true are lost.
+    pub drop_filter: Option<DropFilter>,
+}
+
+impl EmulatorBus {
+    /// The bus with the emulator on it.
+    pub fn new(emu: Emulator) -> Self {
+        EmulatorBus {
+            emu,
+            rx: VecDeque::new(),
+            drop_filter: None,
+        }
+    }
+
+    /// The emulator.
+    pub fn emulator(&self) -> &Emulator {
+        &self.emu
+    }
+
+    fn absorb(&mut self, out: Vec<CanFrame>) {
+        for f in out {
+            if let Some(drop) = self.drop_filter.as_mut() {
+                if drop(&f) {
+                    continue;
+                }
+            }
+            self.rx.push_back(f);
+        }
+    }
+}
+
+impl CanTransport for EmulatorBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), TransportError> {
+        // Time passed since the last call: the drives' timers first.
+        let mut out = Vec::new();
+        let now = Instant::now();
+        self.emu.poll(now, &mut out);
+        self.emu.on_frame(frame, now, &mut out);
+        self.absorb(out);
+        Ok(())
+    }
+
+    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<CanFrame>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let now = Instant::now();
+            let mut out = Vec::new();
+            self.emu.poll(now, &mut out);
+            self.absorb(out);
+            if let Some(f) = self.rx.pop_front() {
+                return Ok(Some(f));
+            }
+            if now >= deadline {
+                return Ok(None);
+            }
+            std::thread::sleep((deadline - now).min(Duration::from_micros(500)));
+        }
+    }
+
+    fn try_recv(&mut self) -> Result<Option<CanFrame>, TransportError> {
+        let mut out = Vec::new();
+        self.emu.poll(Instant::now(), &mut out);
+        self.absorb(out);
+        Ok(self.rx.pop_front())
+    }
+}
+
+/// Faults of the link to inject.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkFaults {
+    /// Probability that a frame (either way) is lost.
+    pub drop_probability: f64,
+    /// Delay of every frame the drives send.
+    pub delay: Duration,
+    /// Shuffle the frames the drives send in one go (the TPDOs of a SYNC).
+    pub reorder: bool,
+    /// Seed of the random choices.
+    pub seed: u64,
+}
+
+impl Default for LinkFaults {
+    fn default() -> Self {
+        LinkFaults {
+            drop_probability: 0.0,
+            delay: Duration::ZERO,
+            reorder: false,
+            seed: 1,
+        }
+    }
+}
+
+struct Injector {
+    faults: LinkFaults,
+    rng: u64,
+    delayed: VecDeque<(Instant, CanFrame)>,
+    dropped: u64,
+}
+
+impl Injector {
+    fn new(faults: LinkFaults) -> Self {
+        Injector {
+            rng: faults.seed.max(1),
+            faults,
+            delayed: VecDeque::new(),
+            dropped: 0,
+        }
+    }
+
+    /// Uniform in [0, 1) (xorshift64*).
+    fn uniform(&mut self) -> f64 {
+        self.rng ^= self.rng >> 12;
+        self.rng ^= self.rng << 25;
+        self.rng ^= self.rng >> 27;
+        (self.rng.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    fn lose(&mut self) -> bool {
+        let lost =
+            self.faults.drop_probability > 0.0 && self.uniform() < self.faults.drop_probability;
+        self.dropped += u64::from(lost);
+        lost
+    }
+
+    fn outgoing(&mut self, mut frames: Vec<CanFrame>, now: Instant) {
+        frames.retain(|_| !self.lose());
+        if self.faults.reorder {
+            for i in (1..frames.len()).rev() {
+                let j = (self.uniform() * (i + 1) as f64) as usize;
+                frames.swap(i, j.min(i));
+            }
+        }
+        let due = now + self.faults.delay;
+        self.delayed.extend(frames.into_iter().map(|f| (due, f)));
+    }
+
+    fn due(&mut self, now: Instant) -> Vec<CanFrame> {
+        let mut v = Vec::new();
+        while self.delayed.front().is_some_and(|(t, _)| *t <= now) {
+            v.push(self.delayed.pop_front().expect("checked").1);
+        }
+        v
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunSummary {
+    /// SYNCs served.
+    pub syncs: u64,
+    /// Frames lost on purpose.
+    pub dropped: u64,
+    /// Simulated time of the hand, s.
+    pub sim_time: f64,
+}
+
+/// Serves the emulator on `transport` until `stop` is set or `duration`
+/// has passed, printing its events to stderr.
+pub fn run(
+    emu: &mut Emulator,
+    transport: &mut CannelloniTransport,
+    faults: LinkFaults,
+    stop: &AtomicBool,
+    duration: Duration,
+) -> Result<RunSummary, TransportError> {
+    let start = Instant::now();
+    let end = start + duration;
+    let mut inj = Injector::new(faults);
+    let mut out = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        let now = Instant::now();
+        if now >= end {
+            break;
+        }
+        let mut wake = (now + Duration::from_millis(20)).min(end);
+        if let Some(t) = emu.next_deadline() {
+            wake = wake.min(t);
+        }
+        if let Some((t, _)) = inj.delayed.front() {
+            wake = wake.min(*t);
+        }
+        if let Some(f) = transport.recv_timeout(wake.saturating_duration_since(now))? {
+            // Everything that came in one go, then the answers in one go.
+            let mut frames = vec![f];
+            while let Some(f) = transport.try_recv()? {
+                frames.push(f);
+            }
+            for f in frames {
+                if !inj.lose() {
+                    emu.on_frame(&f, Instant::now(), &mut out);
+                }
+            }
+        }
+        let now = Instant::now();
+        emu.poll(now, &mut out);
+        inj.outgoing(std::mem::take(&mut out), now);
+        let due = inj.due(now);
+        if !due.is_empty() && transport.peer().is_some() {
+            transport.send_all(&due)?;
+        }
+        for e in emu.take_events() {
+            eprintln!("drive-emu: {e}");
+        }
+    }
+    Ok(RunSummary {
+        syncs: emu.syncs(),
+        dropped: inj.dropped,
+        sim_time: emu.sim().time(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn start() -> PaperStart {
+        paper_start(5.0, 0.1).unwrap()
+    }
+
+    #[test]
+    fn boots_and_serves_sdo() {
+        let mut emu = Emulator::new(EmuConfig::paper(&start())).unwrap();
+        let now = Instant::now();
+        let mut out = Vec::new();
+        emu.poll(now, &mut out);
+        assert_eq!(out.len(), 8, "eight boot-up messages");
+        assert_eq!(out[2], nmt::heartbeat_frame(3, NmtState::BootUp));
+        out.clear();
+        emu.on_frame(&sdo::upload_request(3, 0x1018, 1), now, &mut out);
+        assert_eq!(
+            out,
+            vec![sdo::upload_reply(
+                3,
+                0x1018,
+                1,
+                &EMULATOR_VENDOR_ID.to_le_bytes()
+            )]
+        );
+        out.clear();
+        emu.on_frame(&sdo::upload_request(3, 0x2000, 0), now, &mut out);
+        assert_eq!(
+            out,
+            vec![sdo::abort_frame(3, 0x2000, 0, sdo::ABORT_NO_OBJECT, false)]
+        );
+        out.clear();
+        emu.on_frame(&sdo::download_request(3, 0x6060, 0, &[4]), now, &mut out);
+        assert_eq!(
+            out,
+            vec![sdo::abort_frame(3, 0x6060, 0, sdo::ABORT_VALUE, false)],
+            "no torque profile mode"
+        );
+        out.clear();
+        // Mapping entries only while the PDO is invalid and its count 0.
+        emu.on_frame(
+            &sdo::download_request(3, 0x1600, 1, &0x6041_0010u32.to_le_bytes()),
+            now,
+            &mut out,
+        );
+        emu.on_frame(&sdo::download_request(3, 0x1600, 0, &[1]), now, &mut out);
+        assert_eq!(
+            out[1],
+            sdo::abort_frame(3, 0x1600, 0, sdo::ABORT_NOT_MAPPABLE, false),
+            "statusword is not an RPDO object"
+        );
+        out.clear();
+        emu.on_frame(&sdo::download_request(3, 0x6041, 0, &[0, 0]), now, &mut out);
+        assert_eq!(
+            out,
+            vec![sdo::abort_frame(3, 0x6041, 0, sdo::ABORT_READ_ONLY, false)]
+        );
+    }
+
+    #[test]
+    fn the_hand_holds_under_the_holding_torques() {
+        // The emulator's physics with the holding torques through the
+        // wires, quantised to per mille: the grasp holds.
+        let s = start();
+        let cfg = EmuConfig::paper(&s);
+        let map = TendonMap::new(cfg.tendon.clone()).unwrap();
+        let mut sim = HandSim::new(
+            cfg.hand.clone(),
+            cfg.start,
+            cfg.tendon.clone(),
+            30,
+            4096.0,
+            1e-4,
+        )
+        .unwrap();
+        let t = map.tensions(&s.hold_torques);
+        assert!(!t.saturated());
+        let pm = map
+            .motor_torques(&t.tension)
+            .map(|m| (m * 1e6 / 30.0).round() as i16);
+        for _ in 0..250 {
+            sim.advance(&pm, 4e-3);
+        }
+        assert!(sim.lost().is_none());
+        let a = sim.joint_angles();
+        for j in 0..JOINTS {
+            assert!(
+                (a[j] - s.joint_angles[j]).abs() < 2e-3,
+                "joint {j}: {} vs {}",
+                a[j],
+                s.joint_angles[j]
+            );
+        }
+        assert!(sim.observe().d_n.iter().all(|&d| d > 0.0));
+        // Without torque it drops the object.
+        let mut limp =
+            HandSim::new(cfg.hand.clone(), cfg.start, cfg.tendon, 30, 4096.0, 1e-4).unwrap();
+        for _ in 0..250 {
+            limp.advance(&[0; MOTORS], 4e-3);
+        }
+        assert!(limp.lost().is_some(), "no torque, no grasp");
+    }
+}

@@ -1,1 +1,0 @@
-//! Helpers for the integration tests in `tests/tests/`.
