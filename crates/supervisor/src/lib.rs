@@ -2,9 +2,13 @@
 //! in-process simulation, reports, histograms and plots. The binaries of
 //! the stack are thin layers over it.
 
+pub mod bench;
 pub mod config;
 pub mod histogram;
 pub mod plot;
+pub mod procs;
 pub mod report;
+pub mod run;
 pub mod simulate;
 pub mod stack;
+pub mod sweep;

@@ -4,6 +4,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use supervisor::config::{ConfigError, ControllerKind, StackConfig};
+use supervisor::procs::Mode;
+use supervisor::run::{run, RunError, RunOptions};
 use supervisor::simulate::simulate;
 
 #[derive(Parser)]
@@ -49,6 +51,173 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
+    /// The stack as four processes over iceoryx2: starts plant, vision-sim
+    /// and controller (found beside this executable), records, stops them
+    /// in order, and writes the files of `simulate` plus histograms/ into
+    /// DIR. Exit code 0: complete run; 1: a process failed or the grasp was
+    /// lost (the report is still written); 2: refused before starting;
+    /// 128 + signal: interrupted by SIGINT/SIGTERM (the report is written).
+    Run {
+        /// Output directory (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Seconds: simulated in lockstep, wall-clock in real time
+        /// [default: the configuration's, 21].
+        #[arg(long, value_name = "SECONDS")]
+        duration: Option<f64>,
+        /// Real time (each process on its own clock) or lockstep (the
+        /// plant is the clock master; bit-identical to `simulate`).
+        #[arg(long, value_enum, default_value = "realtime")]
+        mode: Mode,
+        /// The stack's TOML configuration; without it, the paper's experiment.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Prefix of every service name [default: the configuration's, hand];
+        /// two stacks with different instances never see each other.
+        #[arg(long, value_name = "NAME")]
+        instance: Option<String>,
+        /// Which controller runs [default: the configuration's, stp].
+        #[arg(long, value_enum)]
+        controller: Option<ControllerArg>,
+    },
+    /// The delay-robustness study: for every (controller, vision delay)
+    /// point the loop answers one 3-degree step; writes DIR/sweep.csv,
+    /// DIR/sweep.svg, DIR/sweep.json, each point's report under
+    /// DIR/points/ and, with --find-critical, DIR/critical.json.
+    Sweep {
+        /// Output directory (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Vision latencies to run, ms, comma-separated (e.g. 0,100,200,500,1000).
+        #[arg(
+            long,
+            value_name = "LIST",
+            value_delimiter = ',',
+            required_unless_present = "find_critical"
+        )]
+        delays_ms: Vec<f64>,
+        /// Controllers to run at every delay, comma-separated.
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "stp,integral"
+        )]
+        controllers: Vec<ControllerArg>,
+        /// Latency jitter for every point, ms [default: the configuration's, 0].
+        #[arg(long, value_name = "MS")]
+        jitter_ms: Option<f64>,
+        /// Simulated seconds per run [default: 60, or 30 with --quick].
+        #[arg(long, value_name = "SECONDS")]
+        duration: Option<f64>,
+        /// Points run at once, each as its own stack instance [default: the number of cores].
+        #[arg(long, value_name = "N")]
+        jobs: Option<usize>,
+        /// Bisect each controller's critical delay to 2% into DIR/critical.json.
+        #[arg(long)]
+        find_critical: bool,
+        /// Shorter runs (30 s), for smoke tests; verdicts near the boundary see half as far.
+        #[arg(long)]
+        quick: bool,
+        /// Run each point inside this process instead of as the three-process
+        /// stack in lockstep: the same numbers bit for bit, about 5x faster.
+        #[arg(long)]
+        in_process: bool,
+        /// The stack's TOML configuration for everything not swept; without it, the paper's.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
+    /// Latency and jitter benchmarks against the baselines, each case as
+    /// two processes: writes bench.json, bench.md, <case>.hgrm, latency.svg
+    /// and cycle.svg into DIR.
+    Bench {
+        /// Output directory (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Short run: 2 s of cycles, short warm-up, 2000 samples unless --samples.
+        #[arg(long)]
+        quick: bool,
+        /// Recorded round trips per transport case [default: 100000, 2000 with --quick].
+        #[arg(long, value_name = "N")]
+        samples: Option<u64>,
+    },
+}
+
+/// `supervisor bench`.
+fn bench_command(out: PathBuf, quick: bool, samples: Option<u64>) -> ExitCode {
+    let mut opts = supervisor::bench::BenchOptions::new(out, quick);
+    if let Some(n) = samples {
+        opts.samples = n;
+    }
+    match supervisor::bench::run_bench(&opts) {
+        Ok(report) => {
+            for t in report.targets.iter().filter(|t| t.met == Some(false)) {
+                eprintln!(
+                    "supervisor: bench target missed: {} = {:.3} (limit {:.3})",
+                    t.what,
+                    t.value.unwrap_or(f64::NAN),
+                    t.limit
+                );
+            }
+            println!("{}", opts.out.join("bench.md").display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("supervisor: bench: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `supervisor sweep`.
+fn sweep_command(opts: supervisor::sweep::SweepOptions, in_process: bool) -> ExitCode {
+    use supervisor::sweep::{run_sweep, sweep_csv, InProcessRunner, LockstepRunner, SweepError};
+    let result = if in_process {
+        run_sweep(&opts, &InProcessRunner)
+    } else {
+        match LockstepRunner::this_executable() {
+            Ok(runner) => run_sweep(&opts, &runner),
+            Err(e) => {
+                eprintln!("supervisor: cannot find this executable to start the stacks: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    };
+    match result {
+        Ok(report) => {
+            print!("{}", sweep_csv(&report.points));
+            let ms = |d: Option<f64>| d.map_or("none".to_string(), |d| d.to_string());
+            for c in &report.critical {
+                println!(
+                    "{}: critical delay {} ms (stable at {} ms; {} runs), linear theory {:.1} ms, measured/predicted {}",
+                    c.controller,
+                    ms(c.measured_critical_delay_ms),
+                    ms(c.search.bracket_ms[0]),
+                    c.search.runs,
+                    c.predicted_critical_delay_ms,
+                    c.ratio_measured_to_predicted
+                        .map_or("-".into(), |r| format!("{r:.3}")),
+                );
+            }
+            println!(
+                "{} runs of {} s in {:.1} s; report: {}",
+                report.runs,
+                report.duration_s,
+                report.wall_s,
+                report.dir.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("supervisor: {e}");
+            // Refused options or configuration: nothing ran.
+            if matches!(e, SweepError::Options(_) | SweepError::Config { .. }) {
+                ExitCode::from(ConfigError::EXIT_CODE as u8)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
 }
 
 /// Loads the configuration, applies the command-line overrides and
@@ -58,9 +227,22 @@ fn load_config(
     duration: Option<f64>,
     controller: Option<ControllerArg>,
 ) -> Result<StackConfig, ConfigError> {
+    load_config_with_instance(path, duration, controller, None)
+}
+
+/// [`load_config`] with the `--instance` override of `run`.
+fn load_config_with_instance(
+    path: Option<&std::path::Path>,
+    duration: Option<f64>,
+    controller: Option<ControllerArg>,
+    instance: Option<String>,
+) -> Result<StackConfig, ConfigError> {
     let mut cfg = StackConfig::load(path)?;
     if let Some(d) = duration {
         cfg.supervisor.duration_s = d;
+    }
+    if let Some(i) = instance {
+        cfg.supervisor.instance = i;
     }
     if let Some(c) = controller {
         cfg.controller.kind = c.into();
@@ -69,9 +251,123 @@ fn load_config(
     Ok(cfg)
 }
 
+/// `supervisor run`.
+fn run_command(
+    out: PathBuf,
+    duration: Option<f64>,
+    mode: Mode,
+    config: Option<PathBuf>,
+    instance: Option<String>,
+    controller: Option<ControllerArg>,
+) -> ExitCode {
+    let cfg = match load_config_with_instance(config.as_deref(), duration, controller, instance) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("supervisor: {e}");
+            return ExitCode::from(ConfigError::EXIT_CODE as u8);
+        }
+    };
+    let outcome = match run(&RunOptions {
+        config: cfg,
+        out,
+        mode,
+    }) {
+        Ok(o) => o,
+        Err(RunError::Refused(e)) => {
+            eprintln!("supervisor: {e}");
+            return ExitCode::from(ConfigError::EXIT_CODE as u8);
+        }
+        Err(e) => {
+            eprintln!("supervisor: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let s = &outcome.summary;
+    println!(
+        "ran {} samples ({:.3} s) in {:.3} s: final |error| {:.4} deg, min d_n {:.3} mm",
+        s.samples,
+        s.simulated_s,
+        s.wall_s,
+        s.final_abs_error_deg.unwrap_or(f64::NAN),
+        s.min_d_n_mm.unwrap_or(f64::NAN),
+    );
+    println!("report: {}", outcome.dir.display());
+    if let Some(f) = &outcome.failure {
+        eprintln!(
+            "supervisor: the run failed: {} {}{}{} at {:.3} s",
+            f.process,
+            f.what,
+            f.exit_code
+                .map(|c| format!(" with code {c}"))
+                .unwrap_or_default(),
+            f.signal
+                .as_ref()
+                .map(|s| format!(" ({s})"))
+                .unwrap_or_default(),
+            f.at_s,
+        );
+    }
+    if let Some(e) = &outcome.stopped {
+        eprintln!("supervisor: the plant stopped: {e}");
+    }
+    if let Some(sig) = outcome.interrupted {
+        eprintln!(
+            "supervisor: interrupted by {}; the report covers the run so far",
+            supervisor::procs::signals::signal_name(sig)
+        );
+    }
+    ExitCode::from(outcome.exit_code())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Bench {
+            out,
+            quick,
+            samples,
+        } => bench_command(out, quick, samples),
+        Command::Sweep {
+            out,
+            delays_ms,
+            controllers,
+            jitter_ms,
+            duration,
+            jobs,
+            find_critical,
+            quick,
+            in_process,
+            config,
+        } => {
+            let base = match StackConfig::load(config.as_deref()) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("supervisor: {e}");
+                    return ExitCode::from(ConfigError::EXIT_CODE as u8);
+                }
+            };
+            let opts = supervisor::sweep::SweepOptions {
+                out,
+                delays_ms,
+                controllers: controllers.into_iter().map(Into::into).collect(),
+                jitter_ms,
+                duration_s: duration,
+                jobs,
+                find_critical,
+                base,
+                quick,
+                ..Default::default()
+            };
+            sweep_command(opts, in_process)
+        }
+        Command::Run {
+            out,
+            duration,
+            mode,
+            config,
+            instance,
+            controller,
+        } => run_command(out, duration, mode, config, instance, controller),
         Command::Simulate {
             out,
             duration,

@@ -1,0 +1,813 @@
+//! `supervisor bench`: latency and jitter of the stack's transport and
+//! cycle, side by side with the baselines a user would otherwise pick,
+//! measured in one run on one machine (issue 4).
+//!
+//! Absolute figures on a shared machine move from run to run; what a run
+//! can show is how the cases compare with each other under the same
+//! conditions. So every case runs in the same invocation, records into an
+//! HdrHistogram of the same shape, and is reported with the same
+//! percentiles, beside the CPU time it cost (spinning buys latency with a
+//! core).
+//!
+//! # Cases
+//!
+//! 1. **Round trips** ([`BenchCase::RoundTrip`]), one message outstanding,
+//!    between this process and a `bench-peer` process, with the stack's
+//!    state sample ([`hand_bus::PlantState`], 216 bytes) and with a
+//!    640×480 mono8 frame ([`BenchFrame`], 307,200 bytes):
+//!    iceoryx2 spinning, blocking on an event, spin-then-block; a blocking
+//!    Unix domain socket (seqpacket, or stream for the frame where the
+//!    kernel's datagram limit forbids it); and the floor of a blocking
+//!    cross-process wake-up, an eventfd ping-pong with no payload.
+//!    The eventfds and socket ends are created here and inherited by the
+//!    peer (close-on-exec cleared in the child only, see `proc`), which is
+//!    simpler than passing them over a socket and needs no shared mapping.
+//! 2. **Cycles** ([`BenchCase::Cycle`]) at 1 kHz for 10 s (2 s quick):
+//!    `hand_bus::PeriodicCycle` against a bare `clock_nanosleep
+//!    (TIMER_ABSTIME)` loop, each in a peer process at the same priority;
+//!    and [`BenchCase::Cyclictest`] where `cyclictest` is installed (a note
+//!    in the report where it is not; never a failure).
+//! 3. **The whole stack** in real time is measured by a [`StackRunner`]
+//!    given to [`run_bench_with`]; its rows join the report as kind
+//!    `"stack"`, and their ratios to case 1 and 2 are computed.
+//!
+//! # Measurement rules
+//!
+//! - The producer writes the payload where the transport wants it before
+//!   the timer starts; the timer covers send, wake-up, the echo and its
+//!   receipt.
+//! - Every echo's sequence number, kind and sentinels at both ends of the
+//!   payload are checked; every 100th message is an extra, untimed one whose
+//!   whole payload both ends check. A lost or corrupt message fails the
+//!   case (and the run) with what was expected and what came.
+//! - Warm-up messages or cycles go first and are not recorded; histograms
+//!   hold exactly the samples asked for, never a per-sample vector.
+//! - CPU time: the bench thread's own (`RUSAGE_THREAD`) and the peer's
+//!   (`RUSAGE_SELF`, reported by it on exit), over the recorded part.
+//!
+//! # Output in `--out DIR`
+//!
+//! `bench.json` (`machine`, `cases`, `ratios`), `bench.md` (tables, the
+//! issue's targets met or missed, what this machine's noise means), one
+//! `<id>.hgrm` per case, `latency.svg` (all round trips, percentile plot,
+//! log scale) and `cycle.svg` (wake-up latencies).
+
+mod cycle;
+mod iox;
+mod payload;
+mod peer;
+mod proc;
+mod report;
+mod roundtrip;
+mod sock;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use hand_bus::{BusError, WaitStrategy};
+use hdrhistogram::Histogram;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::histogram::HistStats;
+use crate::plot::PlotError;
+
+pub use cycle::parse_cyclictest_histogram;
+pub use payload::{BenchFrame, FRAME_BYTES, STATE_BYTES};
+pub use peer::peer_main;
+pub use report::{MachineInfo, TargetCheck};
+
+/// The cycle period of case 2: 1 kHz, the stack's rate.
+pub const CYCLE_PERIOD_NS: u64 = 1_000_000;
+/// Histogram range given to `cyclictest -h`, µs.
+pub const CYCLICTEST_MAX_US: u64 = 10_000;
+/// Samples per round-trip case when none are asked for.
+pub const DEFAULT_SAMPLES: u64 = 100_000;
+/// Samples per round-trip case in quick mode when none are asked for.
+pub const QUICK_SAMPLES: u64 = 2_000;
+
+/// An error of the bench. Each says what failed and what to do.
+#[derive(Debug, Error)]
+pub enum BenchError {
+    /// The options cannot be run.
+    #[error("invalid bench options: {0}")]
+    Options(String),
+    /// The peer binary is not where it is looked for.
+    #[error(
+        "the peer binary {} was not found; build it with `cargo build -p supervisor --bins` \
+         (it is installed beside `supervisor`), or pass its path in BenchOptions::peer",
+        path.display()
+    )]
+    PeerNotFound {
+        /// Where it was looked for.
+        path: PathBuf,
+    },
+    /// A case failed: a lost or corrupt message, a peer that died or hung.
+    #[error("bench case {case} failed: {detail}")]
+    Case {
+        /// The case id.
+        case: String,
+        /// What happened, with the peer's own message when it has one.
+        detail: String,
+    },
+    /// The iceoryx2 transport of `hand_bus` refused.
+    #[error("{0}")]
+    Bus(#[from] BusError),
+    /// A file could not be written or a system resource created.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// What the operating system said.
+        source: std::io::Error,
+    },
+    /// A plot could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    /// The report could not be serialised.
+    #[error("cannot write bench.json: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// The transports of case 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Transport {
+    /// iceoryx2 publish-subscribe, receiver spinning on the buffer.
+    IoxSpin,
+    /// iceoryx2 publish-subscribe with an event, receiver blocking.
+    IoxBlock,
+    /// iceoryx2, spin for `spin_ns` then block: the stack's hybrid.
+    IoxSpinThenBlock,
+    /// A blocking Unix domain socket.
+    Uds,
+    /// Two eventfds, no payload: the floor of a blocking wake-up.
+    Eventfd,
+}
+
+impl Transport {
+    /// Every transport, in report order.
+    pub const ALL: [Transport; 5] = [
+        Transport::IoxSpin,
+        Transport::IoxBlock,
+        Transport::IoxSpinThenBlock,
+        Transport::Uds,
+        Transport::Eventfd,
+    ];
+
+    /// The case name in the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::IoxSpin => "iceoryx2-spin",
+            Transport::IoxBlock => "iceoryx2-block",
+            Transport::IoxSpinThenBlock => "iceoryx2-spin-then-block",
+            Transport::Uds => "uds",
+            Transport::Eventfd => "eventfd",
+        }
+    }
+
+    /// The `hand_bus` wait strategy of an iceoryx2 transport.
+    pub fn strategy(self, spin_ns: u64) -> Option<WaitStrategy> {
+        match self {
+            Transport::IoxSpin => Some(WaitStrategy::Spin),
+            Transport::IoxBlock => Some(WaitStrategy::Block),
+            Transport::IoxSpinThenBlock => Some(WaitStrategy::SpinThenBlock { spin_ns }),
+            Transport::Uds | Transport::Eventfd => None,
+        }
+    }
+
+    /// The iceoryx2 transport that waits with `strategy` (to compare the
+    /// stack's latency with the raw round trip of its strategy).
+    pub fn for_strategy(strategy: WaitStrategy) -> Transport {
+        match strategy {
+            WaitStrategy::Spin => Transport::IoxSpin,
+            WaitStrategy::Block => Transport::IoxBlock,
+            WaitStrategy::SpinThenBlock { .. } => Transport::IoxSpinThenBlock,
+        }
+    }
+
+    fn peer_arg(self) -> &'static str {
+        match self {
+            Transport::IoxSpin | Transport::IoxBlock | Transport::IoxSpinThenBlock => "iceoryx2",
+            Transport::Uds => "uds",
+            Transport::Eventfd => "eventfd",
+        }
+    }
+}
+
+/// What a round trip carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Payload {
+    /// The stack's state sample, `hand_bus::PlantState`.
+    State,
+    /// A 640×480 mono8 camera frame, [`BenchFrame`].
+    Frame,
+    /// Nothing (the eventfd floor).
+    Empty,
+}
+
+impl Payload {
+    /// Payload size in bytes.
+    pub fn bytes(self) -> usize {
+        match self {
+            Payload::State => STATE_BYTES,
+            Payload::Frame => FRAME_BYTES,
+            Payload::Empty => 0,
+        }
+    }
+
+    /// `state`, `frame` or `none`.
+    pub fn label(self) -> &'static str {
+        match self {
+            Payload::State => "state",
+            Payload::Frame => "frame",
+            Payload::Empty => "none",
+        }
+    }
+}
+
+/// The loops of case 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum CycleKind {
+    /// `hand_bus::PeriodicCycle`, the stack's own cycle.
+    Periodic,
+    /// A bare `clock_nanosleep(TIMER_ABSTIME)` loop.
+    Bare,
+}
+
+/// One case of cases 1 and 2. Case 3 comes from a [`StackRunner`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum BenchCase {
+    /// A ping-pong between two processes.
+    RoundTrip {
+        /// How.
+        transport: Transport,
+        /// With what.
+        payload: Payload,
+    },
+    /// A 1 kHz cycle in a process of its own.
+    Cycle(CycleKind),
+    /// `cyclictest`, where installed.
+    Cyclictest,
+}
+
+impl BenchCase {
+    /// Every case of cases 1 and 2, in report order: the state sample
+    /// first, then the frame, the floor, the cycles.
+    pub fn all() -> Vec<BenchCase> {
+        let mut v = Vec::new();
+        for payload in [Payload::State, Payload::Frame] {
+            for transport in [
+                Transport::IoxSpin,
+                Transport::IoxBlock,
+                Transport::IoxSpinThenBlock,
+                Transport::Uds,
+            ] {
+                v.push(BenchCase::RoundTrip { transport, payload });
+            }
+        }
+        v.push(BenchCase::RoundTrip {
+            transport: Transport::Eventfd,
+            payload: Payload::Empty,
+        });
+        v.push(BenchCase::Cycle(CycleKind::Periodic));
+        v.push(BenchCase::Cycle(CycleKind::Bare));
+        v.push(BenchCase::Cyclictest);
+        v
+    }
+
+    /// The case name in `bench.json` (several cases share one, told apart
+    /// by `payload_bytes`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            BenchCase::RoundTrip { transport, .. } => transport.name(),
+            BenchCase::Cycle(CycleKind::Periodic) => "periodic-cycle",
+            BenchCase::Cycle(CycleKind::Bare) => "bare-loop",
+            BenchCase::Cyclictest => "cyclictest",
+        }
+    }
+
+    /// The unique id: the name, plus `-state` or `-frame` for a payload.
+    /// The `.hgrm` file is `<id>.hgrm`.
+    pub fn id(&self) -> String {
+        match self {
+            BenchCase::RoundTrip {
+                transport,
+                payload: p @ (Payload::State | Payload::Frame),
+            } => format!("{}-{}", transport.name(), p.label()),
+            other => other.name().to_owned(),
+        }
+    }
+}
+
+/// What `supervisor bench` was asked for.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Directory of the report (created if missing).
+    pub out: PathBuf,
+    /// Short run: 2 s of cycles, shorter warm-up.
+    pub quick: bool,
+    /// Recorded round trips per case of case 1.
+    pub samples: u64,
+    /// Warm-up round trips per case; `None`: 10 % of `samples`, at least
+    /// 1000 (at most 200 in quick mode).
+    pub warmup: Option<u64>,
+    /// Seconds of each cycle case; `None`: 10, or 2 in quick mode.
+    pub cycle_s: Option<f64>,
+    /// `SCHED_FIFO` priority of the cycle loops (and cyclictest).
+    pub priority: u8,
+    /// Spin time of the spin-then-block cases, ns (the stack's default).
+    pub spin_ns: u64,
+    /// The `bench-peer` binary; `None`: beside the current executable.
+    pub peer: Option<PathBuf>,
+    /// Which cases; `None`: [`BenchCase::all`].
+    pub cases: Option<Vec<BenchCase>>,
+    /// Show a progress bar on standard error (hidden anyway when it is not
+    /// a terminal).
+    pub progress: bool,
+}
+
+impl BenchOptions {
+    /// Options for `supervisor bench --out out [--quick]` with the default
+    /// number of samples.
+    pub fn new(out: impl Into<PathBuf>, quick: bool) -> Self {
+        Self {
+            out: out.into(),
+            quick,
+            samples: if quick {
+                QUICK_SAMPLES
+            } else {
+                DEFAULT_SAMPLES
+            },
+            warmup: None,
+            cycle_s: None,
+            priority: 80,
+            spin_ns: 50_000,
+            peer: None,
+            cases: None,
+            progress: true,
+        }
+    }
+
+    /// The warm-up round trips per case.
+    pub fn warmup(&self) -> u64 {
+        self.warmup.unwrap_or(if self.quick {
+            (self.samples / 10).clamp(1, 200)
+        } else {
+            (self.samples / 10).max(1000)
+        })
+    }
+
+    /// Seconds of each cycle case.
+    pub fn cycle_s(&self) -> f64 {
+        self.cycle_s.unwrap_or(if self.quick { 2.0 } else { 10.0 })
+    }
+
+    /// Recorded cycles per cycle case.
+    pub fn cycles(&self) -> u64 {
+        (self.cycle_s() * 1e9 / CYCLE_PERIOD_NS as f64).round() as u64
+    }
+
+    /// Warm-up cycles per cycle case.
+    pub fn cycle_warmup(&self) -> u64 {
+        if self.quick {
+            100
+        } else {
+            500
+        }
+    }
+
+    fn validate(&self) -> Result<(), BenchError> {
+        if self.samples == 0 {
+            return Err(BenchError::Options(
+                "--samples must be at least 1 (e.g. 2000 for a quick look, 100000 for tails)"
+                    .into(),
+            ));
+        }
+        let c = self.cycle_s();
+        if !(c.is_finite() && c > 0.0 && c <= 3600.0) {
+            return Err(BenchError::Options(format!(
+                "cycle_s {c} is outside (0, 3600] s"
+            )));
+        }
+        if !(1..=99).contains(&self.priority) {
+            return Err(BenchError::Options(format!(
+                "priority {} is outside 1..=99 (SCHED_FIFO)",
+                self.priority
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The kind of a report row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CaseKind {
+    /// Case 1.
+    Roundtrip,
+    /// Case 2.
+    Cycle,
+    /// Case 3.
+    Stack,
+}
+
+/// One row of `bench.json`'s `cases`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CaseRow {
+    /// Case name, e.g. `iceoryx2-spin` (shared by the payloads).
+    pub name: String,
+    /// Unique id, the `.hgrm` file's stem, e.g. `iceoryx2-spin-frame`.
+    pub id: String,
+    /// Payload size, bytes (0 for cycles and the eventfd floor).
+    pub payload_bytes: usize,
+    /// roundtrip, cycle or stack.
+    pub kind: CaseKind,
+    /// Samples recorded.
+    pub count: u64,
+    /// Median, ns.
+    pub p50_ns: u64,
+    /// 90th percentile, ns.
+    pub p90_ns: u64,
+    /// 99th percentile, ns.
+    pub p99_ns: u64,
+    /// 99.9th percentile, ns.
+    pub p999_ns: u64,
+    /// Maximum, ns.
+    pub max_ns: u64,
+    /// CPU time of every process of the case over the recorded part, s.
+    pub cpu_s: f64,
+    /// Of which the bench's (the measuring thread), s; `None` where the
+    /// bench only waits (cycles).
+    pub cpu_bench_s: Option<f64>,
+    /// Of which the peer's (or the cycle process's), s.
+    pub cpu_peer_s: Option<f64>,
+    /// Wall time of the recorded part, s (CPU / wall = cores kept busy).
+    pub wall_s: f64,
+    /// How the case was run.
+    pub detail: String,
+}
+
+/// Everything a run produced; `bench.json` is its `machine`, `cases` and
+/// `ratios`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BenchReport {
+    /// The machine and the run's settings.
+    pub machine: MachineInfo,
+    /// One row per case, in the order they ran.
+    pub cases: Vec<CaseRow>,
+    /// The comparisons of the issue, see [`report`].
+    pub ratios: BTreeMap<String, f64>,
+    /// The issue's targets, met or missed (in `bench.md`).
+    #[serde(skip)]
+    pub targets: Vec<TargetCheck>,
+    /// Notes: skipped cases, warnings.
+    #[serde(skip)]
+    pub notes: Vec<String>,
+}
+
+impl BenchReport {
+    /// The row of case `id`.
+    pub fn case(&self, id: &str) -> Option<&CaseRow> {
+        self.cases.iter().find(|c| c.id == id)
+    }
+}
+
+/// What a row of case 3 measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StackRole {
+    /// Sensor-to-actuator latency; compared with the state round trip of
+    /// the same wait strategy.
+    SensorToActuator {
+        /// The wait strategy the stack ran with.
+        strategy: WaitStrategy,
+    },
+    /// A process's cycle wake-up latency; compared with the bare loop.
+    WakeUp,
+}
+
+/// One histogram of case 3.
+#[derive(Debug, Clone)]
+pub struct StackRow {
+    /// Row name, e.g. `stack-s2a` or `stack-wake-plant`; also the id.
+    pub name: String,
+    /// What it measures.
+    pub role: StackRole,
+    /// Payload size for the report (the state sample for latency rows).
+    pub payload_bytes: usize,
+    /// The histogram, ns.
+    pub hist: Histogram<u64>,
+    /// CPU time of the processes it covers, s.
+    pub cpu_s: f64,
+    /// Wall time of the recorded part, s.
+    pub wall_s: f64,
+    /// How it was run.
+    pub detail: String,
+}
+
+/// What a [`StackRunner`] gets.
+pub struct StackContext<'a> {
+    /// The report directory (the runner may write its own files there).
+    pub out: &'a Path,
+    /// How long to run the stack, s (10, or 2 in quick mode).
+    pub duration_s: f64,
+    /// Quick mode.
+    pub quick: bool,
+    /// `SCHED_FIFO` priority the cycles of case 2 used.
+    pub priority: u8,
+    /// The bench's progress bar; the runner may `inc` it by up to
+    /// [`StackRunner::progress_units`].
+    pub progress: &'a ProgressBar,
+}
+
+/// The hook for case 3: runs the whole stack in real-time mode and returns
+/// its histograms (sensor-to-actuator latency, each process's wake-up).
+pub trait StackRunner {
+    /// Units of progress the runner will report (e.g. its cycles).
+    fn progress_units(&self, ctx_duration_s: f64) -> u64 {
+        (ctx_duration_s * 1000.0) as u64
+    }
+
+    /// Runs the stack; rows are appended to the report as kind `stack`.
+    fn run(&mut self, ctx: &StackContext<'_>) -> Result<Vec<StackRow>, BenchError>;
+}
+
+/// A histogram with its row, kept until the report is written.
+pub(crate) struct Measured {
+    pub row: CaseRow,
+    pub hist: Histogram<u64>,
+    pub stack_role: Option<StackRole>,
+}
+
+/// CPU and wall time of a case's recorded part.
+struct Costs {
+    bench_s: Option<f64>,
+    peer_s: Option<f64>,
+    wall_s: f64,
+}
+
+fn row(
+    name: &str,
+    id: String,
+    payload_bytes: usize,
+    kind: CaseKind,
+    hist: &Histogram<u64>,
+    costs: Costs,
+    detail: String,
+) -> CaseRow {
+    let Costs {
+        bench_s,
+        peer_s,
+        wall_s,
+    } = costs;
+    let s = HistStats::from_histogram(hist);
+    CaseRow {
+        name: name.to_owned(),
+        id,
+        payload_bytes,
+        kind,
+        count: s.count,
+        p50_ns: s.p50_ns,
+        p90_ns: s.p90_ns,
+        p99_ns: s.p99_ns,
+        p999_ns: s.p999_ns,
+        max_ns: s.max_ns,
+        cpu_s: bench_s.unwrap_or(0.0) + peer_s.unwrap_or(0.0),
+        cpu_bench_s: bench_s,
+        cpu_peer_s: peer_s,
+        wall_s,
+        detail,
+    }
+}
+
+/// Runs cases 1 and 2 and writes the report; see the module docs.
+pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
+    run_bench_with(opts, None)
+}
+
+/// [`run_bench`], plus case 3 from `stack` when given.
+pub fn run_bench_with(
+    opts: &BenchOptions,
+    stack: Option<&mut dyn StackRunner>,
+) -> Result<BenchReport, BenchError> {
+    opts.validate()?;
+    std::fs::create_dir_all(&opts.out).map_err(|source| BenchError::Io {
+        what: format!("creating the report directory {}", opts.out.display()),
+        source,
+    })?;
+    let peer_exe = proc::find_peer(opts.peer.as_deref())?;
+    let mut notes = Vec::new();
+    match hand_bus::cleanup_stale_resources() {
+        Ok(r) => notes.extend(r.warnings),
+        Err(e) => notes.push(format!("stale iceoryx2 resources not checked: {e}")),
+    }
+    let mut machine = MachineInfo::probe(opts);
+    let cases = opts.cases.clone().unwrap_or_else(BenchCase::all);
+    let warmup = opts.warmup();
+    let cycles = opts.cycles();
+    let cycle_warmup = opts.cycle_warmup();
+    let units = |c: &BenchCase| match c {
+        BenchCase::RoundTrip { .. } => warmup + opts.samples,
+        BenchCase::Cycle(_) | BenchCase::Cyclictest => cycle_warmup + cycles,
+    };
+    let mut total: u64 = cases.iter().map(units).sum();
+    if let Some(s) = stack.as_deref() {
+        total += s.progress_units(opts.cycle_s());
+    }
+    let pb = if opts.progress {
+        ProgressBar::new(total)
+    } else {
+        ProgressBar::hidden()
+    };
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {wide_bar} {percent:>3}% {msg}",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+
+    static RUN: AtomicU64 = AtomicU64::new(0);
+    let run_no = RUN.fetch_add(1, Ordering::Relaxed);
+    let mut measured: Vec<Measured> = Vec::new();
+    let mut cycle_fifo = None;
+    for (i, case) in cases.iter().enumerate() {
+        let id = case.id();
+        pb.set_message(id.clone());
+        match *case {
+            BenchCase::RoundTrip { transport, payload } => {
+                let payload = if transport == Transport::Eventfd {
+                    Payload::Empty
+                } else if payload == Payload::Empty {
+                    return Err(BenchError::Options(format!(
+                        "{} needs a payload (state or frame)",
+                        transport.name()
+                    )));
+                } else {
+                    payload
+                };
+                let tag = format!("bench{}-{run_no}-{i}", std::process::id());
+                let plan = roundtrip::RoundTripPlan {
+                    case: &id,
+                    transport,
+                    payload,
+                    samples: opts.samples,
+                    warmup,
+                    spin_ns: opts.spin_ns,
+                    peer_exe: &peer_exe,
+                    tag: &tag,
+                };
+                let r = roundtrip::run(&plan, &pb)?;
+                let count = r.hist.len();
+                if count != opts.samples {
+                    return Err(BenchError::Case {
+                        case: id,
+                        detail: format!("{count} samples recorded, {} asked for", opts.samples),
+                    });
+                }
+                measured.push(Measured {
+                    row: row(
+                        case.name(),
+                        case.id(),
+                        payload.bytes(),
+                        CaseKind::Roundtrip,
+                        &r.hist,
+                        Costs {
+                            bench_s: Some(r.cpu_bench_s),
+                            peer_s: Some(r.cpu_peer_s),
+                            wall_s: r.wall_s,
+                        },
+                        r.detail,
+                    ),
+                    hist: r.hist,
+                    stack_role: None,
+                });
+            }
+            BenchCase::Cycle(kind) => {
+                let plan = cycle::CyclePlan {
+                    case: &id,
+                    kind,
+                    peer_exe: &peer_exe,
+                    period_ns: CYCLE_PERIOD_NS,
+                    cycles,
+                    warmup: cycle_warmup,
+                    priority: opts.priority,
+                };
+                let r = cycle::run(&plan, &pb)?;
+                for w in &r.warnings {
+                    if !notes.contains(w) {
+                        notes.push(w.clone());
+                    }
+                }
+                machine.memory_locked |= r.memory_locked;
+                cycle_fifo = Some(cycle_fifo.unwrap_or(true) && r.fifo_granted);
+                let what = match kind {
+                    CycleKind::Periodic => "hand_bus::PeriodicCycle (MissedCycles::Skip)",
+                    CycleKind::Bare => {
+                        "bare clock_nanosleep(TIMER_ABSTIME) loop, passed deadlines skipped"
+                    }
+                };
+                let detail = format!(
+                    "{what}, 1 kHz, wake-up latency; SCHED_FIFO {} {}",
+                    opts.priority,
+                    if r.fifo_granted {
+                        "granted"
+                    } else {
+                        "refused (normal scheduling)"
+                    }
+                );
+                measured.push(Measured {
+                    row: row(
+                        case.name(),
+                        id,
+                        0,
+                        CaseKind::Cycle,
+                        &r.hist,
+                        Costs {
+                            bench_s: None,
+                            peer_s: Some(r.cpu_s),
+                            wall_s: cycles as f64 * CYCLE_PERIOD_NS as f64 * 1e-9,
+                        },
+                        detail,
+                    ),
+                    hist: r.hist,
+                    stack_role: None,
+                });
+            }
+            BenchCase::Cyclictest => {
+                let prio = if cycle_fifo.unwrap_or(machine.rt_granted) {
+                    opts.priority
+                } else {
+                    0
+                };
+                match cycle::run_cyclictest(CYCLE_PERIOD_NS, cycles, prio, CYCLICTEST_MAX_US) {
+                    cycle::Cyclictest::Ran {
+                        hist,
+                        cpu_s,
+                        command,
+                    } => measured.push(Measured {
+                        row: row(
+                            case.name(),
+                            id,
+                            0,
+                            CaseKind::Cycle,
+                            &hist,
+                            Costs {
+                                bench_s: None,
+                                peer_s: Some(cpu_s),
+                                wall_s: cycles as f64 * CYCLE_PERIOD_NS as f64 * 1e-9,
+                            },
+                            format!("`{command}`, 1 µs buckets recorded at their lower edge"),
+                        ),
+                        hist,
+                        stack_role: None,
+                    }),
+                    cycle::Cyclictest::Missing(why) => {
+                        machine.cyclictest = why.clone();
+                        notes.push(why);
+                    }
+                }
+                pb.inc(units(case));
+            }
+        }
+    }
+    if let Some(cf) = cycle_fifo {
+        machine.rt_granted = cf;
+    }
+
+    if let Some(runner) = stack {
+        pb.set_message("stack");
+        let ctx = StackContext {
+            out: &opts.out,
+            duration_s: opts.cycle_s(),
+            quick: opts.quick,
+            priority: opts.priority,
+            progress: &pb,
+        };
+        for r in runner.run(&ctx)? {
+            measured.push(Measured {
+                row: row(
+                    &r.name,
+                    r.name.clone(),
+                    r.payload_bytes,
+                    CaseKind::Stack,
+                    &r.hist,
+                    Costs {
+                        bench_s: None,
+                        peer_s: Some(r.cpu_s),
+                        wall_s: r.wall_s,
+                    },
+                    r.detail,
+                ),
+                hist: r.hist,
+                stack_role: Some(r.role),
+            });
+        }
+    }
+    pb.finish_and_clear();
+
+    let report = report::assemble(machine, &measured, notes);
+    report::write_all(&opts.out, &report, &measured)?;
+    Ok(report)
+}

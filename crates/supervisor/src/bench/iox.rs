@@ -1,0 +1,220 @@
+//! iceoryx2 ports for the frame round trip, used directly rather than
+//! through `hand_bus`.
+//!
+//! Why: `hand_bus::Publisher::publish` takes the sample by value and
+//! copies it into the loan, and `hand_bus::Subscriber::receive` copies the
+//! payload out. For the 216-byte state sample that *is* the stack's path
+//! (and the state cases use `hand_bus`), but for a 300 KB frame the copies
+//! would measure memory bandwidth and hide what zero-copy buys. Here the
+//! producer writes into the loaned sample before the timer starts and the
+//! consumer reads the header in place.
+//!
+//! Everything else mirrors `hand_bus` so the two payloads compare: the same
+//! iceoryx2 configuration, an event service beside the topic, notify after
+//! every send, and the same spin / block / spin-then-block wait.
+
+use core::mem::MaybeUninit;
+use core::time::Duration;
+
+use hand_bus::{monotonic_ns, WaitStrategy};
+use iceoryx2::config::Config;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{
+    ipc, Node, NodeBuilder, NodeName, PortFactory as _, ServiceName, SignalHandlingMode,
+};
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use super::payload::BenchFrame;
+
+/// A loaned, not yet written frame.
+pub type FrameLoan = SampleMutUninit<ipc::Service, MaybeUninit<BenchFrame>, ()>;
+/// A written frame, ready to send.
+pub type FrameOut = SampleMut<ipc::Service, BenchFrame, ()>;
+/// A received frame, read in place.
+pub type FrameIn = Sample<ipc::Service, BenchFrame, ()>;
+
+/// One process's end of the frame ping-pong: a publisher (and notifier) on
+/// `tx`, a subscriber (and listener) on `rx`.
+pub struct FramePorts {
+    tx_factory: PubSubFactory<ipc::Service, BenchFrame, ()>,
+    rx_factory: PubSubFactory<ipc::Service, BenchFrame, ()>,
+    publisher: Publisher<ipc::Service, BenchFrame, ()>,
+    notifier: Notifier<ipc::Service>,
+    subscriber: Subscriber<ipc::Service, BenchFrame, ()>,
+    listener: Listener<ipc::Service>,
+    // Declared last: dropped after the ports that belong to it.
+    _node: Node<ipc::Service>,
+}
+
+fn pubsub(
+    node: &Node<ipc::Service>,
+    service: &str,
+) -> Result<PubSubFactory<ipc::Service, BenchFrame, ()>, String> {
+    let name = ServiceName::new(service).map_err(|e| format!("service name {service:?}: {e:?}"))?;
+    // One message in flight: a buffer of 2 is never full, and each chunk
+    // of the publisher's pool costs 300 KB of shared memory.
+    node.service_builder(&name)
+        .publish_subscribe::<BenchFrame>()
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .subscriber_max_buffer_size(2)
+        .subscriber_max_borrowed_samples(1)
+        .max_publishers(1)
+        .max_subscribers(1)
+        .max_nodes(4)
+        .open_or_create()
+        .map_err(|e| format!("opening the frame service {service:?}: {e}"))
+}
+
+fn event(
+    node: &Node<ipc::Service>,
+    service: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, String> {
+    let name = ServiceName::new(service).map_err(|e| format!("service name {service:?}: {e:?}"))?;
+    node.service_builder(&name)
+        .event()
+        .max_notifiers(1)
+        .max_listeners(1)
+        .max_nodes(4)
+        .open_or_create()
+        .map_err(|e| format!("opening the event service {service:?}: {e}"))
+}
+
+impl FramePorts {
+    /// Opens (creating if needed) the services `tx` and `rx` and this
+    /// process's ports on them, as node `node_name`.
+    pub fn open(node_name: &str, tx: &str, rx: &str) -> Result<Self, String> {
+        let name =
+            NodeName::new(node_name).map_err(|e| format!("node name {node_name:?}: {e:?}"))?;
+        let config = Config::default();
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| {
+                format!("creating the iceoryx2 node {node_name:?}: {e}; check that /tmp/iceoryx2 is writable")
+            })?;
+        let tx_factory = pubsub(&node, tx)?;
+        let rx_factory = pubsub(&node, rx)?;
+        let publisher = tx_factory
+            .publisher_builder()
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| format!("creating the frame publisher on {tx:?}: {e}"))?;
+        let notifier = event(&node, tx)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| format!("creating the notifier on {tx:?}: {e}"))?;
+        let subscriber = rx_factory
+            .subscriber_builder()
+            .buffer_size(2)
+            .create()
+            .map_err(|e| format!("creating the frame subscriber on {rx:?}: {e}"))?;
+        let listener = event(&node, rx)?
+            .listener_builder()
+            .create()
+            .map_err(|e| format!("creating the listener on {rx:?}: {e}"))?;
+        Ok(Self {
+            tx_factory,
+            rx_factory,
+            publisher,
+            notifier,
+            subscriber,
+            listener,
+            _node: node,
+        })
+    }
+
+    /// True once the other process's subscriber and publisher exist.
+    pub fn connected(&self) -> bool {
+        self.tx_factory.dynamic_config().number_of_subscribers() >= 1
+            && self.rx_factory.dynamic_config().number_of_publishers() >= 1
+    }
+
+    /// A loaned, uninitialised frame in shared memory.
+    pub fn loan(&self) -> Result<FrameLoan, String> {
+        self.publisher
+            .loan_uninit()
+            .map_err(|e| format!("loaning a frame: {e}"))
+    }
+
+    /// Sends `sample` and notifies the listener, as `hand_bus` does.
+    pub fn send(&self, sample: FrameOut) -> Result<(), String> {
+        sample.send().map_err(|e| format!("sending a frame: {e}"))?;
+        self.notifier
+            .notify()
+            .map_err(|e| format!("notifying the frame event: {e}"))?;
+        Ok(())
+    }
+
+    /// The oldest received frame, if any.
+    pub fn receive(&self) -> Result<Option<FrameIn>, String> {
+        self.subscriber
+            .receive()
+            .map_err(|e| format!("receiving a frame: {e}"))
+    }
+
+    /// Waits until a frame is buffered (true) or `timeout_ns` passed
+    /// (false), with `hand_bus::Subscriber::wait`'s strategies.
+    pub fn wait(&self, strategy: WaitStrategy, timeout_ns: u64) -> Result<bool, String> {
+        let deadline = monotonic_ns().saturating_add(timeout_ns);
+        match strategy {
+            WaitStrategy::Block => self.block_until(deadline),
+            WaitStrategy::Spin => self.spin_until(deadline),
+            WaitStrategy::SpinThenBlock { spin_ns } => {
+                let spin_deadline = monotonic_ns().saturating_add(spin_ns).min(deadline);
+                if self.spin_until(spin_deadline)? {
+                    Ok(true)
+                } else {
+                    self.block_until(deadline)
+                }
+            }
+        }
+    }
+
+    fn has_samples(&self) -> Result<bool, String> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| format!("checking the frame buffer: {e:?}"))
+    }
+
+    fn spin_until(&self, deadline_ns: u64) -> Result<bool, String> {
+        loop {
+            if self.has_samples()? {
+                return Ok(true);
+            }
+            if monotonic_ns() >= deadline_ns {
+                return Ok(false);
+            }
+            for _ in 0..64 {
+                core::hint::spin_loop();
+            }
+        }
+    }
+
+    fn block_until(&self, deadline_ns: u64) -> Result<bool, String> {
+        loop {
+            if self.has_samples()? {
+                return Ok(true);
+            }
+            let now = monotonic_ns();
+            if now >= deadline_ns {
+                return Ok(false);
+            }
+            match self
+                .listener
+                .timed_wait(|_| {}, Duration::from_nanos(deadline_ns - now))
+            {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(format!("waiting on the frame event: {e}")),
+            }
+        }
+    }
+}

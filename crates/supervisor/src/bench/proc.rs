@@ -1,0 +1,268 @@
+//! The peer process: finding it, starting it with the file descriptors it
+//! needs, collecting what it reports; CPU time.
+//!
+//! File descriptors (socket ends, eventfds) are created close-on-exec and
+//! made inheritable only in the child, between `fork` and `exec`: a second
+//! bench running at the same time (tests run in parallel) never inherits
+//! them, so a dead peer always shows as end-of-file or a timeout.
+
+use std::io::Read;
+use std::os::fd::RawFd;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use super::BenchError;
+
+/// Name of the peer binary.
+pub const PEER_BIN: &str = "bench-peer";
+
+/// The peer binary: `explicit` if given, else `bench-peer` beside the
+/// current executable (or one directory up, where a test binary in
+/// `target/*/deps` finds it).
+pub fn find_peer(explicit: Option<&Path>) -> Result<PathBuf, BenchError> {
+    if let Some(p) = explicit {
+        return if p.is_file() {
+            Ok(p.to_path_buf())
+        } else {
+            Err(BenchError::PeerNotFound {
+                path: p.to_path_buf(),
+            })
+        };
+    }
+    let exe = std::env::current_exe().map_err(|source| BenchError::Io {
+        what: "finding the current executable".into(),
+        source,
+    })?;
+    let dir = exe.parent().unwrap_or(Path::new("."));
+    let mut candidates = vec![dir.join(PEER_BIN)];
+    if let Some(up) = dir.parent() {
+        candidates.push(up.join(PEER_BIN));
+    }
+    candidates
+        .iter()
+        .find(|p| p.is_file())
+        .cloned()
+        .ok_or_else(|| BenchError::PeerNotFound {
+            path: candidates[0].clone(),
+        })
+}
+
+/// CPU time (user + system) of the calling thread, s.
+pub fn thread_cpu_s() -> f64 {
+    rusage_s(libc::RUSAGE_THREAD)
+}
+
+/// CPU time (user + system) of the whole process, s.
+pub fn process_cpu_s() -> f64 {
+    rusage_s(libc::RUSAGE_SELF)
+}
+
+fn rusage_s(who: libc::c_int) -> f64 {
+    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
+    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
+    // SAFETY: `ru` is a valid, writable rusage.
+    let rc = unsafe { libc::getrusage(who, &mut ru) };
+    if rc != 0 {
+        return 0.0;
+    }
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
+/// A running peer. Dropping it kills it if it still runs (it is our own
+/// child, killed by its handle), so an error in the bench never leaves a
+/// spinning peer behind.
+pub struct Peer {
+    case: String,
+    child: Option<Child>,
+    stdout: Option<JoinHandle<String>>,
+    stderr: Option<JoinHandle<String>>,
+}
+
+/// What a peer printed, once it exited successfully.
+#[derive(Debug, Clone, Default)]
+pub struct PeerOutput {
+    /// `key=value` lines of its standard output, in order.
+    pub lines: Vec<(String, String)>,
+    /// Its `cpu_s=` line: CPU time over the recorded part, s.
+    pub cpu_s: f64,
+    /// Its standard error (warnings).
+    pub stderr: String,
+}
+
+impl PeerOutput {
+    /// Every value of `key`, in order.
+    pub fn values<'a>(&'a self, key: &'a str) -> impl Iterator<Item = &'a str> + 'a {
+        self.lines
+            .iter()
+            .filter(move |(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+fn drain<R: Read + Send + 'static>(r: Option<R>) -> Option<JoinHandle<String>> {
+    r.map(|mut r| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = r.read_to_string(&mut s);
+            s
+        })
+    })
+}
+
+impl Peer {
+    /// Starts `exe args…` for case `case`, making `keep_fds` inheritable in
+    /// the child only. Its output is read by two threads, so a chatty peer
+    /// never blocks on a full pipe.
+    pub fn spawn(
+        case: &str,
+        exe: &Path,
+        args: &[String],
+        keep_fds: &[RawFd],
+    ) -> Result<Peer, BenchError> {
+        let mut cmd = Command::new(exe);
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let fds = keep_fds.to_vec();
+        // SAFETY: between fork and exec only async-signal-safe calls are
+        // made (fcntl, prctl, getppid), on memory copied into the closure.
+        unsafe {
+            cmd.pre_exec(move || {
+                for &fd in &fds {
+                    let flags = libc::fcntl(fd, libc::F_GETFD);
+                    if flags < 0 || libc::fcntl(fd, libc::F_SETFD, flags & !libc::FD_CLOEXEC) < 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                }
+                // Die with the bench: a spinning orphan would skew every
+                // later measurement on the machine.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                if libc::getppid() == 1 {
+                    return Err(std::io::Error::other("the bench exited during start-up"));
+                }
+                Ok(())
+            });
+        }
+        let mut child = cmd.spawn().map_err(|e| BenchError::Case {
+            case: case.to_owned(),
+            detail: format!(
+                "cannot start {} ({e}); build it with `cargo build -p supervisor --bins`",
+                exe.display()
+            ),
+        })?;
+        let stdout = drain(child.stdout.take());
+        let stderr = drain(child.stderr.take());
+        Ok(Peer {
+            case: case.to_owned(),
+            child: Some(child),
+            stdout,
+            stderr,
+        })
+    }
+
+    /// `Some(status)` when the peer has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child
+            .as_mut()
+            .and_then(|c| c.try_wait().ok().flatten())
+    }
+
+    /// An error describing why the case failed with `detail`, with the
+    /// peer's state and standard error (the peer is killed first if it
+    /// still runs).
+    pub fn failure(mut self, detail: String) -> BenchError {
+        let status = self.exited();
+        self.kill();
+        let stderr = self
+            .stderr
+            .take()
+            .and_then(|h| h.join().ok())
+            .unwrap_or_default();
+        let peer = match status {
+            Some(s) => format!("the peer exited ({s})"),
+            None => "the peer was still running and was stopped".to_owned(),
+        };
+        let tail = stderr.trim();
+        BenchError::Case {
+            case: self.case.clone(),
+            detail: if tail.is_empty() {
+                format!("{detail}; {peer}")
+            } else {
+                format!("{detail}; {peer}; its stderr: {tail}")
+            },
+        }
+    }
+
+    fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            if c.try_wait().ok().flatten().is_none() {
+                let _ = c.kill();
+            }
+            let _ = c.wait();
+        }
+    }
+
+    /// Waits up to `timeout` for the peer to exit, then parses its output;
+    /// an error if it fails, hangs or reports no `cpu_s`.
+    pub fn finish(mut self, timeout: Duration) -> Result<PeerOutput, BenchError> {
+        let start = Instant::now();
+        let status = loop {
+            if let Some(s) = self.exited() {
+                break s;
+            }
+            if start.elapsed() > timeout {
+                return Err(self.failure(format!(
+                    "the peer did not exit within {:.0} s after the last message",
+                    timeout.as_secs_f64()
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        };
+        self.child = None;
+        let stdout = self
+            .stdout
+            .take()
+            .and_then(|h| h.join().ok())
+            .unwrap_or_default();
+        let stderr = self
+            .stderr
+            .take()
+            .and_then(|h| h.join().ok())
+            .unwrap_or_default();
+        if !status.success() {
+            return Err(BenchError::Case {
+                case: self.case.clone(),
+                detail: format!("the peer failed ({status}): {}", stderr.trim()),
+            });
+        }
+        let lines: Vec<(String, String)> = stdout
+            .lines()
+            .filter_map(|l| l.split_once('='))
+            .map(|(k, v)| (k.trim().to_owned(), v.trim().to_owned()))
+            .collect();
+        let cpu_s = lines
+            .iter()
+            .find(|(k, _)| k == "cpu_s")
+            .and_then(|(_, v)| v.parse().ok())
+            .ok_or_else(|| BenchError::Case {
+                case: self.case.clone(),
+                detail: format!("the peer reported no cpu_s line; its output was: {stdout:?}"),
+            })?;
+        Ok(PeerOutput {
+            lines,
+            cpu_s,
+            stderr,
+        })
+    }
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}

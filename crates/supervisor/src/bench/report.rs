@@ -1,0 +1,580 @@
+//! The bench's report: the machine, the ratios and targets of issue 4, and
+//! the files `bench.json`, `bench.md`, `<id>.hgrm`, `latency.svg`,
+//! `cycle.svg`.
+//!
+//! Ratios (keys of `bench.json`'s `ratios`):
+//! - `iceoryx2_spin_over_uds_p50_state`, `…_frame`: iceoryx2-spin p50 over
+//!   the Unix socket's p50, per payload (targets ≤ 1/3 and ≤ 1/20);
+//! - `cycle_p99_over_bare_p99`: `PeriodicCycle`'s p99 wake-up over the bare
+//!   loop's (target ≤ 1.5);
+//! - with case 3, `<row>_p50_over_roundtrip_p50` for a sensor-to-actuator
+//!   row over the state round trip of its wait strategy (target ≤ 1.5), and
+//!   `<row>_p99_over_bare_p99` for each wake-up row (≤ 1.5).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use hand_bus::{apply_rt, RtConfig};
+use serde::{Deserialize, Serialize};
+
+use super::{
+    BenchError, BenchOptions, BenchReport, CaseKind, CaseRow, Measured, Payload, StackRole,
+    Transport,
+};
+use crate::histogram::write_hgrm;
+use crate::plot::plot_percentiles;
+
+/// The machine a run measured, and the run's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MachineInfo {
+    /// Online CPUs.
+    pub cores: usize,
+    /// Kernel release (`uname -r`).
+    pub kernel: String,
+    /// Kernel build (`uname -v`; says PREEMPT_RT or PREEMPT_DYNAMIC).
+    pub kernel_version: String,
+    /// `SCHED_FIFO` at the requested priority was granted to the cycle
+    /// processes (or, without cycle cases, to a probe thread).
+    pub rt_granted: bool,
+    /// `mlockall` succeeded in the cycle processes.
+    pub memory_locked: bool,
+    /// CPU model (`/proc/cpuinfo`).
+    pub cpu_model: String,
+    /// Host name.
+    pub hostname: String,
+    /// When the run started, UTC, `YYYY-MM-DD HH:MM:SS`.
+    pub date_utc: String,
+    /// Load averages (1, 5, 15 min) when the run started.
+    pub load_avg: [f64; 3],
+    /// Where `cyclictest` is, or why it did not run.
+    pub cyclictest: String,
+    /// Quick mode.
+    pub quick: bool,
+    /// Recorded round trips per case.
+    pub samples: u64,
+    /// Warm-up round trips per case.
+    pub warmup: u64,
+    /// Seconds per cycle case.
+    pub cycle_s: f64,
+    /// `SCHED_FIFO` priority asked for the cycles.
+    pub priority: u8,
+    /// Spin time of the spin-then-block cases, ns.
+    pub spin_ns: u64,
+}
+
+impl MachineInfo {
+    /// Reads the machine; probes `SCHED_FIFO` in a throw-away thread.
+    pub fn probe(opts: &BenchOptions) -> MachineInfo {
+        // SAFETY: an all-zero utsname is valid; uname only writes it.
+        let mut u: libc::utsname = unsafe { core::mem::zeroed() };
+        // SAFETY: `u` is writable.
+        let ok = unsafe { libc::uname(&mut u) } == 0;
+        let field = |f: &[libc::c_char]| {
+            if !ok {
+                return String::from("unknown");
+            }
+            let bytes: Vec<u8> = f
+                .iter()
+                .take_while(|&&c| c != 0)
+                .map(|&c| c as u8)
+                .collect();
+            String::from_utf8_lossy(&bytes).into_owned()
+        };
+        let priority = opts.priority;
+        let rt_granted = std::thread::spawn(move || {
+            apply_rt(&RtConfig {
+                priority: Some(priority),
+                lock_memory: false,
+                cpu: None,
+            })
+            .fifo_granted
+        })
+        .join()
+        .unwrap_or(false);
+        let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.trim().to_owned())
+            })
+            .unwrap_or_else(|| "unknown".into());
+        let load: Vec<f64> = std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .split_whitespace()
+            .take(3)
+            .filter_map(|v| v.parse().ok())
+            .collect();
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        MachineInfo {
+            cores,
+            kernel: field(&u.release),
+            kernel_version: field(&u.version),
+            rt_granted,
+            memory_locked: false,
+            cpu_model,
+            hostname: field(&u.nodename),
+            date_utc: utc_now(),
+            load_avg: [
+                load.first().copied().unwrap_or(f64::NAN),
+                load.get(1).copied().unwrap_or(f64::NAN),
+                load.get(2).copied().unwrap_or(f64::NAN),
+            ],
+            cyclictest: super::cycle::find_cyclictest()
+                .map_or_else(|| "not installed".into(), |p| p.display().to_string()),
+            quick: opts.quick,
+            samples: opts.samples,
+            warmup: opts.warmup(),
+            cycle_s: opts.cycle_s(),
+            priority: opts.priority,
+            spin_ns: opts.spin_ns,
+        }
+    }
+}
+
+/// Now, UTC, `YYYY-MM-DD HH:MM:SS` (civil-from-days, no time-zone data).
+fn utc_now() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs()) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+/// One target of the issue, checked against this run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetCheck {
+    /// What is compared.
+    pub what: String,
+    /// The key in `ratios`.
+    pub ratio: String,
+    /// The ratio measured; `None` when a case it needs did not run.
+    pub value: Option<f64>,
+    /// The largest ratio that meets the target.
+    pub limit: f64,
+    /// Met, missed, or `None` (not measured).
+    pub met: Option<bool>,
+}
+
+fn snake(s: &str) -> String {
+    s.replace('-', "_")
+}
+
+fn find<'a>(m: &'a [Measured], name: &str, payload: usize) -> Option<&'a CaseRow> {
+    m.iter()
+        .map(|x| &x.row)
+        .find(|r| r.name == name && r.payload_bytes == payload && r.kind != CaseKind::Stack)
+}
+
+/// Builds the report's ratios and targets from the measured rows.
+pub(super) fn assemble(
+    machine: MachineInfo,
+    measured: &[Measured],
+    mut notes: Vec<String>,
+) -> BenchReport {
+    let mut ratios = BTreeMap::new();
+    let mut targets = Vec::new();
+    let put = |ratios: &mut BTreeMap<String, f64>, key: &str, a: u64, b: u64| {
+        if b > 0 {
+            ratios.insert(key.to_owned(), a as f64 / b as f64);
+        }
+    };
+    for (p, limit) in [(Payload::State, 1.0 / 3.0), (Payload::Frame, 1.0 / 20.0)] {
+        let key = format!("iceoryx2_spin_over_uds_p50_{}", p.label());
+        if let (Some(s), Some(u)) = (
+            find(measured, Transport::IoxSpin.name(), p.bytes()),
+            find(measured, Transport::Uds.name(), p.bytes()),
+        ) {
+            put(&mut ratios, &key, s.p50_ns, u.p50_ns);
+        }
+        targets.push((
+            format!(
+                "iceoryx2-spin p50 / uds p50, {} ({} B)",
+                if p == Payload::State {
+                    "state sample"
+                } else {
+                    "640×480 frame"
+                },
+                p.bytes()
+            ),
+            key,
+            limit,
+        ));
+    }
+    let bare = find(measured, "bare-loop", 0);
+    if let (Some(c), Some(b)) = (find(measured, "periodic-cycle", 0), bare) {
+        put(&mut ratios, "cycle_p99_over_bare_p99", c.p99_ns, b.p99_ns);
+    }
+    targets.push((
+        "PeriodicCycle p99 wake-up / bare loop p99".into(),
+        "cycle_p99_over_bare_p99".into(),
+        1.5,
+    ));
+    let mut s2a_rows = 0;
+    for m in measured {
+        match m.stack_role {
+            Some(StackRole::SensorToActuator { strategy }) => {
+                s2a_rows += 1;
+                let rt = Transport::for_strategy(strategy).name();
+                let key = format!("{}_p50_over_roundtrip_p50", snake(&m.row.name));
+                if let Some(r) = find(measured, rt, Payload::State.bytes()) {
+                    put(&mut ratios, &key, m.row.p50_ns, r.p50_ns);
+                } else {
+                    notes.push(format!(
+                        "{}: no {rt} state round trip in this run to compare with",
+                        m.row.name
+                    ));
+                }
+                targets.push((
+                    format!("{} p50 / {rt} state round trip p50", m.row.name),
+                    key,
+                    1.5,
+                ));
+            }
+            Some(StackRole::WakeUp) => {
+                let key = format!("{}_p99_over_bare_p99", snake(&m.row.name));
+                if let Some(b) = bare {
+                    put(&mut ratios, &key, m.row.p99_ns, b.p99_ns);
+                }
+                targets.push((format!("{} p99 / bare loop p99", m.row.name), key, 1.5));
+            }
+            None => {}
+        }
+    }
+    if s2a_rows == 0 {
+        targets.push((
+            "stack sensor-to-actuator p50 / round trip of its wait strategy (case 3 not run)"
+                .into(),
+            "stack_s2a_p50_over_roundtrip_p50".into(),
+            1.5,
+        ));
+    }
+    let targets = targets
+        .into_iter()
+        .map(|(what, ratio, limit)| {
+            let value = ratios.get(&ratio).copied();
+            TargetCheck {
+                what,
+                ratio,
+                value,
+                limit,
+                met: value.map(|v| v <= limit),
+            }
+        })
+        .collect();
+    BenchReport {
+        machine,
+        cases: measured.iter().map(|m| m.row.clone()).collect(),
+        ratios,
+        targets,
+        notes,
+    }
+}
+
+fn io_err(what: String) -> impl FnOnce(std::io::Error) -> BenchError {
+    move |source| BenchError::Io { what, source }
+}
+
+/// Writes every file of the report into `dir`.
+pub(super) fn write_all(
+    dir: &Path,
+    report: &BenchReport,
+    measured: &[Measured],
+) -> Result<(), BenchError> {
+    let json = serde_json::to_string_pretty(report)?;
+    let path = dir.join("bench.json");
+    std::fs::write(&path, json + "\n").map_err(io_err(format!("writing {}", path.display())))?;
+
+    for m in measured {
+        let path = dir.join(format!("{}.hgrm", m.row.id));
+        let f = File::create(&path).map_err(io_err(format!("creating {}", path.display())))?;
+        write_hgrm(&m.hist, BufWriter::new(f), 1000.0)
+            .map_err(io_err(format!("writing {}", path.display())))?;
+    }
+
+    let label = |r: &CaseRow| {
+        if r.payload_bytes > 0 {
+            format!("{} ({} B)", r.id, r.payload_bytes)
+        } else {
+            r.id.clone()
+        }
+    };
+    let latency: Vec<(String, &Measured)> = measured
+        .iter()
+        .filter(|m| {
+            m.row.kind == CaseKind::Roundtrip
+                || matches!(m.stack_role, Some(StackRole::SensorToActuator { .. }))
+        })
+        .map(|m| (label(&m.row), m))
+        .collect();
+    if !latency.is_empty() {
+        let series: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
+            latency.iter().map(|(l, m)| (l.as_str(), &m.hist)).collect();
+        plot_percentiles(
+            &series,
+            &dir.join("latency.svg"),
+            "Round-trip latency, one message outstanding",
+        )?;
+    }
+    let cycle: Vec<(String, &Measured)> = measured
+        .iter()
+        .filter(|m| m.row.kind == CaseKind::Cycle || m.stack_role == Some(StackRole::WakeUp))
+        .map(|m| (label(&m.row), m))
+        .collect();
+    if !cycle.is_empty() {
+        let series: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
+            cycle.iter().map(|(l, m)| (l.as_str(), &m.hist)).collect();
+        plot_percentiles(
+            &series,
+            &dir.join("cycle.svg"),
+            "Cycle wake-up latency at 1 kHz",
+        )?;
+    }
+
+    let path = dir.join("bench.md");
+    std::fs::write(&path, markdown(report))
+        .map_err(io_err(format!("writing {}", path.display())))?;
+    Ok(())
+}
+
+/// A latency in µs with three significant digits.
+fn us(ns: u64) -> String {
+    let v = ns as f64 / 1000.0;
+    if v < 10.0 {
+        format!("{v:.2}")
+    } else if v < 100.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.0}")
+    }
+}
+
+fn table(out: &mut String, rows: &[&CaseRow]) {
+    out.push_str(
+        "| case | payload | count | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | CPU s bench | CPU s peer | cores busy |\n\
+         | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+    );
+    for r in rows {
+        let cpu = |c: Option<f64>| c.map_or("–".to_owned(), |c| format!("{c:.2}"));
+        let busy = if r.wall_s > 0.0 {
+            format!("{:.2}", r.cpu_s / r.wall_s)
+        } else {
+            "–".into()
+        };
+        let payload = if r.payload_bytes > 0 {
+            format!("{} B", r.payload_bytes)
+        } else {
+            "–".into()
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {payload} | {} | {} | {} | {} | {} | {} | {} | {} | {busy} |",
+            r.name,
+            r.count,
+            us(r.p50_ns),
+            us(r.p90_ns),
+            us(r.p99_ns),
+            us(r.p999_ns),
+            us(r.max_ns),
+            cpu(r.cpu_bench_s),
+            cpu(r.cpu_peer_s),
+        );
+    }
+}
+
+/// What this machine's noise means for the figures, in one sentence.
+pub fn noise_sentence(report: &BenchReport) -> String {
+    let m = &report.machine;
+    let load = m.load_avg[0];
+    let per_core = load / m.cores.max(1) as f64;
+    let mut evidence = Vec::new();
+    if let Some(b) = report.cases.iter().find(|c| c.name == "bare-loop") {
+        evidence.push(format!(
+            "the bare 1 kHz loop woke {} µs late at p50 and {} µs at p99 (max {} µs)",
+            us(b.p50_ns),
+            us(b.p99_ns),
+            us(b.max_ns)
+        ));
+    }
+    if let Some(f) = report.cases.iter().find(|c| c.name == "eventfd") {
+        if f.p50_ns > 0 {
+            evidence.push(format!(
+                "the eventfd floor's p99.9 is {:.1}× its p50",
+                f.p999_ns as f64 / f.p50_ns as f64
+            ));
+        }
+    }
+    let evidence = if evidence.is_empty() {
+        String::new()
+    } else {
+        format!("; {}", evidence.join(" and "))
+    };
+    let mut reasons = Vec::new();
+    if per_core > 0.5 {
+        reasons.push(format!(
+            "other work was running (load average {load:.2} on {} cores at the start)",
+            m.cores
+        ));
+    }
+    if !m.rt_granted {
+        reasons
+            .push("SCHED_FIFO was refused, so every loop ran under normal scheduling".to_owned());
+    }
+    if m.cores < 4 {
+        reasons.push(format!(
+            "{} cores cannot keep a spinning pair of processes apart from the rest of the system: any third \
+             runnable task preempts a spinner for a whole time slice (milliseconds)",
+            m.cores
+        ));
+    }
+    if reasons.is_empty() {
+        format!(
+            "This machine was quiet (load average {load:.2} on {} cores at the start, SCHED_FIFO granted{evidence}): \
+             the tails are mostly the kernel's and the transports' own, though absolute figures still move by several \
+             per cent from run to run, so the ratios are the figures to compare.",
+            m.cores
+        )
+    } else {
+        format!(
+            "This machine was noisy for real-time work: {}{evidence}. So the tails (p99 and beyond) mostly show other \
+             tasks taking the CPU, not the transports: compare the cases of this run with each other (the ratios), \
+             not with figures from another run or machine, and measure again on an idle machine with SCHED_FIFO \
+             granted and isolated cores before quoting tail latencies.",
+            reasons.join("; ")
+        )
+    }
+}
+
+/// `bench.md`.
+pub fn markdown(report: &BenchReport) -> String {
+    let m = &report.machine;
+    let mut out = String::new();
+    let _ = writeln!(out, "# Latency and jitter benchmark\n");
+    let _ = writeln!(
+        out,
+        "{} UTC on `{}`: {} cores ({}), kernel {} (`{}`), SCHED_FIFO {} at priority {}, memory {}; \
+         load average {:.2} / {:.2} / {:.2} at the start.\n",
+        m.date_utc,
+        m.hostname,
+        m.cores,
+        m.cpu_model,
+        m.kernel,
+        m.kernel_version,
+        if m.rt_granted { "granted" } else { "refused" },
+        m.priority,
+        if m.memory_locked { "locked" } else { "not locked" },
+        m.load_avg[0],
+        m.load_avg[1],
+        m.load_avg[2],
+    );
+    let _ = writeln!(
+        out,
+        "{} round trips recorded per case after {} warm-up ones{}; cycles for {} s each at 1 kHz. \
+         Reproduce with `supervisor bench --out runs/bench{}`.\n",
+        m.samples,
+        m.warmup,
+        if m.quick { " (quick mode)" } else { "" },
+        m.cycle_s,
+        if m.quick { " --quick" } else { "" },
+    );
+    let rows = |k: CaseKind| {
+        report
+            .cases
+            .iter()
+            .filter(|c| c.kind == k)
+            .collect::<Vec<_>>()
+    };
+    let rt = rows(CaseKind::Roundtrip);
+    if !rt.is_empty() {
+        out.push_str("## Transport round trips (two processes, one message outstanding)\n\n");
+        table(&mut out, &rt);
+        out.push('\n');
+    }
+    let cy = rows(CaseKind::Cycle);
+    if !cy.is_empty() {
+        out.push_str("## Cycle wake-up latency at 1 kHz\n\n");
+        table(&mut out, &cy);
+        out.push('\n');
+    }
+    let st = rows(CaseKind::Stack);
+    if !st.is_empty() {
+        out.push_str("## The whole stack in real time\n\n");
+        table(&mut out, &st);
+        out.push('\n');
+    }
+    out.push_str("## Targets of issue 4\n\n| target | measured | limit | result |\n| --- | ---: | ---: | --- |\n");
+    for t in &report.targets {
+        let _ = writeln!(
+            out,
+            "| {} | {} | ≤ {:.3} | {} |",
+            t.what,
+            t.value.map_or("–".into(), |v| format!("{v:.3}")),
+            t.limit,
+            match t.met {
+                Some(true) => "met",
+                Some(false) => "**missed**",
+                None => "not measured",
+            }
+        );
+    }
+    out.push_str("\n## Noise\n\n");
+    out.push_str(&noise_sentence(report));
+    out.push_str("\n\n## How each case ran\n\n");
+    for c in &report.cases {
+        let _ = writeln!(out, "- `{}`: {}", c.id, c.detail);
+    }
+    out.push_str(
+        "\nThe timer covers send, wake-up, the echo and its receipt; the payload is written before it starts. \
+         Every echo's sequence number and the sentinels at both ends are checked, and every 100th message is an \
+         extra, untimed one whose whole payload both ends check. CPU time is over the recorded part: the bench's \
+         measuring thread and the peer process; \"cores busy\" is their sum over the wall time.\n",
+    );
+    if !report.notes.is_empty() {
+        out.push_str("\n## Notes\n\n");
+        for n in &report.notes {
+            let _ = writeln!(out, "- {n}");
+        }
+    }
+    out.push_str(
+        "\nFiles: `bench.json`, one `<case>.hgrm` per case (HdrHistogram percentile format, µs), \
+         `latency.svg`, `cycle.svg`.\n",
+    );
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_date_has_the_shape() {
+        let d = utc_now();
+        assert_eq!(d.len(), 19, "{d}");
+        assert!(d.starts_with("20"), "{d}");
+    }
+
+    #[test]
+    fn us_keeps_three_digits() {
+        assert_eq!(us(1_234), "1.23");
+        assert_eq!(us(12_345), "12.3");
+        assert_eq!(us(123_456), "123");
+    }
+}

@@ -1,0 +1,570 @@
+//! Case 1, the bench's side: one ping-pong per transport and payload, with
+//! a `bench-peer` process as the other side.
+//!
+//! One message is outstanding at a time. For each message the bench
+//! 1. writes the whole payload where the transport wants it (into the
+//!    loaned sample for iceoryx2, into the send buffer for the socket),
+//! 2. reads the clock, sends, waits for the echo, reads the clock,
+//! 3. checks the echo's sequence number, kind and sentinels (and, on a
+//!    check message, every word), outside the timed region.
+//!
+//! Warm-up messages go first and are not recorded; every
+//! [`CHECK_EVERY`]th message is an extra, untimed check message. So the
+//! histogram holds exactly `samples` round trips.
+
+use std::os::fd::{AsRawFd, OwnedFd};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use hand_bus::{monotonic_ns, Bus, PlantState, ServiceNames, WaitStrategy};
+use hdrhistogram::Histogram;
+use indicatif::ProgressBar;
+
+use super::iox::{FrameIn, FrameOut, FramePorts};
+use super::payload::{
+    check_body, check_header, check_state, fill_body, kind, make_state, stamp, touch_body,
+    word_buffer, BenchFrame, CHECK_EVERY, FRAME_WORDS,
+};
+use super::proc::{thread_cpu_s, Peer, PeerOutput};
+use super::sock::{
+    as_bytes, as_bytes_mut, efd_read, efd_write, eventfd, pair_for, recv_msg, send_msg,
+    set_recv_timeout, SockKind,
+};
+use super::{BenchError, Payload, Transport};
+use crate::histogram::LatencyRecorder;
+
+/// How long the bench waits for one echo before it calls the case failed.
+const REPLY_TIMEOUT: Duration = Duration::from_secs(10);
+/// The slice of [`REPLY_TIMEOUT`] after which a wait returns to check.
+const WAIT_SLICE: Duration = Duration::from_millis(100);
+const WAIT_SLICES: u32 = (REPLY_TIMEOUT.as_millis() / WAIT_SLICE.as_millis()) as u32;
+
+/// What one round-trip case measured.
+pub(super) struct RoundTripResult {
+    pub hist: Histogram<u64>,
+    pub cpu_bench_s: f64,
+    pub cpu_peer_s: f64,
+    pub wall_s: f64,
+    pub detail: String,
+}
+
+/// Everything a round-trip case needs to know.
+pub(super) struct RoundTripPlan<'a> {
+    pub case: &'a str,
+    pub transport: Transport,
+    pub payload: Payload,
+    pub samples: u64,
+    pub warmup: u64,
+    pub spin_ns: u64,
+    pub peer_exe: &'a Path,
+    /// Unique within the machine: names the iceoryx2 services.
+    pub tag: &'a str,
+}
+
+/// The bench's end of a ping-pong.
+trait PingSide {
+    /// Writes message `seq` (untimed).
+    fn prepare(&mut self, seq: u64, kind: u64) -> Result<(), String>;
+    /// Sends it and waits for the echo (timed).
+    fn exchange(&mut self) -> Result<(), String>;
+    /// Checks the echo (untimed).
+    fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String>;
+}
+
+/// Runs one round-trip case.
+pub(super) fn run(
+    plan: &RoundTripPlan<'_>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let io = |what: &str, e: std::io::Error| BenchError::Io {
+        what: format!("{what} for {}", plan.case),
+        source: e,
+    };
+    let strategy = plan.transport.strategy(plan.spin_ns);
+    let mut args = vec![
+        "roundtrip".to_owned(),
+        "--transport".to_owned(),
+        plan.transport.peer_arg().to_owned(),
+        "--payload".to_owned(),
+        plan.payload.label().to_owned(),
+    ];
+    match (plan.transport, plan.payload) {
+        (Transport::Eventfd, _) => {
+            let ping = eventfd().map_err(|e| io("creating an eventfd", e))?;
+            let pong = eventfd().map_err(|e| io("creating an eventfd", e))?;
+            args.extend([
+                "--fd".to_owned(),
+                ping.as_raw_fd().to_string(),
+                "--fd2".to_owned(),
+                pong.as_raw_fd().to_string(),
+            ]);
+            let peer = Peer::spawn(
+                plan.case,
+                plan.peer_exe,
+                &args,
+                &[ping.as_raw_fd(), pong.as_raw_fd()],
+            )?;
+            let watchdog = Watchdog::start(&pong).map_err(|e| io("duplicating the eventfd", e))?;
+            let mut side = EventfdPing {
+                ping,
+                pong,
+                value: 0,
+                got: 0,
+                progress: watchdog.progress.clone(),
+            };
+            let r = drive(&mut side, peer, plan, pb);
+            watchdog.stop();
+            r.map(|m| result(m, "two eventfds, blocking read/write".into()))
+        }
+        (Transport::Uds, payload) => {
+            let bytes = payload.bytes();
+            let (mine, theirs, kind) =
+                pair_for(bytes).map_err(|e| io("creating a Unix socket pair", e))?;
+            set_recv_timeout(mine.as_raw_fd(), WAIT_SLICE)
+                .map_err(|e| io("setting SO_RCVTIMEO", e))?;
+            args.extend([
+                "--fd".to_owned(),
+                theirs.as_raw_fd().to_string(),
+                "--sock".to_owned(),
+                kind.as_str().to_owned(),
+            ]);
+            let peer = Peer::spawn(plan.case, plan.peer_exe, &args, &[theirs.as_raw_fd()])?;
+            // Only the peer holds its end now: its death is end-of-file here.
+            drop(theirs);
+            let mut side = UdsPing {
+                fd: mine,
+                kind,
+                tx: word_buffer(bytes),
+                rx: word_buffer(bytes),
+            };
+            let detail = match kind {
+                SockKind::Seqpacket => "AF_UNIX SOCK_SEQPACKET socket pair, blocking".to_owned(),
+                SockKind::Stream => format!(
+                    "AF_UNIX SOCK_STREAM socket pair, blocking (a {bytes}-byte datagram exceeds this kernel's limit, net.core.wmem_max)"
+                ),
+            };
+            drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+        }
+        (_, Payload::State) => {
+            let strategy = strategy.expect("an iceoryx2 transport has a strategy");
+            let ping = ServiceNames::new(&format!("{}-ping", plan.tag))?;
+            let pong = ServiceNames::new(&format!("{}-pong", plan.tag))?;
+            let bus = Bus::open(ping.instance(), "bench")?;
+            let tx = bus.publisher(&ping.plant_state())?;
+            let rx = bus.subscriber(&pong.plant_state())?;
+            args.extend(strategy_args(strategy));
+            args.extend([
+                "--tx".to_owned(),
+                pong.instance().to_owned(),
+                "--rx".to_owned(),
+                ping.instance().to_owned(),
+            ]);
+            let mut peer = Peer::spawn(plan.case, plan.peer_exe, &args, &[])?;
+            if let Err(d) = wait_connected(&mut peer, || {
+                tx.subscriber_count() >= 1 && rx.publisher_count() >= 1
+            }) {
+                return Err(peer.failure(d));
+            }
+            let mut side = IoxStatePing {
+                tx,
+                rx,
+                strategy,
+                out: PlantState::default(),
+                got: PlantState::default(),
+            };
+            let detail = format!(
+                "hand_bus Publisher/Subscriber on plant_state topics (the stack's path and QoS: buffer 64, history 1; publish copies the value into the loan), {}",
+                strategy_text(strategy)
+            );
+            drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+        }
+        (_, Payload::Frame) => {
+            let strategy = strategy.expect("an iceoryx2 transport has a strategy");
+            let tx = format!("{}/frame/ping", plan.tag);
+            let rx = format!("{}/frame/pong", plan.tag);
+            let ports =
+                FramePorts::open(&format!("{}/bench", plan.tag), &tx, &rx).map_err(|d| {
+                    BenchError::Case {
+                        case: plan.case.to_owned(),
+                        detail: d,
+                    }
+                })?;
+            args.extend(strategy_args(strategy));
+            args.extend(["--tx".to_owned(), rx, "--rx".to_owned(), tx]);
+            let mut peer = Peer::spawn(plan.case, plan.peer_exe, &args, &[])?;
+            if let Err(d) = wait_connected(&mut peer, || ports.connected()) {
+                return Err(peer.failure(d));
+            }
+            let mut side = IoxFramePing {
+                ports,
+                strategy,
+                out: None,
+                got: None,
+            };
+            let detail = format!(
+                "iceoryx2 loan_uninit, written in place, send + notify; {}",
+                strategy_text(strategy)
+            );
+            drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+        }
+        (_, Payload::Empty) => Err(BenchError::Options(format!(
+            "{} needs a payload (state or frame); only eventfd runs without one",
+            plan.transport.name()
+        ))),
+    }
+}
+
+fn result(
+    (hist, cpu_bench_s, wall_s, out): (Histogram<u64>, f64, f64, PeerOutput),
+    detail: String,
+) -> RoundTripResult {
+    RoundTripResult {
+        hist,
+        cpu_bench_s,
+        wall_s,
+        cpu_peer_s: out.cpu_s,
+        detail,
+    }
+}
+
+/// The peer's command-line arguments for `strategy`.
+fn strategy_args(strategy: WaitStrategy) -> Vec<String> {
+    match strategy {
+        WaitStrategy::Spin => vec!["--strategy".into(), "spin".into()],
+        WaitStrategy::Block => vec!["--strategy".into(), "block".into()],
+        WaitStrategy::SpinThenBlock { spin_ns } => vec![
+            "--strategy".into(),
+            "spin-then-block".into(),
+            "--spin-ns".into(),
+            spin_ns.to_string(),
+        ],
+    }
+}
+
+fn strategy_text(strategy: WaitStrategy) -> String {
+    match strategy {
+        WaitStrategy::Spin => "both ends spin on the buffer".into(),
+        WaitStrategy::Block => "both ends block on the iceoryx2 event".into(),
+        WaitStrategy::SpinThenBlock { spin_ns } => {
+            format!(
+                "both ends spin {} µs, then block on the event",
+                spin_ns as f64 / 1e3
+            )
+        }
+    }
+}
+
+/// Waits until `connected()` (the peer's ports exist), up to 10 s.
+fn wait_connected(peer: &mut Peer, connected: impl Fn() -> bool) -> Result<(), String> {
+    let deadline = monotonic_ns() + REPLY_TIMEOUT.as_nanos() as u64;
+    while !connected() {
+        if let Some(status) = peer.exited() {
+            return Err(format!("the peer exited ({status}) before connecting"));
+        }
+        if monotonic_ns() > deadline {
+            return Err("the peer did not connect to the iceoryx2 services within 10 s".into());
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(())
+}
+
+/// The message loop shared by every transport; see the module docs.
+fn drive<S: PingSide>(
+    side: &mut S,
+    peer: Peer,
+    plan: &RoundTripPlan<'_>,
+    pb: &ProgressBar,
+) -> Result<(Histogram<u64>, f64, f64, PeerOutput), BenchError> {
+    let mut rec = LatencyRecorder::new();
+    let mut seq = 0u64;
+    let mut timed = 0u64;
+    let total = plan.warmup + plan.samples;
+    let mut cpu0 = None;
+    let mut shown = 0u64;
+    let run = |side: &mut S, seq: u64, kind: u64| -> Result<u64, String> {
+        side.prepare(seq, kind)?;
+        let t0 = monotonic_ns();
+        side.exchange()?;
+        let t1 = monotonic_ns();
+        side.verify(seq, kind)?;
+        Ok(t1 - t0)
+    };
+    let outcome = (|| -> Result<(), String> {
+        while timed < total {
+            seq += 1;
+            let measuring = timed >= plan.warmup;
+            let mut k = if seq.is_multiple_of(CHECK_EVERY) {
+                kind::CHECK
+            } else {
+                kind::NORMAL
+            };
+            if k == kind::NORMAL && measuring && cpu0.is_none() {
+                k = kind::MARK;
+                cpu0 = Some((thread_cpu_s(), monotonic_ns()));
+            }
+            let ns = run(side, seq, k)?;
+            if k == kind::CHECK {
+                continue;
+            }
+            if measuring {
+                rec.record(ns);
+            }
+            timed += 1;
+            if timed - shown >= 1024 {
+                pb.inc(timed - shown);
+                shown = timed;
+            }
+        }
+        Ok(())
+    })();
+    let (cpu_bench, wall) = cpu0.map_or((0.0, 0.0), |(c0, w0)| {
+        (thread_cpu_s() - c0, (monotonic_ns() - w0) as f64 * 1e-9)
+    });
+    pb.inc(timed - shown);
+    if let Err(d) = outcome.and_then(|()| run(side, seq + 1, kind::STOP).map(|_| ())) {
+        return Err(peer.failure(format!("message {seq}: {d}")));
+    }
+    let out = peer.finish(Duration::from_secs(10))?;
+    Ok((rec.histogram().clone(), cpu_bench, wall, out))
+}
+
+/// The producer's write of the whole body before the timer: the checkable
+/// word pattern on check messages, a `memset` otherwise.
+///
+/// # Safety
+///
+/// `ptr` must be valid for writes of `words` aligned `u64`s.
+unsafe fn write_body(ptr: *mut u64, words: usize, seq: u64, k: u64) {
+    if k & kind::CHECK != 0 {
+        fill_body(ptr, words, seq);
+    } else {
+        touch_body(ptr, words, seq);
+    }
+}
+
+struct IoxStatePing {
+    tx: hand_bus::Publisher<PlantState>,
+    rx: hand_bus::Subscriber<PlantState>,
+    strategy: WaitStrategy,
+    out: PlantState,
+    got: PlantState,
+}
+
+impl PingSide for IoxStatePing {
+    fn prepare(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        self.out = make_state(seq, kind);
+        Ok(())
+    }
+
+    #[inline]
+    fn exchange(&mut self) -> Result<(), String> {
+        let delivered = self.tx.publish(self.out).map_err(|e| e.to_string())?;
+        if delivered == 0 {
+            return Err("the peer's subscriber is gone".into());
+        }
+        for _ in 0..WAIT_SLICES {
+            if let Some(s) = self
+                .rx
+                .wait_receive(self.strategy, WAIT_SLICE)
+                .map_err(|e| e.to_string())?
+            {
+                self.got = s;
+                return Ok(());
+            }
+        }
+        Err("no echo within 10 s".into())
+    }
+
+    fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        check_state(&self.got, seq, kind, kind & kind::CHECK != 0)
+    }
+}
+
+struct IoxFramePing {
+    ports: FramePorts,
+    strategy: WaitStrategy,
+    out: Option<FrameOut>,
+    got: Option<FrameIn>,
+}
+
+impl PingSide for IoxFramePing {
+    fn prepare(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        let mut loan = self.ports.loan()?;
+        let p = loan.payload_mut().as_mut_ptr().cast::<u64>();
+        // SAFETY: the loan is one BenchFrame of FRAME_WORDS aligned words
+        // with no padding; stamp initialises every field that is not
+        // MaybeUninit, so assume_init is sound.
+        unsafe {
+            stamp(p, FRAME_WORDS, seq, kind);
+            write_body(p, FRAME_WORDS, seq, kind);
+            self.out = Some(loan.assume_init());
+        }
+        Ok(())
+    }
+
+    #[inline]
+    fn exchange(&mut self) -> Result<(), String> {
+        let out = self.out.take().ok_or("no frame prepared")?;
+        self.ports.send(out)?;
+        for _ in 0..WAIT_SLICES {
+            if self
+                .ports
+                .wait(self.strategy, WAIT_SLICE.as_nanos() as u64)?
+            {
+                if let Some(s) = self.ports.receive()? {
+                    self.got = Some(s);
+                    return Ok(());
+                }
+            }
+        }
+        Err("no echo within 10 s".into())
+    }
+
+    fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        let s = self.got.take().ok_or("no frame received")?;
+        let p = (s.payload() as *const BenchFrame).cast::<u64>();
+        // SAFETY: the header and tail are initialised by the peer's stamp;
+        // the body is read only on check messages, which the peer writes
+        // whole.
+        unsafe {
+            check_header(p, FRAME_WORDS, seq, kind)?;
+            if kind & kind::CHECK != 0 {
+                check_body(p, FRAME_WORDS, seq)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+struct UdsPing {
+    fd: OwnedFd,
+    kind: SockKind,
+    tx: Vec<u64>,
+    rx: Vec<u64>,
+}
+
+impl PingSide for UdsPing {
+    fn prepare(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        let n = self.tx.len();
+        // SAFETY: `tx` holds `n` words.
+        unsafe {
+            stamp(self.tx.as_mut_ptr(), n, seq, kind);
+            write_body(self.tx.as_mut_ptr(), n, seq, kind);
+        }
+        Ok(())
+    }
+
+    #[inline]
+    fn exchange(&mut self) -> Result<(), String> {
+        send_msg(self.fd.as_raw_fd(), as_bytes(&self.tx), self.kind)?;
+        recv_msg(
+            self.fd.as_raw_fd(),
+            as_bytes_mut(&mut self.rx),
+            self.kind,
+            WAIT_SLICES,
+        )
+    }
+
+    fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        let n = self.rx.len();
+        // SAFETY: `rx` holds `n` initialised words.
+        unsafe {
+            check_header(self.rx.as_ptr(), n, seq, kind)?;
+            if kind & kind::CHECK != 0 {
+                check_body(self.rx.as_ptr(), n, seq)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Written into the bench's own reply eventfd by the watchdog when the
+/// peer stalls: far above any value the protocol uses.
+const POISON: u64 = 1 << 40;
+
+struct EventfdPing {
+    ping: OwnedFd,
+    pong: OwnedFd,
+    value: u64,
+    got: u64,
+    progress: Arc<AtomicU64>,
+}
+
+impl PingSide for EventfdPing {
+    fn prepare(&mut self, _seq: u64, kind: u64) -> Result<(), String> {
+        // No payload: the counter value carries the kind (1..=8), and the
+        // echo must return exactly it.
+        self.value = 1 + kind;
+        Ok(())
+    }
+
+    #[inline]
+    fn exchange(&mut self) -> Result<(), String> {
+        efd_write(self.ping.as_raw_fd(), self.value)?;
+        self.got = efd_read(self.pong.as_raw_fd())?;
+        Ok(())
+    }
+
+    fn verify(&mut self, _seq: u64, _kind: u64) -> Result<(), String> {
+        self.progress.fetch_add(1, Ordering::Relaxed);
+        if self.got >= POISON {
+            return Err("no echo within 10 s".into());
+        }
+        if self.got != self.value {
+            return Err(format!(
+                "the eventfd read {} instead of {}: a wake-up was lost or doubled",
+                self.got, self.value
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A blocking eventfd read has no timeout; this thread stands in for one,
+/// waking the bench with [`POISON`] when no message completes for 10 s.
+/// It sleeps in 100 ms steps, outside every timed region.
+struct Watchdog {
+    progress: Arc<AtomicU64>,
+    done: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Watchdog {
+    fn start(pong: &OwnedFd) -> std::io::Result<Watchdog> {
+        let fd = pong.try_clone()?;
+        let progress = Arc::new(AtomicU64::new(0));
+        let done = Arc::new(AtomicBool::new(false));
+        let (p, d) = (progress.clone(), done.clone());
+        let thread = std::thread::spawn(move || {
+            let mut last = u64::MAX;
+            let mut still = 0u32;
+            while !d.load(Ordering::Relaxed) {
+                std::thread::sleep(WAIT_SLICE);
+                let now = p.load(Ordering::Relaxed);
+                if now == last {
+                    still += 1;
+                    if still >= WAIT_SLICES {
+                        let _ = efd_write(fd.as_raw_fd(), POISON);
+                        return;
+                    }
+                } else {
+                    still = 0;
+                    last = now;
+                }
+            }
+        });
+        Ok(Watchdog {
+            progress,
+            done,
+            thread,
+        })
+    }
+
+    fn stop(self) {
+        self.done.store(true, Ordering::Relaxed);
+        let _ = self.thread.join();
+    }
+}

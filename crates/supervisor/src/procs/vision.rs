@@ -1,0 +1,193 @@
+//! The vision process: the simulated camera and its link to the
+//! controller, a [`DelayLine`] fed with the plant's ground truth θ_o.
+//!
+//! # Lockstep
+//!
+//! For every plant state k, in order: step the delay line at t_k = k·T
+//! (the state's simulated time) with θ_o of state k, and publish the
+//! estimate answering k — `valid = 0` before the first frame arrives, so
+//! that the controller, which waits for the estimate of its state, always
+//! gets one. Exactly what `supervisor simulate` does in one process.
+//!
+//! # Real time
+//!
+//! A [`PeriodicCycle`] at the control period, half a period after the
+//! plant's deadlines (so the plant's state of the same period has usually
+//! arrived). Each cycle takes the newest state, steps the delay line on
+//! `CLOCK_MONOTONIC` (frame 0 exposed at the run's start `t0`:
+//! [`DelayLine::starting_at`]), and publishes an estimate only when a new
+//! frame has been delivered. The camera's frame rate, latency, jitter and
+//! drops are the delay line's: frames are exposed at `t0 + k·frame_period`
+//! and delivered after their latency in real time; the cycle only sets the
+//! granularity (one control period) at which a delivery is noticed.
+//! Missed cycles are skipped ([`MissedCycles::Skip`]): the delay line is
+//! stepped on the clock, so nothing is lost by skipping, only noticed
+//! later.
+
+use core::time::Duration;
+
+use hand_bus::{
+    monotonic_ns, Bus, CycleTelemetry, MissedCycles, PeriodicCycle, PlantState, ProcessKind,
+    Publisher, Subscriber, TelemetryPublisher, VisionEstimate,
+};
+use vision_sim::DelayLine;
+
+use super::alloc::AllocWindow;
+use super::convert::estimate_sample;
+use super::{
+    apply_realtime, prepare_wait, print_line, stop_requested, wait_connected, wait_for_start,
+    wait_strategy, ChildArgs, ChildError, DoneReport, Expect, Mode, ReadyReport, VisionCounters,
+    READY_PREFIX,
+};
+use crate::config::StackConfig;
+
+struct Ports {
+    states: Subscriber<PlantState>,
+    estimates: Publisher<VisionEstimate>,
+    telemetry: TelemetryPublisher,
+}
+
+/// The vision process: see the module documentation.
+pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError> {
+    let bus = Bus::open(&args.instance, "vision")?;
+    let names = bus.names().clone();
+    let ports = Ports {
+        states: bus.subscriber(&names.plant_state())?,
+        estimates: bus.publisher(&names.vision_estimate())?,
+        telemetry: TelemetryPublisher::open(&bus, ProcessKind::Vision)?,
+    };
+    let mut done = DoneReport {
+        process: "vision".into(),
+        ..Default::default()
+    };
+    // controller, supervisor
+    if !wait_connected(&[
+        Expect::Publisher(&ports.states),
+        Expect::Subscribers(&ports.estimates, 2),
+    ])? {
+        return Ok(done);
+    }
+    if args.mode == Mode::Lockstep {
+        prepare_wait(&ports.states, wait_strategy(args.mode, cfg))?;
+    }
+    let rt = apply_realtime(
+        args.mode,
+        cfg.realtime.vision_priority,
+        cfg.realtime.vision_cpu,
+        cfg,
+    );
+    print_line(
+        READY_PREFIX,
+        &ReadyReport {
+            process: "vision".into(),
+            pid: std::process::id(),
+            rt,
+        },
+    );
+    let Some(t0) = wait_for_start() else {
+        return Ok(done);
+    };
+    let camera = match args.mode {
+        Mode::Lockstep => lockstep(cfg, &ports, &mut done)?,
+        Mode::Realtime => realtime(cfg, &ports, t0, &mut done)?,
+    };
+    let c = camera.counters();
+    done.vision = Some(VisionCounters {
+        frames_captured: c.captured,
+        frames_dropped: c.dropped,
+        frames_delivered: c.delivered,
+        frames_superseded: c.superseded,
+    });
+    Ok(done)
+}
+
+fn lockstep(
+    cfg: &StackConfig,
+    ports: &Ports,
+    done: &mut DoneReport,
+) -> Result<DelayLine, ChildError> {
+    let strategy = wait_strategy(Mode::Lockstep, cfg);
+    let mut camera = DelayLine::new(cfg.camera());
+    let mut allocs = AllocWindow::default();
+    let mut seq = 0u64;
+    loop {
+        let Some(state) = ports.states.receive()? else {
+            if stop_requested() {
+                break;
+            }
+            ports.states.wait(strategy, Duration::from_millis(100))?;
+            continue;
+        };
+        if state.has_flag(PlantState::STOPPING) {
+            break;
+        }
+        let wake = monotonic_ns();
+        let t_ns = state.sim_time_ns;
+        let estimate = camera.step(t_ns, state.theta_o);
+        let delay_ms = camera.current_latency_ns() as f64 * 1e-6;
+        let mut sample = estimate_sample(estimate.as_ref(), delay_ms);
+        sample.seq = seq;
+        sample.answers_state_seq = state.seq;
+        ports.estimates.publish(sample)?;
+        let end = monotonic_ns();
+        let mut rec = CycleTelemetry::new(ProcessKind::Vision, state.seq);
+        rec.deadline_ns = wake;
+        rec.wake_ns = wake;
+        rec.work_end_ns = end;
+        rec.compute_ns = end - wake;
+        ports.telemetry.publish(rec)?;
+        seq += 1;
+        done.cycles += 1;
+        allocs.cycle_done();
+    }
+    done.heap_allocations_in_cycles = allocs.count();
+    Ok(camera)
+}
+
+fn realtime(
+    cfg: &StackConfig,
+    ports: &Ports,
+    t0: u64,
+    done: &mut DoneReport,
+) -> Result<DelayLine, ChildError> {
+    let period = cfg.control_period_ns();
+    let mut camera = DelayLine::starting_at(cfg.camera(), t0);
+    let mut cycle = PeriodicCycle::with_first_deadline(t0 + period / 2, period, MissedCycles::Skip);
+    let mut allocs = AllocWindow::default();
+    let mut truth: Option<(u64, f64)> = None;
+    let mut last_frame = None;
+    let mut seq = 0u64;
+    while !stop_requested() {
+        let start = cycle.wait();
+        if let Some(s) = ports.states.receive_latest()? {
+            if s.has_flag(PlantState::STOPPING) {
+                break;
+            }
+            if let Some((last, _)) = truth {
+                done.sequence_gaps += s.seq.saturating_sub(last + 1);
+            }
+            truth = Some((s.seq, s.theta_o));
+        }
+        if let Some((state_seq, theta_o)) = truth {
+            let estimate = camera.step(start.wake_ns, theta_o);
+            if let Some(e) = estimate.filter(|e| Some(e.frame_seq) != last_frame) {
+                last_frame = Some(e.frame_seq);
+                let delay_ms = camera.current_latency_ns() as f64 * 1e-6;
+                let mut sample = estimate_sample(Some(&e), delay_ms);
+                sample.seq = seq;
+                sample.answers_state_seq = state_seq;
+                ports.estimates.publish(sample)?;
+                seq += 1;
+            }
+        }
+        let end = cycle.end();
+        if end.overrun {
+            done.deadline_misses += 1;
+        }
+        ports.telemetry.publish_cycle(&start, &end, |_| {})?;
+        done.cycles += 1;
+        allocs.cycle_done();
+    }
+    done.heap_allocations_in_cycles = allocs.count();
+    Ok(camera)
+}
