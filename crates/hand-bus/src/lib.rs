@@ -2,7 +2,8 @@
 //!
 //! - [`samples`]: the `#[repr(C)]` samples exchanged by the processes
 //!   ([`PlantState`], [`VisionEstimate`], [`TorqueCommand`],
-//!   [`CycleTelemetry`], [`ControlRequest`], [`ControlReply`]).
+//!   [`CycleTelemetry`], [`ControlRequest`], [`ControlReply`], and the
+//!   camera image [`VisionFrame`]).
 //! - [`ServiceNames`]: `<instance>/<process>/<topic>` names, each a typed
 //!   [`Topic`] with its QoS.
 //! - [`Bus`], [`Publisher`], [`Subscriber`]: iceoryx2 0.10 ports with an
@@ -63,7 +64,7 @@ pub use names::{Qos, ServiceNames, Topic, DEFAULT_INSTANCE, MAX_INSTANCE_LEN};
 pub use rt::{apply_rt, RtConfig, RtReport};
 pub use samples::{
     ControlReply, ControlRequest, CycleTelemetry, PlantState, ProcessKind, TorqueCommand,
-    VisionEstimate, LAYOUT_VERSION, NOT_MEASURED,
+    VisionEstimate, VisionFrame, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,
 };
 pub use telemetry::TelemetryPublisher;
 pub use transport::{

@@ -13,7 +13,7 @@ use core::marker::PhantomData;
 use crate::error::BusError;
 use crate::samples::{
     ControlReply, ControlRequest, CycleTelemetry, PlantState, ProcessKind, TorqueCommand,
-    VisionEstimate,
+    VisionEstimate, VisionFrame,
 };
 
 /// Instance used when the operator gives none.
@@ -72,6 +72,19 @@ impl Qos {
         subscriber_buffer: 16,
         history: 0,
         max_publishers: 2,
+        max_subscribers: 4,
+        max_nodes: 16,
+    };
+
+    /// Camera images (300 KB each). Every chunk of the publisher's pool
+    /// costs a frame of shared memory, and the pool holds, per subscriber,
+    /// its buffer plus one borrowed sample: a buffer of 2 and no history
+    /// keep the pool near 4 MB. A viewer wants the newest frame, not a
+    /// backlog.
+    pub const FRAME: Qos = Qos {
+        subscriber_buffer: 2,
+        history: 0,
+        max_publishers: 1,
         max_subscribers: 4,
         max_nodes: 16,
     };
@@ -152,9 +165,25 @@ impl ServiceNames {
         Topic::new(self.name(ProcessKind::Plant, "state"), Qos::STREAM)
     }
 
+    /// `<instance>/plant/ground_truth`: the plant's [`PlantState`] with the
+    /// object's pose as the world has it, for the simulated camera and the
+    /// report. Published by a hardware backend, whose `plant/state` carries
+    /// only what the drives measure (the object's pose is NaN there); with
+    /// the drive emulator the pose is the emulated hand's, with real drives
+    /// it stays NaN.
+    pub fn plant_ground_truth(&self) -> Topic<PlantState> {
+        Topic::new(self.name(ProcessKind::Plant, "ground_truth"), Qos::STREAM)
+    }
+
     /// `<instance>/vision/estimate`: vision's [`VisionEstimate`].
     pub fn vision_estimate(&self) -> Topic<VisionEstimate> {
         Topic::new(self.name(ProcessKind::Vision, "estimate"), Qos::STREAM)
+    }
+
+    /// `<instance>/vision/frame`: the camera's [`VisionFrame`]s (estimator
+    /// mode `image`).
+    pub fn vision_frame(&self) -> Topic<VisionFrame> {
+        Topic::new(self.name(ProcessKind::Vision, "frame"), Qos::FRAME)
     }
 
     /// `<instance>/controller/command`: the controller's [`TorqueCommand`].
@@ -212,6 +241,7 @@ mod tests {
         assert_eq!(n.instance(), "hand");
         assert_eq!(n.plant_state().name(), "hand/plant/state");
         assert_eq!(n.vision_estimate().name(), "hand/vision/estimate");
+        assert_eq!(n.vision_frame().name(), "hand/vision/frame");
         assert_eq!(n.controller_command().name(), "hand/controller/command");
         assert_eq!(
             n.telemetry(ProcessKind::Vision).name(),
@@ -259,7 +289,7 @@ mod tests {
 
     #[test]
     fn qos_keeps_history_within_buffer() {
-        for q in [Qos::STREAM, Qos::TELEMETRY, Qos::CONTROL] {
+        for q in [Qos::STREAM, Qos::TELEMETRY, Qos::CONTROL, Qos::FRAME] {
             assert!(q.history <= q.subscriber_buffer);
             assert!(q.subscriber_buffer >= 1 && q.max_subscribers >= 1);
         }

@@ -457,6 +457,59 @@ impl ControlReply {
     }
 }
 
+/// Bytes of the pixel payload of a [`VisionFrame`]: one 640 × 480 Mono8
+/// frame, the default camera. A smaller configured frame uses the first
+/// width · height bytes; a larger one does not fit and is refused by the
+/// configuration.
+pub const FRAME_PAYLOAD_BYTES: usize = 640 * 480;
+
+/// One camera image, published by vision on `<instance>/vision/frame` for
+/// every frame it renders (estimator mode `image`).
+///
+/// The 300 KB payload is why this type exists apart from the estimate: it
+/// is written in place in a loaned shared-memory sample
+/// ([`Publisher::publish_frame`](crate::Publisher::publish_frame)) and read
+/// in place by a subscriber, never copied. Not `Copy`-sized in spirit: do
+/// not pass it by value.
+#[derive(Clone, Copy, ZeroCopySend)]
+#[type_name("hand_bus::VisionFrame@v1")]
+#[repr(C)]
+pub struct VisionFrame {
+    /// The camera's frame number (the delay line's `frame_seq`; it also
+    /// seeds the frame's sensor noise).
+    pub seq: u64,
+    /// Exposure time stamp (monotonic or simulated ns).
+    pub capture_time_ns: u64,
+    /// Columns of the image in `payload`.
+    pub width: u32,
+    /// Rows of the image in `payload`.
+    pub height: u32,
+    /// Mono8 pixels, row-major, row 0 at the top: the first width · height
+    /// bytes are the image, the rest is unspecified.
+    pub payload: [u8; FRAME_PAYLOAD_BYTES],
+}
+
+impl VisionFrame {
+    /// The image: the first width · height bytes of the payload (empty if
+    /// the header claims more than the payload holds).
+    pub fn image(&self) -> &[u8] {
+        let n = (self.width as usize).saturating_mul(self.height as usize);
+        self.payload.get(..n).unwrap_or(&[])
+    }
+}
+
+impl core::fmt::Debug for VisionFrame {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        // The pixels are 300 KB: the header says what the frame is.
+        f.debug_struct("VisionFrame")
+            .field("seq", &self.seq)
+            .field("capture_time_ns", &self.capture_time_ns)
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .finish_non_exhaustive()
+    }
+}
+
 // Layout guards: a change of any sample type makes these fail to compile.
 // Bump LAYOUT_VERSION and the `type_name`s, then write the new sizes here.
 const _: () = assert!(core::mem::size_of::<PlantState>() == 6 * 8 + 16 * 8 + 4 * 8 + 8);
@@ -465,6 +518,7 @@ const _: () = assert!(core::mem::size_of::<TorqueCommand>() == 5 * 8 + 8 * 8);
 const _: () = assert!(core::mem::size_of::<CycleTelemetry>() == 9 * 8 + 8);
 const _: () = assert!(core::mem::size_of::<ControlRequest>() == 4 * 8);
 const _: () = assert!(core::mem::size_of::<ControlReply>() == 4 * 8 + 8);
+const _: () = assert!(core::mem::size_of::<VisionFrame>() == 2 * 8 + 2 * 4 + FRAME_PAYLOAD_BYTES);
 
 #[cfg(test)]
 mod tests {
@@ -486,6 +540,7 @@ mod tests {
             name::<CycleTelemetry>(),
             name::<ControlRequest>(),
             name::<ControlReply>(),
+            name::<VisionFrame>(),
         ] {
             assert!(n.starts_with("hand_bus::"), "{n}");
             assert!(n.ends_with(&suffix), "{n} lacks {suffix}");

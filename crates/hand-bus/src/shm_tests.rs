@@ -423,3 +423,54 @@ fn cleanup_removes_what_a_crashed_process_left() {
     let sub = bus.subscriber(&other_layout).unwrap();
     assert_eq!(sub.publisher_count(), 0, "the dead publisher is gone");
 }
+
+/// A frame is rendered in place into the loan and read in place by the
+/// subscriber: header and pixels arrive; a failing fill sends nothing; a
+/// frame larger than the payload is refused.
+#[test]
+fn frames_are_written_and_read_in_place() {
+    let bus = Bus::open(&unique_instance("frame"), "test").unwrap();
+    let topic = bus.names().vision_frame();
+    let sub = bus.subscriber(&topic).unwrap();
+    let publisher = bus.publisher(&topic).unwrap();
+    for seq in 0..3u64 {
+        let n = publisher
+            .publish_frame(seq, 100 + seq, 4, 3, |px| {
+                assert_eq!(px.len(), 12);
+                for (i, p) in px.iter_mut().enumerate() {
+                    *p = (i as u64 + seq) as u8;
+                }
+                Ok::<(), BusError>(())
+            })
+            .unwrap();
+        assert_eq!(n, 1);
+        let got = sub
+            .receive_in_place(|f| {
+                (
+                    f.seq,
+                    f.capture_time_ns,
+                    f.width,
+                    f.height,
+                    f.image().to_vec(),
+                )
+            })
+            .unwrap()
+            .expect("the frame arrived");
+        let want: Vec<u8> = (0..12).map(|i| (i + seq) as u8).collect();
+        assert_eq!(got, (seq, 100 + seq, 4, 3, want));
+    }
+    let failed = publisher.publish_frame(9, 0, 4, 3, |_| {
+        Err(BusError::Transport {
+            action: "rendering",
+            service: "test".into(),
+            detail: "fill failed".into(),
+        })
+    });
+    assert!(failed.is_err());
+    assert!(
+        sub.receive_in_place(|f| f.seq).unwrap().is_none(),
+        "nothing sent"
+    );
+    let too_big = publisher.publish_frame(0, 0, 641, 480, |_| Ok::<(), BusError>(()));
+    assert!(too_big.unwrap_err().to_string().contains("does not fit"));
+}

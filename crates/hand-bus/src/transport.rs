@@ -56,6 +56,7 @@ type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Ser
 use crate::clock::monotonic_ns;
 use crate::error::BusError;
 use crate::names::{Qos, ServiceNames, Topic};
+use crate::samples::{VisionFrame, FRAME_PAYLOAD_BYTES};
 
 /// A type that can travel on the bus: `#[repr(C)]`, `Copy`, derived
 /// `ZeroCopySend`. Every type of [`samples`](crate::samples) is one.
@@ -477,6 +478,85 @@ impl<T: BusSample> Publisher<T> {
     }
 }
 
+impl Publisher<VisionFrame> {
+    /// Publishes one camera image without copying it: loans a sample in
+    /// shared memory, writes the header, hands the first width · height
+    /// bytes of the payload to `fill` (which renders straight into them),
+    /// sends the sample and notifies, as [`publish`](Self::publish) does.
+    /// Returns the number of subscribers that received it.
+    ///
+    /// If `fill` fails, the loan is returned unsent and its error comes
+    /// back. A frame larger than [`FRAME_PAYLOAD_BYTES`] is refused.
+    ///
+    /// Why not [`publish`](Self::publish): it takes the sample by value, so
+    /// a 300 KB image would be built on the stack and copied into the loan,
+    /// twice the memory traffic of the rendering itself.
+    pub fn publish_frame<E: From<BusError>>(
+        &self,
+        seq: u64,
+        capture_time_ns: u64,
+        width: u32,
+        height: u32,
+        fill: impl FnOnce(&mut [u8]) -> Result<(), E>,
+    ) -> Result<usize, E> {
+        let err = |action, detail: String| BusError::Transport {
+            action,
+            service: self.service.clone(),
+            detail,
+        };
+        let len = (width as usize)
+            .checked_mul(height as usize)
+            .filter(|&n| n <= FRAME_PAYLOAD_BYTES)
+            .ok_or_else(|| {
+                err(
+                    "publishing a frame",
+                    format!(
+                        "a {width} x {height} image does not fit the {FRAME_PAYLOAD_BYTES}-byte \
+                         payload; configure a smaller image"
+                    ),
+                )
+            })?;
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| err("loaning a frame", e.to_string()))?;
+        let frame: *mut VisionFrame = sample.payload_mut().as_mut_ptr();
+        // SAFETY: `frame` points to one properly aligned VisionFrame in the
+        // publisher's shared-memory data segment, exclusively ours until
+        // sent. The header fields are written through raw pointers. The
+        // payload is handed out as `&mut [u8]` before it is written: the
+        // segment is a shared-memory object, zero-filled by the kernel when
+        // it was created and since then only ever holding bytes written by
+        // earlier frames, so every byte is an initialised u8 (and every bit
+        // pattern is a valid u8). The same holds for the bytes beyond `len`
+        // that `fill` does not see, which is why `assume_init` is sound.
+        let delivered = unsafe {
+            core::ptr::addr_of_mut!((*frame).seq).write(seq);
+            core::ptr::addr_of_mut!((*frame).capture_time_ns).write(capture_time_ns);
+            core::ptr::addr_of_mut!((*frame).width).write(width);
+            core::ptr::addr_of_mut!((*frame).height).write(height);
+            let pixels = core::slice::from_raw_parts_mut(
+                core::ptr::addr_of_mut!((*frame).payload).cast::<u8>(),
+                len,
+            );
+            fill(pixels)?;
+            sample
+                .assume_init()
+                .send()
+                .map_err(|e| err("sending a frame", e.to_string()))?
+        };
+        if self.event.dynamic_config().number_of_listeners() > 0 {
+            self.notifier
+                .notify()
+                .map_err(|e| err("notifying the event", e.to_string()))?;
+        }
+        Ok(delivered)
+    }
+}
+
+/// `spin_loop` hints between two polls of a spinning wait.
+const SPIN_PAUSES: u32 = 4;
+
 /// Receives samples of type `T` from one topic.
 pub struct Subscriber<T: BusSample> {
     service: String,
@@ -509,6 +589,17 @@ impl<T: BusSample> Subscriber<T> {
     pub fn receive(&self) -> Result<Option<T>, BusError> {
         match self.subscriber.receive() {
             Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(self.err("receiving a sample", e.to_string())),
+        }
+    }
+
+    /// Hands the oldest sample not yet received to `f` where it lies in
+    /// shared memory, without copying it out (for large samples such as a
+    /// [`VisionFrame`]); `None` when the buffer is empty.
+    pub fn receive_in_place<R>(&self, f: impl FnOnce(&T) -> R) -> Result<Option<R>, BusError> {
+        match self.subscriber.receive() {
+            Ok(Some(sample)) => Ok(Some(f(sample.payload()))),
             Ok(None) => Ok(None),
             Err(e) => Err(self.err("receiving a sample", e.to_string())),
         }
@@ -585,7 +676,11 @@ impl<T: BusSample> Subscriber<T> {
             if monotonic_ns() >= deadline_ns {
                 return Ok(WaitOutcome::TimedOut);
             }
-            for _ in 0..64 {
+            // A few pauses between polls, not more: on the bench machine
+            // (AMD EPYC, 2 vCPUs) 64 pauses made each poll ~2 µs apart and
+            // the spinning round trip 2 µs slower (frame p50 3.9 → 1.9 µs
+            // with 4; 1 is no better).
+            for _ in 0..SPIN_PAUSES {
                 core::hint::spin_loop();
             }
         }

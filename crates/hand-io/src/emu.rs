@@ -42,6 +42,7 @@ use crate::canopen::pdo::{Tpdo1, COB_ID_INVALID};
 use crate::canopen::sdo::{self, Request};
 use crate::canopen::{cob, obj, MODE_CST, SUPPORTED_CST};
 use crate::tendon::{TendonConfig, TendonError, TendonMap, JOINTS, MOTORS};
+use crate::truth::GroundTruth;
 use plant::{
     initial_grasp, GraspError, GraspSetpoints, Hand, HandParams, HandState, InitialGrasp,
     JointTorques, ModelError, Observation, DEG,
@@ -304,6 +305,10 @@ pub struct EmuConfig {
     pub physics_step: f64,
     /// An overcurrent fault to inject.
     pub overcurrent: Option<Overcurrent>,
+    /// Send the simulated object's pose behind the TPDOs of every SYNC
+    /// ([`crate::truth`]): the simulated camera's view of a hand that only
+    /// the emulator has. Off: the link carries what real drives send.
+    pub ground_truth: bool,
 }
 
 impl EmuConfig {
@@ -328,6 +333,7 @@ impl EmuConfig {
             default_period: Duration::from_millis(4),
             physics_step: 1e-4,
             overcurrent: None,
+            ground_truth: false,
         }
     }
 }
@@ -968,6 +974,18 @@ impl Emulator {
             if d.sync_count % u32::from(d.tpdo.transmission) == 0 {
                 out.push(d.tpdo_frame());
             }
+        }
+        if self.cfg.ground_truth {
+            let o = self.sim.observe();
+            let truth = GroundTruth {
+                time_s: self.sim.time(),
+                object: o.object,
+                object_rate: o.object_rate,
+                d_n: o.d_n,
+                d_t: o.d_t,
+                lost: self.sim.lost().is_some(),
+            };
+            out.extend(truth.frames());
         }
     }
 

@@ -12,6 +12,8 @@
 //!   drives in cyclic synchronous torque mode with its safety checks.
 //! - [`emu`]: 8 emulated CiA 402 drives backed by the simulated hand (the
 //!   `drive-emu` binary serves them over cannelloni).
+//! - [`truth`]: the emulator's ground truth (the simulated object's pose),
+//!   offered on extended CAN identifiers that no CANopen node uses.
 //!
 //! The plant process uses [`CanopenPlant`] as a drop-in for the simulated
 //! plant: `CanopenPlant::connect(cfg)` once, then `cycle(joint_torques)`
@@ -24,6 +26,7 @@ pub mod emu;
 #[cfg(feature = "socketcan")]
 pub mod socketcan;
 pub mod tendon;
+pub mod truth;
 
 pub use can::{CanFrame, CanTransport, TransportError};
 pub use canopen::master::{

@@ -30,6 +30,8 @@
 //! 3. **The whole stack** in real time is measured by a [`StackRunner`]
 //!    given to [`run_bench_with`]; its rows join the report as kind
 //!    `"stack"`, and their ratios to case 1 and 2 are computed.
+//!    [`RealtimeStack`] is the runner over [`crate::run::run`] that
+//!    `supervisor bench` uses.
 //!
 //! # Measurement rules
 //!
@@ -60,6 +62,7 @@ mod proc;
 mod report;
 mod roundtrip;
 mod sock;
+mod stack;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -78,6 +81,7 @@ pub use cycle::parse_cyclictest_histogram;
 pub use payload::{BenchFrame, FRAME_BYTES, STATE_BYTES};
 pub use peer::peer_main;
 pub use report::{MachineInfo, TargetCheck};
+pub use stack::RealtimeStack;
 
 /// The cycle period of case 2: 1 kHz, the stack's rate.
 pub const CYCLE_PERIOD_NS: u64 = 1_000_000;
@@ -485,6 +489,9 @@ pub enum StackRole {
     },
     /// A process's cycle wake-up latency; compared with the bare loop.
     WakeUp,
+    /// Reported beside the others, with no target (e.g. the controller's
+    /// compute, part of the sensor-to-actuator latency).
+    Info,
 }
 
 /// One histogram of case 3.
@@ -632,6 +639,12 @@ pub fn run_bench_with(
     let run_no = RUN.fetch_add(1, Ordering::Relaxed);
     let mut measured: Vec<Measured> = Vec::new();
     let mut cycle_fifo = None;
+    // Both cycle loops in the list: run them interleaved (see
+    // `cycle::run_interleaved`); the second finds its result here.
+    let interleave = cases.contains(&BenchCase::Cycle(CycleKind::Periodic))
+        && cases.contains(&BenchCase::Cycle(CycleKind::Bare));
+    let segments = if opts.quick { 4 } else { 10 };
+    let mut cycle_done: Vec<(CycleKind, cycle::CycleResult)> = Vec::new();
     for (i, case) in cases.iter().enumerate() {
         let id = case.id();
         pb.set_message(id.clone());
@@ -694,7 +707,26 @@ pub fn run_bench_with(
                     warmup: cycle_warmup,
                     priority: opts.priority,
                 };
-                let r = cycle::run(&plan, &pb)?;
+                let r = if let Some(k) = cycle_done.iter().position(|(k, _)| *k == kind) {
+                    cycle_done.swap_remove(k).1
+                } else if interleave {
+                    let other = match kind {
+                        CycleKind::Periodic => CycleKind::Bare,
+                        CycleKind::Bare => CycleKind::Periodic,
+                    };
+                    let other_id = BenchCase::Cycle(other).id();
+                    let other_plan = cycle::CyclePlan {
+                        case: &other_id,
+                        kind: other,
+                        ..plan
+                    };
+                    let [mine, theirs] =
+                        cycle::run_interleaved([&plan, &other_plan], segments, &pb)?;
+                    cycle_done.push((other, theirs));
+                    mine
+                } else {
+                    cycle::run(&plan, &pb)?
+                };
                 for w in &r.warnings {
                     if !notes.contains(w) {
                         notes.push(w.clone());
@@ -709,12 +741,19 @@ pub fn run_bench_with(
                     }
                 };
                 let detail = format!(
-                    "{what}, 1 kHz, wake-up latency; SCHED_FIFO {} {}",
+                    "{what}, 1 kHz, wake-up latency; SCHED_FIFO {} {}{}",
                     opts.priority,
                     if r.fifo_granted {
                         "granted"
                     } else {
                         "refused (normal scheduling)"
+                    },
+                    if interleave {
+                        format!(
+                            "; run in {segments} slices alternating with the other loop, merged"
+                        )
+                    } else {
+                        String::new()
                     }
                 );
                 measured.push(Measured {

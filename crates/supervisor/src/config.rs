@@ -26,6 +26,8 @@ use plant::{HandParams, DEG};
 use serde::{Deserialize, Serialize};
 use vision_sim::CameraConfig;
 
+pub use crate::hardware::{CanTransportKind, CanopenTable, PlantBackend, TendonTable};
+
 /// Why a configuration was refused. Every message names what to change.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -168,6 +170,13 @@ pub struct PlantConfig {
     /// Time without a fresh command after which the plant applies its safe
     /// output, ms.
     pub watchdog_ms: f64,
+    /// What stands behind `plant/state`: `sim` (the simulated hand) or
+    /// `canopen` (motor drives, `[plant.canopen]`; real time only, and the
+    /// control period must be the CAN cycle: see [`crate::hardware`]).
+    pub backend: PlantBackend,
+    /// `[plant.canopen]`: the drives, the bus and the tendons of the
+    /// `canopen` backend.
+    pub canopen: CanopenTable,
 }
 
 impl Default for PlantConfig {
@@ -202,6 +211,8 @@ impl Default for PlantConfig {
             substeps_per_sample: 10,
             control_period_ms: 1.0,
             watchdog_ms: 20.0,
+            backend: PlantBackend::Sim,
+            canopen: CanopenTable::default(),
         }
     }
 }
@@ -266,6 +277,93 @@ pub struct VisionConfig {
     pub burst_length: Option<u32>,
     /// Seed of the camera's random numbers (jitter, drops, noise).
     pub seed: u64,
+    /// Where the camera's θ_o comes from: `truth` (the ground truth, plus
+    /// `noise_std_deg`) or `image` (rendered and measured, see
+    /// [`EstimatorKind`]).
+    pub estimator: EstimatorKind,
+    /// The rendered image of estimator `image`.
+    pub image: ImageSettings,
+    /// Changes of the camera timing at given times of the run, in order
+    /// (`[[vision.delay_schedule]]`): the deterministic twin of `supervisor
+    /// inject`, applied through the same path.
+    pub delay_schedule: Vec<DelayChange>,
+}
+
+/// Accepted maximum of `vision.latency_ms`, of a scheduled `delay_ms` and of
+/// `supervisor inject --delay-ms`, ms.
+pub const MAX_LATENCY_MS: f64 = 10_000.0;
+/// Accepted maximum of the jitter, configured, scheduled or injected, ms.
+pub const MAX_JITTER_MS: f64 = 10_000.0;
+
+/// What the camera measures θ_o from.
+///
+/// How the noise options combine: in both modes the delay line adds
+/// Gaussian noise of `vision.noise_std_deg` to the value it is given. With
+/// `truth` that value is the ground truth; with `image` it is the moment
+/// estimate of a rendered frame, whose own error comes from the pixels
+/// (edge quantisation, `vision.image.noise_std_grey`, blur). So with
+/// `image`, leave `noise_std_deg` at 0 to see the image's error alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimatorKind {
+    /// The plant's ground truth θ_o (exact: the tests' and the paper's).
+    #[default]
+    Truth,
+    /// Render every captured frame at the ground-truth pose, publish it on
+    /// `<instance>/vision/frame` and estimate θ_o from its image moments.
+    Image,
+}
+
+/// `[vision.image]`: the camera image of estimator `image`. The camera
+/// looks at the object's nominal centre; the object's sides are the
+/// plant's (`plant.object_width_mm`, `plant.object_height_mm`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImageSettings {
+    /// Columns, pixels. width × height must fit the frame sample (307,200
+    /// bytes, 640 × 480).
+    pub width_px: usize,
+    /// Rows, pixels.
+    pub height_px: usize,
+    /// Side of a pixel on the hand plane, mm.
+    pub pixel_size_mm: f64,
+    /// Standard deviation of the Gaussian sensor noise, grey levels (0–255
+    /// scale; background 40, object 200).
+    pub noise_std_grey: f64,
+    /// Box-blur radius, pixels (0: sharp).
+    pub blur_radius_px: usize,
+}
+
+impl Default for ImageSettings {
+    fn default() -> Self {
+        Self {
+            width_px: vision_sim::image::DEFAULT_WIDTH,
+            height_px: vision_sim::image::DEFAULT_HEIGHT,
+            pixel_size_mm: 0.25,
+            noise_std_grey: 0.0,
+            blur_radius_px: 0,
+        }
+    }
+}
+
+/// One `[[vision.delay_schedule]]` entry: from the first control sample at
+/// or after `at_s`, frames get this timing. The entry sets the whole timing
+/// (latency, jitter, drop probability; jitter and drops are 0 when left
+/// out), as `supervisor inject` does, so that what runs after a change
+/// never depends on what ran before it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DelayChange {
+    /// Time of the change since the run's start, s.
+    pub at_s: f64,
+    /// New latency, ms.
+    pub delay_ms: f64,
+    /// New jitter, ms.
+    #[serde(default)]
+    pub jitter_ms: f64,
+    /// New probability of dropping a frame, in [0, 1].
+    #[serde(default)]
+    pub drop_probability: f64,
 }
 
 /// The camera fields with the preset applied: what the run really uses.
@@ -345,6 +443,9 @@ impl Default for VisionConfig {
             burst_drop_probability: None,
             burst_length: None,
             seed: 1,
+            estimator: EstimatorKind::Truth,
+            image: ImageSettings::default(),
+            delay_schedule: Vec::new(),
         }
     }
 }
@@ -675,6 +776,7 @@ impl StackConfig {
     /// with the field's full TOML path, its value and the accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.validate_plant()?;
+        crate::hardware::validate(self)?;
         self.validate_vision()?;
         self.validate_controller()?;
         self.validate_supervisor()?;
@@ -847,8 +949,8 @@ impl StackConfig {
             100_000.0,
             "Hz",
         )?;
-        range("vision.latency_ms", r.latency_ms, 0.0, 10_000.0, "ms")?;
-        range("vision.jitter_ms", r.jitter_ms, 0.0, 10_000.0, "ms")?;
+        range("vision.latency_ms", r.latency_ms, 0.0, MAX_LATENCY_MS, "ms")?;
+        range("vision.jitter_ms", r.jitter_ms, 0.0, MAX_JITTER_MS, "ms")?;
         range("vision.drop_probability", r.drop_probability, 0.0, 1.0, "")?;
         range(
             "vision.noise_std_deg",
@@ -871,6 +973,8 @@ impl StackConfig {
             1_000_000,
             "frames",
         )?;
+        self.validate_image()?;
+        self.validate_delay_schedule()?;
         // Backstop: whatever the camera model itself refuses is refused here
         // too, before anything starts (its own ranges are looser than ours).
         self.camera().validate().map_err(|e| ConfigError::Invalid {
@@ -879,6 +983,103 @@ impl StackConfig {
             problem: "is refused by the camera model".into(),
             accepted: e.expected.to_string(),
         })
+    }
+
+    fn validate_image(&self) -> Result<(), ConfigError> {
+        let i = &self.vision.image;
+        let max = hand_bus::FRAME_PAYLOAD_BYTES as u64;
+        int_range("vision.image.width_px", i.width_px as u64, 1, max, "pixels")?;
+        int_range(
+            "vision.image.height_px",
+            i.height_px as u64,
+            1,
+            max,
+            "pixels",
+        )?;
+        if (i.width_px as u64) * (i.height_px as u64) > max {
+            return Err(ConfigError::Invalid {
+                field: "vision.image.height_px".into(),
+                value: i.height_px.to_string(),
+                problem: format!(
+                    "gives a frame of {} x {} pixels, too large",
+                    i.width_px, i.height_px
+                ),
+                accepted: format!(
+                    "width_px * height_px <= {max} (the frame sample holds 640 x 480)"
+                ),
+            });
+        }
+        range(
+            "vision.image.pixel_size_mm",
+            i.pixel_size_mm,
+            0.001,
+            10.0,
+            "mm",
+        )?;
+        range(
+            "vision.image.noise_std_grey",
+            i.noise_std_grey,
+            0.0,
+            100.0,
+            "grey levels",
+        )?;
+        int_range(
+            "vision.image.blur_radius_px",
+            i.blur_radius_px as u64,
+            0,
+            64,
+            "pixels",
+        )?;
+        // The estimator refuses an object cut by the frame's border; the
+        // object turns, so its whole circumscribed circle must be in view
+        // (only asked of a run that renders: truth runs ignore the image).
+        let diagonal_px = self
+            .plant
+            .object_width_mm
+            .hypot(self.plant.object_height_mm)
+            / i.pixel_size_mm
+            + 2.0 * i.blur_radius_px as f64
+            + 8.0;
+        let short_side = i.width_px.min(i.height_px) as f64;
+        if self.vision.estimator == EstimatorKind::Image && diagonal_px > short_side {
+            return Err(ConfigError::Invalid {
+                field: "vision.image.pixel_size_mm".into(),
+                value: i.pixel_size_mm.to_string(),
+                problem: format!(
+                    "makes the turning object ({diagonal_px:.0} px across, blur and margin included) larger than the frame's short side ({short_side} px)"
+                ),
+                accepted: "a larger pixel size or a larger frame".into(),
+            });
+        }
+        self.image_config()
+            .validate()
+            .map_err(|e| ConfigError::Invalid {
+                field: format!("vision.image (image model field {})", e.field),
+                value: e.value.clone(),
+                problem: "is refused by the image model".into(),
+                accepted: e.expected.to_string(),
+            })
+    }
+
+    fn validate_delay_schedule(&self) -> Result<(), ConfigError> {
+        let mut last = 0.0;
+        for (k, c) in self.vision.delay_schedule.iter().enumerate() {
+            let f = |name: &str| format!("vision.delay_schedule[{k}].{name}");
+            range(&f("at_s"), c.at_s, 0.0, 1e6, "s")?;
+            if c.at_s < last {
+                return Err(ConfigError::Invalid {
+                    field: f("at_s"),
+                    value: c.at_s.to_string(),
+                    problem: format!("is before the previous entry's {last}"),
+                    accepted: "entries in order of at_s".into(),
+                });
+            }
+            last = c.at_s;
+            range(&f("delay_ms"), c.delay_ms, 0.0, MAX_LATENCY_MS, "ms")?;
+            range(&f("jitter_ms"), c.jitter_ms, 0.0, MAX_JITTER_MS, "ms")?;
+            range(&f("drop_probability"), c.drop_probability, 0.0, 1.0, "")?;
+        }
+        Ok(())
     }
 
     fn validate_controller(&self) -> Result<(), ConfigError> {
@@ -1183,6 +1384,24 @@ impl StackConfig {
             },
             burst_drop_probability: r.burst_drop_probability,
             burst_length: r.burst_length,
+        }
+    }
+
+    /// The rendered image of estimator `image`, in SI: `[vision.image]`,
+    /// the plant's object, the camera's seed (which, with the frame number,
+    /// seeds each frame's sensor noise).
+    pub fn image_config(&self) -> vision_sim::ImageConfig {
+        let i = &self.vision.image;
+        vision_sim::ImageConfig {
+            width: i.width_px,
+            height: i.height_px,
+            pixel_size_m: decimal_shift(i.pixel_size_mm, -3),
+            object_width_m: decimal_shift(self.plant.object_width_mm, -3),
+            object_height_m: decimal_shift(self.plant.object_height_mm, -3),
+            noise_std: i.noise_std_grey,
+            blur_radius: i.blur_radius_px,
+            seed: self.vision.seed,
+            ..vision_sim::ImageConfig::default()
         }
     }
 

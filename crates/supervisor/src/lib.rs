@@ -3,8 +3,11 @@
 //! the stack are thin layers over it.
 
 pub mod bench;
+pub mod camera;
 pub mod config;
+pub mod hardware;
 pub mod histogram;
+pub mod inject;
 pub mod plot;
 pub mod procs;
 pub mod report;

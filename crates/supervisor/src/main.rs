@@ -79,6 +79,8 @@ enum Command {
         /// Which controller runs [default: the configuration's, stp].
         #[arg(long, value_enum)]
         controller: Option<ControllerArg>,
+        #[command(flatten)]
+        drives: DriveArgs,
     },
     /// The delay-robustness study: for every (controller, vision delay)
     /// point the loop answers one 3-degree step; writes DIR/sweep.csv,
@@ -127,6 +129,35 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
+    /// Changes a running stack's camera timing from its next frame on:
+    /// latency, jitter and drop probability together (the ones left out
+    /// are 0). Exit code 0: applied (the acknowledgement is printed); 2:
+    /// refused, out of range (the stack keeps its timing); 1: no stack of
+    /// that name answered.
+    Inject {
+        /// The running stack's instance name.
+        #[arg(long, value_name = "NAME", default_value = hand_bus::DEFAULT_INSTANCE)]
+        instance: String,
+        /// New latency, ms.
+        #[arg(long, value_name = "MS", allow_negative_numbers = true)]
+        delay_ms: f64,
+        /// New jitter, ms.
+        #[arg(
+            long,
+            value_name = "MS",
+            default_value_t = 0.0,
+            allow_negative_numbers = true
+        )]
+        jitter_ms: f64,
+        /// New probability of dropping a frame, 0 to 1.
+        #[arg(
+            long = "drop",
+            value_name = "P",
+            default_value_t = 0.0,
+            allow_negative_numbers = true
+        )]
+        drop_probability: f64,
+    },
     /// Latency and jitter benchmarks against the baselines, each case as
     /// two processes: writes bench.json, bench.md, <case>.hgrm, latency.svg
     /// and cycle.svg into DIR.
@@ -149,7 +180,17 @@ fn bench_command(out: PathBuf, quick: bool, samples: Option<u64>) -> ExitCode {
     if let Some(n) = samples {
         opts.samples = n;
     }
-    match supervisor::bench::run_bench(&opts) {
+    // Case 3: the whole stack in real time, with the default configuration
+    // (the paper's experiment; wait strategy `block`).
+    let config = match StackConfig::load(None) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("supervisor: {e}");
+            return ExitCode::from(ConfigError::EXIT_CODE as u8);
+        }
+    };
+    let mut stack = supervisor::bench::RealtimeStack::new(config);
+    match supervisor::bench::run_bench_with(&opts, Some(&mut stack)) {
         Ok(report) => {
             for t in report.targets.iter().filter(|t| t.met == Some(false)) {
                 eprintln!(
@@ -164,6 +205,41 @@ fn bench_command(out: PathBuf, quick: bool, samples: Option<u64>) -> ExitCode {
         }
         Err(e) => {
             eprintln!("supervisor: bench: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `supervisor inject`.
+fn inject_command(opts: supervisor::inject::InjectOptions) -> ExitCode {
+    use supervisor::inject::{inject, timing_text, InjectOutcome};
+    match inject(&opts) {
+        Ok(InjectOutcome::Accepted(r)) => {
+            println!(
+                "supervisor: stack {} accepted: {} from its next frame",
+                opts.instance,
+                timing_text(&r)
+            );
+            ExitCode::SUCCESS
+        }
+        Ok(InjectOutcome::Refused(r, why)) => {
+            eprintln!(
+                "supervisor: stack {} refused the change: {why}; it keeps {}",
+                opts.instance,
+                timing_text(&r)
+            );
+            ExitCode::from(ConfigError::EXIT_CODE as u8)
+        }
+        Ok(InjectOutcome::NoStack(why)) => {
+            eprintln!("supervisor: {why}");
+            ExitCode::FAILURE
+        }
+        Err(e @ hand_bus::BusError::InvalidInstance { .. }) => {
+            eprintln!("supervisor: {e}");
+            ExitCode::from(ConfigError::EXIT_CODE as u8)
+        }
+        Err(e) => {
+            eprintln!("supervisor: inject: {e}");
             ExitCode::FAILURE
         }
     }
@@ -251,6 +327,95 @@ fn load_config_with_instance(
     Ok(cfg)
 }
 
+/// `supervisor run`'s options for the motor drives (backend `canopen`).
+#[derive(clap::Args)]
+struct DriveArgs {
+    /// The plant's backend [default: the configuration's, sim]. `canopen`
+    /// drives the 8 CiA 402 drives of `[plant.canopen]` and sets the control
+    /// period to the CAN cycle (plant.canopen.cycle_period_ms, 4 ms);
+    /// real time only.
+    #[arg(long, value_enum)]
+    backend: Option<supervisor::config::PlantBackend>,
+    /// The cannelloni gateway (or drive emulator) to use, IP:PORT
+    /// [default: plant.canopen.remote_udp, 127.0.0.1:20000]; implies
+    /// `--backend canopen` over cannelloni.
+    #[arg(long, value_name = "ADDR")]
+    drive_udp: Option<std::net::SocketAddr>,
+    /// Start the drive emulator (`drive-emu`, beside this executable) on a
+    /// free loopback port for the run and drive it; implies `--backend
+    /// canopen`. The whole stack against emulated drives in one command.
+    #[arg(long, conflicts_with = "drive_udp")]
+    start_emulator: bool,
+    /// Arguments for the started emulator, in one string split at spaces:
+    /// its fault injection, e.g. "--overcurrent-node 3 --overcurrent-at-s 1"
+    /// (see `drive-emu --help`).
+    #[arg(
+        long,
+        value_name = "ARGS",
+        requires = "start_emulator",
+        allow_hyphen_values = true
+    )]
+    emulator_args: Option<String>,
+}
+
+impl DriveArgs {
+    /// The configuration with these options applied (and checked), and the
+    /// started emulator, if one was asked for. Errors come with their exit
+    /// code: 2 refused, 1 the emulator did not start.
+    fn apply(
+        self,
+        mut cfg: StackConfig,
+        mode: Mode,
+    ) -> Result<(StackConfig, Option<supervisor::hardware::DriveEmulator>), (String, u8)> {
+        use supervisor::config::{CanTransportKind, PlantBackend};
+        let refused = |e: String| (e, ConfigError::EXIT_CODE as u8);
+        let canopen = self.start_emulator || self.drive_udp.is_some();
+        match self.backend {
+            Some(PlantBackend::Sim) if canopen => {
+                return Err(refused(
+                    "--drive-udp and --start-emulator drive the canopen backend; leave out --backend sim".into(),
+                ))
+            }
+            Some(b) => supervisor::hardware::select_backend(&mut cfg, b),
+            None if canopen => supervisor::hardware::select_backend(&mut cfg, PlantBackend::Canopen),
+            None => {}
+        }
+        if let Some(addr) = self.drive_udp {
+            cfg.plant.canopen.transport = CanTransportKind::Cannelloni;
+            cfg.plant.canopen.remote_udp = addr.to_string();
+        }
+        cfg.validate().map_err(|e| refused(e.to_string()))?;
+        if cfg.plant.backend == PlantBackend::Canopen && mode == Mode::Lockstep {
+            return Err(refused(
+                supervisor::procs::plant_canopen::lockstep_refused().to_string(),
+            ));
+        }
+        if !self.start_emulator {
+            return Ok((cfg, None));
+        }
+        // Set-up, the run, and the stop, with room to spare; the emulator
+        // stops by itself after it should this process die.
+        let life = std::time::Duration::from_secs_f64(cfg.duration_s() + 120.0);
+        let extra: Vec<String> = self
+            .emulator_args
+            .as_deref()
+            .unwrap_or("")
+            .split_whitespace()
+            .map(String::from)
+            .collect();
+        let emu = supervisor::hardware::DriveEmulator::start(life, &extra).map_err(|e| (e, 1))?;
+        eprintln!(
+            "supervisor: started drive-emu (pid {}) on {}",
+            emu.pid(),
+            emu.addr()
+        );
+        cfg.plant.canopen.transport = CanTransportKind::Cannelloni;
+        cfg.plant.canopen.remote_udp = emu.addr().to_string();
+        cfg.validate().map_err(|e| refused(e.to_string()))?;
+        Ok((cfg, Some(emu)))
+    }
+}
+
 /// `supervisor run`.
 fn run_command(
     out: PathBuf,
@@ -259,12 +424,21 @@ fn run_command(
     config: Option<PathBuf>,
     instance: Option<String>,
     controller: Option<ControllerArg>,
+    drives: DriveArgs,
 ) -> ExitCode {
     let cfg = match load_config_with_instance(config.as_deref(), duration, controller, instance) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("supervisor: {e}");
             return ExitCode::from(ConfigError::EXIT_CODE as u8);
+        }
+    };
+    // Held until the run's end: dropping it stops the emulator.
+    let (cfg, _emulator) = match drives.apply(cfg, mode) {
+        Ok(c) => c,
+        Err((e, code)) => {
+            eprintln!("supervisor: {e}");
+            return ExitCode::from(code);
         }
     };
     let outcome = match run(&RunOptions {
@@ -322,6 +496,17 @@ fn run_command(
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Inject {
+            instance,
+            delay_ms,
+            jitter_ms,
+            drop_probability,
+        } => inject_command(supervisor::inject::InjectOptions {
+            instance,
+            delay_ms,
+            jitter_ms,
+            drop_probability,
+        }),
         Command::Bench {
             out,
             quick,
@@ -367,7 +552,8 @@ fn main() -> ExitCode {
             config,
             instance,
             controller,
-        } => run_command(out, duration, mode, config, instance, controller),
+            drives,
+        } => run_command(out, duration, mode, config, instance, controller, drives),
         Command::Simulate {
             out,
             duration,

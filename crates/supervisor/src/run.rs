@@ -159,9 +159,32 @@ pub struct RunOutcome {
     pub stopped: Option<String>,
     /// The run was interrupted by this signal.
     pub interrupted: Option<i32>,
+    /// Every histogram of `histograms/NAME.hgrm` by name, in ns, empty ones
+    /// included (lockstep has no wake-ups): for callers that want them in
+    /// memory, such as `supervisor bench`.
+    pub histograms: Vec<(String, Histogram<u64>)>,
+    /// Each child's CPU time (user + system) from the run's start to the
+    /// end of its loop, s, by process name; `None` where it did not say.
+    pub process_cpu_s: Vec<(String, Option<f64>)>,
 }
 
 impl RunOutcome {
+    /// The histogram `name` (e.g. `sensor_to_actuator`, `plant_wakeup`).
+    pub fn histogram(&self, name: &str) -> Option<&Histogram<u64>> {
+        self.histograms
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, h)| h)
+    }
+
+    /// The CPU time of child `process` (`plant`, `vision`, `controller`).
+    pub fn cpu_s(&self, process: &str) -> Option<f64> {
+        self.process_cpu_s
+            .iter()
+            .find(|(n, _)| n == process)
+            .and_then(|(_, c)| *c)
+    }
+
     /// The supervisor's exit code: 0 for a complete run, 128 + signal for
     /// an interrupted one, 1 for a failed one.
     pub fn exit_code(&self) -> u8 {
@@ -461,6 +484,8 @@ struct Recorder {
     watchdog: WatchdogRecord,
     last_applied: u64,
     grasp_lost_seq: Option<u64>,
+    /// Backend canopen: the first state saying every drive is in quick stop.
+    drives_stopped_seq: Option<u64>,
     last_state_seq: Option<u64>,
     state_gaps: u64,
 }
@@ -493,6 +518,9 @@ impl Recorder {
         }
         if s.has_flag(PlantState::GRASP_LOST) {
             self.grasp_lost_seq.get_or_insert(s.seq);
+        }
+        if s.flags & hand_io::flags::QUICK_STOP != 0 {
+            self.drives_stopped_seq.get_or_insert(s.seq);
         }
         if !s.has_flag(PlantState::STOPPING) {
             self.states.insert(s.seq, s);
@@ -601,10 +629,15 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(bus: &Bus) -> Result<Self, BusError> {
+    fn open(bus: &Bus, cfg: &StackConfig) -> Result<Self, BusError> {
         let n = bus.names();
         Ok(Self {
-            states: bus.subscriber(&n.plant_state())?,
+            // The drives' backend publishes the object's pose, which the
+            // report needs, only on its ground-truth topic (crate::hardware).
+            states: bus.subscriber(&match cfg.plant.backend {
+                crate::config::PlantBackend::Sim => n.plant_state(),
+                crate::config::PlantBackend::Canopen => n.plant_ground_truth(),
+            })?,
             estimates: bus.subscriber(&n.vision_estimate())?,
             commands: bus.subscriber(&n.controller_command())?,
             telemetry: [
@@ -705,6 +738,11 @@ impl Progress {
 pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let cfg = &opts.config;
     let mode = opts.mode;
+    if mode == Mode::Lockstep && cfg.plant.backend == crate::config::PlantBackend::Canopen {
+        return Err(RunError::Refused(
+            crate::procs::plant_canopen::lockstep_refused().to_string(),
+        ));
+    }
     let binaries = find_child_binaries()?;
     signals::install_stop_handlers();
     let cleanup = cleanup_stale_resources()?;
@@ -720,7 +758,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let start = StartPoint::new(cfg)?;
     let instance = cfg.instance().to_string();
     let bus = Bus::open(&instance, "supervisor")?;
-    let ports = Ports::open(&bus)?;
+    let ports = Ports::open(&bus, cfg)?;
 
     let dir = RunDir::create(&opts.out)?;
     dir.write_config(cfg)?;
@@ -752,6 +790,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
         },
         last_applied: NOT_MEASURED,
         grasp_lost_seq: None,
+        drives_stopped_seq: None,
         last_state_seq: None,
         state_gaps: 0,
     };
@@ -997,6 +1036,8 @@ fn record(
             || rec
                 .grasp_lost_seq
                 .is_some_and(|s| rec.next_row >= s.min(samples))
+            // The drives were stopped: nothing more to control.
+            || rec.drives_stopped_seq.is_some()
             || (mode == Mode::Realtime && monotonic_ns() >= end_ns + END_GRACE_NS);
         if finished {
             break Recorded {
@@ -1019,8 +1060,10 @@ fn record(
             let status = children[i].status.expect("exited");
             // Lockstep: every child exits by itself after the plant's last
             // state; a lost grasp also ends the run (not a child failure).
-            let expected =
-                status.success() && (rec.next_row >= samples || rec.grasp_lost_seq.is_some());
+            let expected = status.success()
+                && (rec.next_row >= samples
+                    || rec.grasp_lost_seq.is_some()
+                    || rec.drives_stopped_seq.is_some());
             break Recorded {
                 failure: (!expected).then(|| failure_of(&children[i], &status, t0)),
                 interrupted: None,
@@ -1164,6 +1207,7 @@ fn write_report(
         mut watchdog,
         next_row,
         grasp_lost_seq,
+        drives_stopped_seq,
         period_ns,
         samples,
         state_gaps,
@@ -1177,7 +1221,20 @@ fn write_report(
         watchdog.cycles_to_safe_output = Some(safe.saturating_sub(last));
     }
     let plant_done = children.get(PLANT).and_then(|c| c.done.clone());
-    let stopped = plant_done.as_ref().and_then(|d| d.grasp_lost.clone());
+    let drives = plant_done.as_ref().and_then(|d| d.canopen.clone());
+    let stopped = plant_done
+        .as_ref()
+        .and_then(|d| d.grasp_lost.clone())
+        .or_else(|| {
+            let reason = drives.as_ref().and_then(|c| c.stop_reason.clone());
+            drives_stopped_seq.map(|seq| {
+                format!(
+                    "every drive was stopped (quick stop) at {:.3} s: {}",
+                    seq as f64 * period_ns as f64 * 1e-9,
+                    reason.as_deref().unwrap_or("the plant did not report why")
+                )
+            })
+        });
     if let Some(seq) = grasp_lost_seq {
         summary.grasp_lost(seq as f64 * period_ns as f64 * 1e-9);
     }
@@ -1208,8 +1265,22 @@ fn write_report(
             "d_n_mm": rows.first().map(|r| [r.d_n1 * 1e3, r.d_n2 * 1e3]),
         }),
     )?;
+    // The camera's changes and image path, as `simulate` reports them.
+    let vision_done = children.get(VISION).and_then(|c| c.done.as_ref());
+    for (name, value) in crate::camera::report_sections(
+        vision_done.map_or(&[][..], |d| &d.injections[..]),
+        vision_done.and_then(|d| d.estimator.as_ref()),
+    ) {
+        section(&mut summary, name, value)?;
+    }
     if let Some(e) = &stopped {
         section(&mut summary, "stopped", json!(e))?;
+    }
+    if let Some(c) = &drives {
+        let mut v = serde_json::to_value(c).map_err(std::io::Error::other)?;
+        v["drives_stopped_at_s"] =
+            json!(drives_stopped_seq.map(|seq| seq as f64 * period_ns as f64 * 1e-9));
+        section(&mut summary, "canopen", v)?;
     }
 
     // Histograms.
@@ -1305,6 +1376,7 @@ fn write_report(
                 "refused_commands": d.refused_commands,
                 "inputs_skipped": d.sequence_gaps,
                 "reported_done": done.is_some(),
+                "cpu_s": d.cpu_s,
             }),
         );
     }
@@ -1341,12 +1413,22 @@ fn write_report(
     } else if let Err(e) = plot_fig3(&rows, &dir.fig3_svg()) {
         eprintln!("supervisor: fig3.svg was not drawn: {e}");
     }
+    let histograms = named
+        .iter()
+        .map(|(n, h)| ((*n).to_owned(), (*h).clone()))
+        .collect();
+    let process_cpu_s = children
+        .iter()
+        .map(|c| (c.name().to_owned(), c.done.as_ref().and_then(|d| d.cpu_s)))
+        .collect();
     Ok(RunOutcome {
         summary,
         dir: dir.dir.clone(),
         failure,
         stopped,
         interrupted,
+        histograms,
+        process_cpu_s,
     })
 }
 
@@ -1401,6 +1483,8 @@ mod tests {
             }),
             stopped: stopped.then(|| "grasp lost".into()),
             interrupted,
+            histograms: Vec::new(),
+            process_cpu_s: Vec::new(),
         };
         assert_eq!(outcome(false, false, None).exit_code(), 0);
         assert_eq!(outcome(true, false, None).exit_code(), 1);

@@ -1,6 +1,7 @@
 //! `supervisor simulate`: plant, camera and controller closed in one
 //! process, in simulated time, as fast as the machine allows.
 
+use crate::camera::{report_sections, Camera};
 use crate::config::StackConfig;
 use crate::plot::{plot_fig3, PlotError};
 use crate::report::{RunDir, Summary, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
@@ -8,7 +9,7 @@ use crate::stack::{Command, ControllerSim, JointReading, PlantSim, StartPoint};
 use plant::{GraspError, ModelError, Observation};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use vision_sim::{DelayLine, Estimate};
+use vision_sim::Estimate;
 
 /// Why a simulation could not run or could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -74,8 +75,7 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
     dir.write_config(cfg)?;
     let start = StartPoint::new(cfg)?;
     let mut plant = PlantSim::new(cfg, &start);
-    let camera_config = cfg.camera();
-    let mut camera = DelayLine::new(camera_config);
+    let mut camera = Camera::new(cfg);
     let mut controller = ControllerSim::new(cfg, &start);
     let period_ns = cfg.control_period_ns();
     let samples = cfg.total_samples();
@@ -92,7 +92,7 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
     for k in 0..samples {
         let t_ns = k * period_ns;
         let obs = plant.observe();
-        let estimate = camera.step(t_ns, obs.object[2]);
+        let estimate = camera.step(t_ns, obs.object, None);
         let cmd = controller.step(t_ns, estimate.map(|e| e.theta_rad), &JointReading::of(&obs));
         let delay_ms = camera.current_latency_ns() as f64 * 1e-6;
         let row = timeseries_row(t_ns, &obs, estimate.as_ref(), &cmd, delay_ms);
@@ -132,6 +132,11 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
             }),
         )
         .map_err(std::io::Error::other)?;
+    for (name, value) in report_sections(camera.injections(), camera.estimator_report().as_ref()) {
+        summary
+            .insert_section(name, value)
+            .map_err(std::io::Error::other)?;
+    }
     if let Some(e) = &stopped {
         summary
             .insert_section("stopped", e.to_string())

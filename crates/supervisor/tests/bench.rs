@@ -3,6 +3,8 @@
 //! shared, only the shape and the bookkeeping are ours to check.
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Mutex, MutexGuard};
 
 use hdrhistogram::Histogram;
 use serde_json::Value;
@@ -13,6 +15,13 @@ use supervisor::bench::{
 use supervisor::histogram::new_latency_histogram;
 
 const SAMPLES: u64 = 2000;
+
+/// One bench at a time: each is several processes at real-time priority,
+/// and two at once on a small machine would only measure each other.
+fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn out_dir(name: &str) -> PathBuf {
     let d =
@@ -49,6 +58,7 @@ fn u(v: &Value, k: &str) -> u64 {
 
 #[test]
 fn quick_bench_writes_a_consistent_report() {
+    let _serial = serial();
     let out = out_dir("quick");
     let opts = quick(&out);
     let report = run_bench(&opts).unwrap_or_else(|e| panic!("{e}"));
@@ -190,6 +200,7 @@ impl StackRunner for FakeStack {
 
 #[test]
 fn stack_hook_adds_rows_and_ratios() {
+    let _serial = serial();
     let out = out_dir("stack");
     let mut opts = quick(&out);
     opts.samples = 300;
@@ -229,10 +240,97 @@ fn stack_hook_adds_rows_and_ratios() {
 
 #[test]
 fn a_missing_peer_says_how_to_build_it() {
+    let _serial = serial();
     let out = out_dir("nopeer");
     let mut opts = quick(&out);
     opts.peer = Some(out.join("no-such-bench-peer"));
     let e = run_bench(&opts).unwrap_err();
     assert!(matches!(e, BenchError::PeerNotFound { .. }), "{e}");
     assert!(e.to_string().contains("cargo build -p supervisor"), "{e}");
+}
+
+/// `supervisor bench --quick` as a user runs it: cases 1 and 2, and case 3
+/// with the real stack (three processes over iceoryx2 in real time for
+/// 2 s, started by `supervisor::run::run` from beside the executable).
+#[test]
+fn quick_bench_with_the_real_stack() {
+    let _serial = serial();
+    let out = out_dir("real-stack");
+    let run = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .args([
+            "bench",
+            "--quick",
+            "--samples",
+            &SAMPLES.to_string(),
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .expect("the supervisor binary starts");
+    assert!(
+        run.status.success(),
+        "supervisor bench failed ({}):\n{}",
+        run.status,
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let cases = json["cases"].as_array().expect("cases is an array");
+    let stack: Vec<&Value> = cases.iter().filter(|c| c["kind"] == "stack").collect();
+    let ids: Vec<&str> = stack.iter().map(|c| c["id"].as_str().unwrap()).collect();
+    assert_eq!(
+        ids,
+        [
+            "stack-s2a",
+            "stack-wake-plant",
+            "stack-wake-vision",
+            "stack-wake-controller",
+            "stack-controller-compute"
+        ],
+        "{json}"
+    );
+    // 1 kHz for the quick mode's 2 s: about 2000 of each (the plant runs
+    // exactly one cycle per period; a command that misses the next deadline
+    // has no latency sample, a vision cycle may be skipped).
+    let expected = 1000.0 * json["machine"]["cycle_s"].as_f64().unwrap();
+    for c in &stack {
+        let id = c["id"].as_str().unwrap();
+        let count = u(c, "count") as f64;
+        assert!(
+            (count - expected).abs() <= 0.2 * expected,
+            "{id}: count {count}, expected about {expected}"
+        );
+        let p = ["p50_ns", "p90_ns", "p99_ns", "p999_ns", "max_ns"].map(|k| u(c, k));
+        assert!(p[0] > 0, "{id}: zero p50 {c}");
+        assert!(
+            p.windows(2).all(|w| w[0] <= w[1]),
+            "{id}: percentiles out of order {p:?}"
+        );
+        assert!(c["cpu_s"].as_f64().is_some_and(|v| v > 0.0), "{id}: {c}");
+        assert_eq!(
+            hgrm_total(&out.join(format!("{id}.hgrm"))),
+            u(c, "count"),
+            "{id}"
+        );
+    }
+    let ratios = &json["ratios"];
+    for k in [
+        "stack_s2a_p50_over_roundtrip_p50",
+        "stack_wake_plant_p99_over_bare_p99",
+        "stack_wake_vision_p99_over_bare_p99",
+    ] {
+        assert!(
+            ratios[k].as_f64().is_some_and(|v| v > 0.0),
+            "{k} in {ratios}"
+        );
+    }
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(md.contains("## The whole stack in real time"), "{md}");
+    assert!(
+        md.contains("stack-s2a p50 / iceoryx2-block state round trip p50"),
+        "{md}"
+    );
+    assert!(md.contains("controller's compute"), "{md}");
+    // The run's own report is kept beside the bench's.
+    assert!(out.join("stack/summary.json").is_file());
 }

@@ -298,6 +298,13 @@ impl DelayLine {
     pub fn next_capture_ns(&self) -> u64 {
         self.source.next_capture_ns()
     }
+
+    /// The number of the next frame to capture: what an image path needs
+    /// to render that frame (its noise is seeded by the number) before
+    /// [`step`](Self::step) captures it.
+    pub fn next_frame_seq(&self) -> u64 {
+        self.source.next_seq()
+    }
 }
 
 #[cfg(test)]

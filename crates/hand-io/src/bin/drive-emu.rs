@@ -5,8 +5,14 @@
 //! drive-emu [--listen 127.0.0.1:20000] [--peer 127.0.0.1:PORT]
 //!           [--duration-s 600] [--joint-stiffness 5] [--joint-friction 0.1]
 //!           [--drop 0.0] [--delay-ms 0] [--reorder] [--seed 1]
-//!           [--overcurrent-node N --overcurrent-at-s T]
+//!           [--overcurrent-node N --overcurrent-at-s T] [--no-ground-truth]
 //! ```
+//!
+//! Behind the TPDOs of every SYNC it sends the simulated object's pose on
+//! extended CAN identifiers (`hand_io::truth`), so that the stack's
+//! simulated camera can look at the emulated hand; `--no-ground-truth`
+//! leaves them out, and the link then carries exactly what real drives
+//! send.
 //!
 //! It prints `drive-emu: listening on ADDR` on stdout once bound (port 0
 //! picks a free port), its events on stderr, and stops by itself on
@@ -35,6 +41,7 @@ struct Args {
     faults: LinkFaults,
     oc_node: Option<u8>,
     oc_at: Option<f64>,
+    ground_truth: bool,
 }
 
 fn parse() -> Result<Args, String> {
@@ -47,11 +54,16 @@ fn parse() -> Result<Args, String> {
         faults: LinkFaults::default(),
         oc_node: None,
         oc_at: None,
+        ground_truth: true,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
         if k == "--reorder" {
             a.faults.reorder = true;
+            continue;
+        }
+        if k == "--no-ground-truth" {
+            a.ground_truth = false;
             continue;
         }
         if k == "--help" || k == "-h" {
@@ -128,7 +140,7 @@ fn main() -> ExitCode {
             if !e.is_empty() {
                 eprintln!("drive-emu: {e}");
             }
-            eprintln!("usage: drive-emu [--listen 127.0.0.1:PORT] [--peer 127.0.0.1:PORT] [--duration-s S] [--joint-stiffness K] [--joint-friction B] [--drop P] [--delay-ms D] [--reorder] [--seed N] [--overcurrent-node N --overcurrent-at-s T]");
+            eprintln!("usage: drive-emu [--listen 127.0.0.1:PORT] [--peer 127.0.0.1:PORT] [--duration-s S] [--joint-stiffness K] [--joint-friction B] [--drop P] [--delay-ms D] [--reorder] [--seed N] [--overcurrent-node N --overcurrent-at-s T] [--no-ground-truth]");
             return ExitCode::from(2);
         }
     };
@@ -146,6 +158,7 @@ fn main() -> ExitCode {
         }
     };
     let mut cfg = EmuConfig::paper(&start);
+    cfg.ground_truth = args.ground_truth;
     if let (Some(node), Some(at_s)) = (args.oc_node, args.oc_at) {
         cfg.overcurrent = Some(Overcurrent { node, at_s });
     }

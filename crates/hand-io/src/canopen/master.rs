@@ -43,6 +43,7 @@ use super::{cob, obj, MODE_CST, SUPPORTED_CST};
 use crate::can::{CanFrame, CanTransport, TransportError};
 use crate::cannelloni::CannelloniTransport;
 use crate::tendon::{TendonConfig, TendonError, TendonMap, JOINTS, MOTORS};
+use crate::truth::{Assembler, GroundTruth};
 use std::fmt;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -607,6 +608,7 @@ pub struct CanopenPlant<T: CanTransport = Box<dyn CanTransport>> {
     next_heartbeat: Instant,
     syncs: u64,
     shut_down: bool,
+    truth: Assembler,
 }
 
 impl<T: CanTransport> fmt::Debug for CanopenPlant<T> {
@@ -668,6 +670,7 @@ impl<T: CanTransport> CanopenPlant<T> {
             next_heartbeat: Instant::now(),
             syncs: 0,
             shut_down: false,
+            truth: Assembler::default(),
             cfg,
         };
         p.start()?;
@@ -1033,6 +1036,9 @@ impl<T: CanTransport> CanopenPlant<T> {
 
     /// Handles a frame that is not an awaited SDO answer.
     fn handle(&mut self, f: &CanFrame, now: Instant) {
+        if self.truth.take(f) {
+            return;
+        }
         if let Some((node, t)) = Tpdo1::parse(f) {
             if let Some(k) = self.drive_index(node) {
                 let d = &mut self.drives[k];
@@ -1308,6 +1314,19 @@ impl<T: CanTransport> CanopenPlant<T> {
     /// SYNCs sent so far.
     pub fn syncs(&self) -> u64 {
         self.syncs
+    }
+
+    /// The newest ground truth of the object, if the other end is the
+    /// drive emulator offering it ([`crate::truth`]); never on real drives.
+    /// Not used for control: the plant process passes it to the simulated
+    /// camera.
+    pub fn ground_truth(&self) -> Option<&GroundTruth> {
+        self.truth.latest()
+    }
+
+    /// Complete ground-truth sets received so far.
+    pub fn ground_truth_sets(&self) -> u64 {
+        self.truth.sets()
     }
 
     /// The tendon mapping.

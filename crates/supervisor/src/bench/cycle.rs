@@ -24,6 +24,7 @@ pub(super) struct CycleResult {
 }
 
 /// One cycle case.
+#[derive(Clone, Copy)]
 pub(super) struct CyclePlan<'a> {
     pub case: &'a str,
     pub kind: CycleKind,
@@ -114,6 +115,63 @@ pub(super) fn run(plan: &CyclePlan<'_>, pb: &ProgressBar) -> Result<CycleResult,
             .filter(|l| !l.is_empty())
             .collect(),
     })
+}
+
+/// Runs the two plans (same period and priority, each its own `cycles`
+/// and `warmup`) in `segments` alternating slices, `A B`, `B A`, `A B`, …,
+/// each in a fresh peer, and merges each plan's slices: the load of a
+/// shared machine changes over seconds, and run one after the other the
+/// two loops would see different loads (measured here: the same loop's p99
+/// doubled between two consecutive 2 s runs). Each slice warms up for
+/// `warmup / segments` cycles, at least 50.
+pub(super) fn run_interleaved(
+    plans: [&CyclePlan<'_>; 2],
+    segments: u64,
+    pb: &ProgressBar,
+) -> Result<[CycleResult; 2], BenchError> {
+    let segments = segments.clamp(1, plans[0].cycles.min(plans[1].cycles).max(1));
+    let mut merged: [Option<CycleResult>; 2] = [None, None];
+    for seg in 0..segments {
+        let order = if seg % 2 == 0 { [0, 1] } else { [1, 0] };
+        for i in order {
+            let p = plans[i];
+            let share = p.cycles / segments + u64::from(seg < p.cycles % segments);
+            let warmup = (p.warmup / segments).max(50);
+            let extra = (warmup * segments).saturating_sub(p.warmup);
+            if seg == 0 && extra > 0 {
+                pb.inc_length(extra);
+            }
+            let slice = CyclePlan {
+                cycles: share,
+                warmup,
+                ..*p
+            };
+            let r = run(&slice, pb)?;
+            merged[i] = Some(match merged[i].take() {
+                None => r,
+                Some(mut m) => {
+                    m.hist.add(&r.hist).map_err(|e| BenchError::Case {
+                        case: p.case.to_owned(),
+                        detail: format!("merging the slices' histograms: {e}"),
+                    })?;
+                    m.cpu_s += r.cpu_s;
+                    m.fifo_granted &= r.fifo_granted;
+                    m.memory_locked &= r.memory_locked;
+                    for w in r.warnings {
+                        if !m.warnings.contains(&w) {
+                            m.warnings.push(w);
+                        }
+                    }
+                    m
+                }
+            });
+        }
+    }
+    let [a, b] = merged;
+    Ok([
+        a.expect("one slice at least"),
+        b.expect("one slice at least"),
+    ])
 }
 
 /// `cyclictest` on `PATH`, if installed.

@@ -10,8 +10,10 @@
 //! consumer reads the header in place.
 //!
 //! Everything else mirrors `hand_bus` so the two payloads compare: the same
-//! iceoryx2 configuration, an event service beside the topic, notify after
-//! every send, and the same spin / block / spin-then-block wait.
+//! iceoryx2 configuration, an event service beside the topic, a listener
+//! created on the first blocking wait, a notification after a send only
+//! when the other side has a listener (so spinning costs no system call),
+//! and the same spin / block / spin-then-block wait.
 
 use core::mem::MaybeUninit;
 use core::time::Duration;
@@ -32,6 +34,9 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 
 use super::payload::BenchFrame;
 
+/// `spin_loop` hints between two polls, as `hand_bus::Subscriber` spins.
+const SPIN_PAUSES: u32 = 4;
+
 /// A loaned, not yet written frame.
 pub type FrameLoan = SampleMutUninit<ipc::Service, MaybeUninit<BenchFrame>, ()>;
 /// A written frame, ready to send.
@@ -46,8 +51,11 @@ pub struct FramePorts {
     rx_factory: PubSubFactory<ipc::Service, BenchFrame, ()>,
     publisher: Publisher<ipc::Service, BenchFrame, ()>,
     notifier: Notifier<ipc::Service>,
+    tx_event: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
     subscriber: Subscriber<ipc::Service, BenchFrame, ()>,
-    listener: Listener<ipc::Service>,
+    rx_event: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    /// Created on the first blocking wait, as in `hand_bus`.
+    listener: std::cell::OnceCell<Listener<ipc::Service>>,
     // Declared last: dropped after the ports that belong to it.
     _node: Node<ipc::Service>,
 }
@@ -108,7 +116,8 @@ impl FramePorts {
             .max_loaned_samples(1)
             .create()
             .map_err(|e| format!("creating the frame publisher on {tx:?}: {e}"))?;
-        let notifier = event(&node, tx)?
+        let tx_event = event(&node, tx)?;
+        let notifier = tx_event
             .notifier_builder()
             .create()
             .map_err(|e| format!("creating the notifier on {tx:?}: {e}"))?;
@@ -117,17 +126,16 @@ impl FramePorts {
             .buffer_size(2)
             .create()
             .map_err(|e| format!("creating the frame subscriber on {rx:?}: {e}"))?;
-        let listener = event(&node, rx)?
-            .listener_builder()
-            .create()
-            .map_err(|e| format!("creating the listener on {rx:?}: {e}"))?;
+        let rx_event = event(&node, rx)?;
         Ok(Self {
             tx_factory,
             rx_factory,
             publisher,
             notifier,
+            tx_event,
             subscriber,
-            listener,
+            rx_event,
+            listener: std::cell::OnceCell::new(),
             _node: node,
         })
     }
@@ -148,9 +156,11 @@ impl FramePorts {
     /// Sends `sample` and notifies the listener, as `hand_bus` does.
     pub fn send(&self, sample: FrameOut) -> Result<(), String> {
         sample.send().map_err(|e| format!("sending a frame: {e}"))?;
-        self.notifier
-            .notify()
-            .map_err(|e| format!("notifying the frame event: {e}"))?;
+        if self.tx_event.dynamic_config().number_of_listeners() > 0 {
+            self.notifier
+                .notify()
+                .map_err(|e| format!("notifying the frame event: {e}"))?;
+        }
         Ok(())
     }
 
@@ -193,13 +203,26 @@ impl FramePorts {
             if monotonic_ns() >= deadline_ns {
                 return Ok(false);
             }
-            for _ in 0..64 {
+            for _ in 0..SPIN_PAUSES {
                 core::hint::spin_loop();
             }
         }
     }
 
     fn block_until(&self, deadline_ns: u64) -> Result<bool, String> {
+        // The listener first, then the check of the buffer: a frame sent
+        // before it existed is found by the check, one sent after notifies.
+        let listener = match self.listener.get() {
+            Some(l) => l,
+            None => {
+                let l = self
+                    .rx_event
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| format!("creating the frame listener: {e}"))?;
+                self.listener.get_or_init(|| l)
+            }
+        };
         loop {
             if self.has_samples()? {
                 return Ok(true);
@@ -208,10 +231,7 @@ impl FramePorts {
             if now >= deadline_ns {
                 return Ok(false);
             }
-            match self
-                .listener
-                .timed_wait(|_| {}, Duration::from_nanos(deadline_ns - now))
-            {
+            match listener.timed_wait(|_| {}, Duration::from_nanos(deadline_ns - now)) {
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => return Err(format!("waiting on the frame event: {e}")),
             }

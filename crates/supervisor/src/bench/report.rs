@@ -256,7 +256,7 @@ pub(super) fn assemble(
                 }
                 targets.push((format!("{} p99 / bare loop p99", m.row.name), key, 1.5));
             }
-            None => {}
+            Some(StackRole::Info) | None => {}
         }
     }
     if s2a_rows == 0 {
@@ -519,6 +519,21 @@ pub fn markdown(report: &BenchReport) -> String {
         out.push_str("## The whole stack in real time\n\n");
         table(&mut out, &st);
         out.push('\n');
+        if st.iter().any(|r| r.name == "stack-s2a") {
+            out.push_str(
+                "`stack-s2a` (sensor to actuator) runs from the plant stamping state k, just before it publishes \
+                 it, to the plant receiving the command that answers k: one round trip through the state and \
+                 command topics, waited for with the same strategy at both ends, so it compares with case 1's \
+                 state round trip of that strategy. On top of that round trip it includes the controller's \
+                 compute (taking the newest state and estimate, the control law, publishing; the \
+                 `stack-controller-compute` row) and the plant's wait loop (it waits for the command until its \
+                 next deadline); the state also goes to vision and the supervisor, which poll, so neither adds a \
+                 notification. Commands that come after the plant's next deadline have no sample. \
+                 `stack-wake-controller` is the one-way hand-off of the state to the controller (it has no timer, \
+                 so no target); the plant's and vision's wake-ups are timer wake-ups, compared with the bare \
+                 loop.\n\n",
+            );
+        }
     }
     out.push_str("## Targets of issue 4\n\n| target | measured | limit | result |\n| --- | ---: | ---: | --- |\n");
     for t in &report.targets {

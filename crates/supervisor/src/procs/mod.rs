@@ -32,6 +32,7 @@ pub mod alloc;
 pub mod controller;
 pub mod convert;
 pub mod plant;
+pub mod plant_canopen;
 pub mod signals;
 pub mod vision;
 
@@ -103,6 +104,12 @@ pub struct ChildArgs {
     /// Real-time or lockstep.
     #[arg(long, value_enum)]
     pub mode: Mode,
+    /// The plant's backend, instead of the configuration's `plant.backend`
+    /// (`canopen` also makes the control period the CAN cycle, as
+    /// `supervisor run --backend canopen` does; every process of a stack
+    /// must be given the same).
+    #[arg(long, value_enum)]
+    pub backend: Option<crate::hardware::PlantBackend>,
 }
 
 /// What a child obtained of the real-time set-up, as reported in its
@@ -169,6 +176,20 @@ pub struct DoneReport {
     pub grasp_lost: Option<String>,
     /// Vision: the camera's frame counters.
     pub vision: Option<VisionCounters>,
+    /// CPU time (user + system, the whole process) from the `start` line
+    /// to the end of its loop, s; `None` when it never started.
+    #[serde(default)]
+    pub cpu_s: Option<f64>,
+    /// Vision: every timing change, scheduled or live, applied or refused.
+    #[serde(default)]
+    pub injections: Vec<crate::camera::InjectionRecord>,
+    /// Vision, estimator `image`: error and cost of the image path.
+    #[serde(default)]
+    pub estimator: Option<crate::camera::EstimatorReport>,
+    /// Plant, backend `canopen`: the drives (start-up, stop reason,
+    /// cycle rate).
+    #[serde(default)]
+    pub canopen: Option<crate::hardware::CanopenDone>,
 }
 
 /// Set by SIGTERM/SIGINT or by the end of stdin: the loop must end.
@@ -178,6 +199,20 @@ pub fn stop_requested() -> bool {
 
 static STDIN_CLOSED: AtomicBool = AtomicBool::new(false);
 static START_NS: AtomicU64 = AtomicU64::new(u64::MAX);
+/// The process's CPU time at the start of the run, ns; `u64::MAX` before.
+static START_CPU_NS: AtomicU64 = AtomicU64::new(u64::MAX);
+
+/// CPU time (user + system) of this process so far, ns.
+fn process_cpu_ns() -> u64 {
+    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
+    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
+    // SAFETY: `ru` is a valid, writable rusage.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
+        return 0;
+    }
+    let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1_000;
+    ns(ru.ru_utime) + ns(ru.ru_stime)
+}
 
 /// Reads the supervisor's lines from stdin in a thread of its own: the
 /// `start` line, then nothing until EOF, which means the supervisor is
@@ -201,11 +236,19 @@ fn spawn_stdin_watcher() {
         .expect("spawning the stdin thread at start-up");
 }
 
+/// Whether the `start` line has arrived (then [`wait_for_start`] returns at
+/// once). For a process that must keep working while it waits: the
+/// canopen plant keeps the drives' SYNC and heartbeats going.
+pub fn start_received() -> bool {
+    START_NS.load(Ordering::Acquire) != u64::MAX
+}
+
 /// Waits for the `start` line. `None` when the child must stop instead.
 pub fn wait_for_start() -> Option<u64> {
     loop {
         let t0 = START_NS.load(Ordering::Acquire);
         if t0 != u64::MAX {
+            START_CPU_NS.store(process_cpu_ns(), Ordering::Relaxed);
             return Some(t0);
         }
         if stop_requested() {
@@ -240,6 +283,9 @@ pub enum ChildError {
     /// The peers did not connect in time.
     #[error("{0}")]
     NotConnected(String),
+    /// The motor drives could not be started, or their bus failed.
+    #[error("{0}")]
+    Drives(String),
 }
 
 /// Runs a child: signal handlers, stdin watcher, configuration, then
@@ -251,7 +297,17 @@ pub fn child_main(
 ) -> std::process::ExitCode {
     signals::install_stop_handlers();
     let cfg = match StackConfig::load(Some(&args.config)) {
-        Ok(c) => c,
+        Ok(mut c) => match args.backend {
+            None => c,
+            Some(b) => {
+                crate::hardware::select_backend(&mut c, b);
+                if let Err(e) = c.validate() {
+                    eprintln!("{name}: {e}");
+                    return std::process::ExitCode::from(EXIT_BAD_CONFIG);
+                }
+                c
+            }
+        },
         Err(e) => {
             eprintln!("{name}: {e}");
             return std::process::ExitCode::from(EXIT_BAD_CONFIG);
@@ -259,7 +315,11 @@ pub fn child_main(
     };
     spawn_stdin_watcher();
     match body(&cfg, args) {
-        Ok(done) => {
+        Ok(mut done) => {
+            let cpu0 = START_CPU_NS.load(Ordering::Relaxed);
+            if cpu0 != u64::MAX {
+                done.cpu_s = Some(process_cpu_ns().saturating_sub(cpu0) as f64 * 1e-9);
+            }
             print_line(DONE_PREFIX, &done);
             std::process::ExitCode::SUCCESS
         }

@@ -1,4 +1,5 @@
-//! The plant process: the simulated hand behind the bus.
+//! The plant process: the simulated hand behind the bus (backend `sim`;
+//! the motor drives of backend `canopen` are [`super::plant_canopen`]).
 //!
 //! # Real time
 //!
@@ -225,6 +226,9 @@ struct Ports {
 
 /// The plant process: see the module documentation.
 pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError> {
+    if cfg.plant.backend == crate::config::PlantBackend::Canopen {
+        return super::plant_canopen::run(cfg, args);
+    }
     let start = StartPoint::new(cfg)?;
     let bus = Bus::open(&args.instance, "plant")?;
     let names = bus.names().clone();
