@@ -429,6 +429,44 @@ fn wait_answer(
     }
 }
 
+/// Real time: waits for the command answering state `k` (stamped at
+/// `t_sample`) until `until_ns`, taking every command on the way (a fresh
+/// one feeds the watchdog at `deadline`). Returns the sensor-to-actuator
+/// latency, or [`NOT_MEASURED`] when the answer did not come in time (the
+/// held command stays) or a stop was requested. Shared by the simulated
+/// and the CANopen backends.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn wait_answer_until(
+    commands: &Subscriber<TorqueCommand>,
+    k: u64,
+    strategy: WaitStrategy,
+    until_ns: u64,
+    t_sample: u64,
+    hold: &mut CommandHold,
+    watchdog: &mut Watchdog,
+    deadline: u64,
+) -> Result<u64, ChildError> {
+    loop {
+        let now = monotonic_ns();
+        if now >= until_ns || stop_requested() {
+            return Ok(NOT_MEASURED);
+        }
+        let outcome = commands.wait(strategy, Duration::from_nanos(until_ns - now))?;
+        if outcome == WaitOutcome::TimedOut {
+            return Ok(NOT_MEASURED);
+        }
+        while let Some(c) = commands.receive()? {
+            let at = monotonic_ns();
+            if hold.take(&c) {
+                watchdog.feed(deadline);
+            }
+            if c.answers_state_seq == k {
+                return Ok(at - t_sample);
+            }
+        }
+    }
+}
+
 /// The last state, flagged `STOPPING`, and the final counters.
 #[allow(clippy::too_many_arguments)]
 fn finish(
@@ -527,29 +565,16 @@ fn realtime(
         }
 
         // Wait for the answer to k until the next deadline.
-        let mut latency = NOT_MEASURED;
-        'wait: loop {
-            let now = monotonic_ns();
-            if now >= end.next_deadline_ns || stop_requested() {
-                break;
-            }
-            let outcome = ports
-                .commands
-                .wait(strategy, Duration::from_nanos(end.next_deadline_ns - now))?;
-            if outcome == WaitOutcome::TimedOut {
-                break;
-            }
-            while let Some(c) = ports.commands.receive()? {
-                let at = monotonic_ns();
-                if hold.take(&c) {
-                    watchdog.feed(deadline);
-                }
-                if c.answers_state_seq == k && latency == NOT_MEASURED {
-                    latency = at - t_sample;
-                    break 'wait;
-                }
-            }
-        }
+        let latency = wait_answer_until(
+            &ports.commands,
+            k,
+            strategy,
+            end.next_deadline_ns,
+            t_sample,
+            &mut hold,
+            &mut watchdog,
+            deadline,
+        )?;
         ports.telemetry.publish_cycle(&start, &end, |r| {
             r.latency_ns = latency;
             r.compute_ns = t_sample - start.wake_ns;

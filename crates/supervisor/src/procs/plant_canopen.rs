@@ -59,7 +59,7 @@ use core::time::Duration;
 
 use hand_bus::{
     monotonic_ns, Bus, MissedCycles, PeriodicCycle, PlantState, ProcessKind, Publisher, Subscriber,
-    TelemetryPublisher, TorqueCommand, WaitOutcome, NOT_MEASURED,
+    TelemetryPublisher, TorqueCommand, NOT_MEASURED,
 };
 use hand_io::{flags, CanopenPlant, JointReadings};
 use plant::JointTorques;
@@ -342,29 +342,16 @@ fn realtime(
         if end.overrun {
             done.deadline_misses += 1;
         }
-        let mut latency = NOT_MEASURED;
-        'wait: loop {
-            let now = monotonic_ns();
-            if now >= end.next_deadline_ns || stop_requested() {
-                break;
-            }
-            let outcome = ports
-                .commands
-                .wait(strategy, Duration::from_nanos(end.next_deadline_ns - now))?;
-            if outcome == WaitOutcome::TimedOut {
-                break;
-            }
-            while let Some(c) = ports.commands.receive()? {
-                let at = monotonic_ns();
-                if hold.take(&c) {
-                    watchdog.feed(deadline);
-                }
-                if c.answers_state_seq == k && latency == NOT_MEASURED {
-                    latency = at - t_sample;
-                    break 'wait;
-                }
-            }
-        }
+        let latency = super::plant::wait_answer_until(
+            &ports.commands,
+            k,
+            strategy,
+            end.next_deadline_ns,
+            t_sample,
+            &mut hold,
+            &mut watchdog,
+            deadline,
+        )?;
         ports.telemetry.publish_cycle(&start, &end, |t| {
             t.latency_ns = latency;
             t.compute_ns = t_sample - start.wake_ns;
