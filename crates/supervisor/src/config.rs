@@ -1206,7 +1206,9 @@ impl StackConfig {
 
     fn validate_supervisor(&self) -> Result<(), ConfigError> {
         let s = &self.supervisor;
-        range("supervisor.duration_s", s.duration_s, 1e-3, 1e6, "s")?;
+        // A run keeps its rows for the plot (about 150 bytes a sample): a day at
+        // 1 kHz is 13 GB, the most a single run may hold.
+        range("supervisor.duration_s", s.duration_s, 1e-3, 86_400.0, "s")?;
         if s.duration_s < self.plant.control_period_ms * 1e-3 {
             return Err(ConfigError::Invalid {
                 field: "supervisor.duration_s".into(),

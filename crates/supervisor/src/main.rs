@@ -205,7 +205,12 @@ fn bench_command(out: PathBuf, quick: bool, samples: Option<u64>) -> ExitCode {
         }
         Err(e) => {
             eprintln!("supervisor: bench: {e}");
-            ExitCode::FAILURE
+            // Refused options: nothing ran.
+            if matches!(e, supervisor::bench::BenchError::Options(_)) {
+                ExitCode::from(ConfigError::EXIT_CODE as u8)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

@@ -781,7 +781,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
             &cfg.trajectory(),
             cfg.duration_s(),
         ),
-        rows: Vec::with_capacity(samples.min(10_000_000) as usize),
+        rows: Vec::with_capacity(samples.min(600_000) as usize),
         hist: Histograms::new(),
         procs: Default::default(),
         watchdog: WatchdogRecord {

@@ -85,7 +85,8 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
         controller.trajectory(),
         cfg.duration_s(),
     );
-    let mut rows = Vec::with_capacity(samples as usize);
+    // Reserve for up to ten minutes; longer runs grow as they go.
+    let mut rows = Vec::with_capacity(samples.min(600_000) as usize);
     let mut stopped = None;
 
     let wall = Instant::now();

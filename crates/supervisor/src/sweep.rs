@@ -263,6 +263,12 @@ impl PointRunner for LockstepRunner {
         out_dir: &Path,
     ) -> Result<PointResult, PointError> {
         std::fs::create_dir_all(out_dir)?;
+        // A report left by an earlier sweep into the same folder must not
+        // pass for this run's.
+        let summary = out_dir.join("summary.json");
+        if summary.exists() {
+            std::fs::remove_file(&summary)?;
+        }
         let config = out_dir.join("point.toml");
         std::fs::write(&config, cfg.to_toml_string())?;
         let output = std::process::Command::new(&self.exe)
@@ -274,17 +280,35 @@ impl PointRunner for LockstepRunner {
             .stdin(std::process::Stdio::null())
             .output()
             .map_err(|e| format!("cannot start {}: {e}", self.exe.display()))?;
-        // Exit 1 with a report is a run that lost its grasp: a result.
-        let lost_grasp = output.status.code() == Some(1) && out_dir.join("summary.json").exists();
-        if !(output.status.success() || lost_grasp) {
-            return Err(format!(
+        let failed = || -> PointError {
+            format!(
                 "supervisor run for {instance} failed ({}): {}",
                 output.status,
                 String::from_utf8_lossy(&output.stderr).trim()
             )
-            .into());
+            .into()
+        };
+        if output.status.success() {
+            return PointResult::from_dir(out_dir);
         }
-        PointResult::from_dir(out_dir)
+        // Exit 1 is also what a run that lost its grasp returns, with its
+        // report: that is a result. A process that died or went silent
+        // (`run.failure` set) is not, and must not pass for an unstable point.
+        if output.status.code() != Some(1) {
+            return Err(failed());
+        }
+        let result = PointResult::from_dir(out_dir).map_err(|_| failed())?;
+        let process_failed = result
+            .summary
+            .sections
+            .get("run")
+            .and_then(|r| r.get("failure"))
+            .is_some_and(|f| !f.is_null());
+        if result.summary.grasp_lost && !process_failed {
+            Ok(result)
+        } else {
+            Err(failed())
+        }
     }
 }
 
