@@ -41,7 +41,9 @@ pub fn integral_step(
     theta_o_measured: Option<f64>,
     dt_s: f64,
 ) -> IntegralOutput {
-    if let Some(theta_o) = theta_o_measured {
+    // A non-finite estimate is no estimate: integrated, it would poison
+    // every later command.
+    if let Some(theta_o) = theta_o_measured.filter(|t| t.is_finite()) {
         state.integral += (theta_o_desired - theta_o) * dt_s;
     }
     let term = gains.sign * gains.ki * state.integral;
@@ -134,17 +136,13 @@ mod tests {
     }
 
     #[test]
-    fn reads_no_joint_angle() {
-        // The signature is the check: only θ_o^d, θ_o and the biases go in.
-        // Two calls with the same orientation history give the same torques.
+    fn a_non_finite_estimate_holds_the_integral() {
         let g = IntegralGains { ki: 1.5, sign: 1.0 };
-        let (mut a, mut b) = (IntegralState::default(), IntegralState::default());
-        for k in 0..10 {
-            let m = f64::from(k) * 1e-3;
-            assert_eq!(
-                integral_step(&g, &mut a, [0.1, 0.1], 0.01, Some(m), DT),
-                integral_step(&g, &mut b, [0.1, 0.1], 0.01, Some(m), DT)
-            );
-        }
+        let mut st = IntegralState::default();
+        let before = integral_step(&g, &mut st, [0.1, 0.1], 0.01, Some(0.0), DT);
+        let held = integral_step(&g, &mut st, [0.1, 0.1], 0.01, Some(f64::NAN), DT);
+        assert_eq!(held, before);
+        let after = integral_step(&g, &mut st, [0.1, 0.1], 0.01, Some(0.0), DT);
+        assert!(after.u12.is_finite() && after.u12 > before.u12, "{after:?}");
     }
 }

@@ -82,7 +82,9 @@ pub fn stp_step(
     input: &StpInput,
     dt_s: f64,
 ) -> StpOutput {
-    if let Some(theta_o) = input.theta_o_measured {
+    // A non-finite estimate is no estimate: integrated, it would poison
+    // every later command.
+    if let Some(theta_o) = input.theta_o_measured.filter(|t| t.is_finite()) {
         let error = input.theta_o_desired - theta_o;
         state.theta11_desired += gains.integrator_sign * gains.ki * error * dt_s;
     }

@@ -441,6 +441,11 @@ impl<T: BusSample> Publisher<T> {
             .write_payload(value)
             .send()
             .map_err(|e| err("sending a sample", e.to_string()))?;
+        // Orders the send before the listener count, against the
+        // subscriber's fence between creating its listener and checking its
+        // buffer: at least one side sees the other (a store-load pair needs
+        // a full fence on both sides, not just acquire/release).
+        core::sync::atomic::fence(core::sync::atomic::Ordering::SeqCst);
         if self.event.dynamic_config().number_of_listeners() > 0 {
             self.notifier
                 .notify()
@@ -545,6 +550,11 @@ impl Publisher<VisionFrame> {
                 .send()
                 .map_err(|e| err("sending a frame", e.to_string()))?
         };
+        // Orders the send before the listener count, against the
+        // subscriber's fence between creating its listener and checking its
+        // buffer: at least one side sees the other (a store-load pair needs
+        // a full fence on both sides, not just acquire/release).
+        core::sync::atomic::fence(core::sync::atomic::Ordering::SeqCst);
         if self.event.dynamic_config().number_of_listeners() > 0 {
             self.notifier
                 .notify()
@@ -709,6 +719,9 @@ impl<T: BusSample> Subscriber<T> {
         // sample sent before it existed is then found by that check, and
         // one sent after notifies it.
         let listener = self.listener()?;
+        // Pairs with the publisher's fence between sending and counting
+        // listeners.
+        core::sync::atomic::fence(core::sync::atomic::Ordering::SeqCst);
         loop {
             if self.has_samples()? {
                 return Ok(WaitOutcome::Ready);

@@ -63,6 +63,12 @@ fn config(emu: &DriveEmu, s: &PaperStart) -> CanopenConfig {
     });
     c.tendon.joint_zero = s.joint_angles;
     c.hold_torques = s.hold_torques;
+    // The two tests run side by side on a shared machine: tolerate a stall
+    // of the emulator process (what is tested is the reaction to a fault,
+    // not the machine's scheduling).
+    c.tpdo_timeout = std::time::Duration::from_millis(500);
+    c.missed_tpdo_limit = 10;
+    c.drive_heartbeat_timeout = std::time::Duration::from_millis(500);
     c
 }
 

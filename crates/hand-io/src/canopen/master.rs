@@ -821,7 +821,7 @@ impl<T: CanTransport> CanopenPlant<T> {
             self.write(k, comm, 1, &cob_id.to_le_bytes(), "PDO COB-ID (enable)")?;
             // Read it all back: a drive may accept a write and keep
             // another value.
-            self.check(k, comm, 1, cob_id)?;
+            self.check_masked(k, comm, 1, cob_id, !pdo::COB_ID_NO_RTR)?;
             self.check(k, comm, 2, pdo::SYNC_EVERY_CYCLE.into())?;
             self.check(k, map, 0, entries.len() as u32)?;
             for (s, e) in entries.iter().enumerate() {
@@ -881,8 +881,20 @@ impl<T: CanTransport> CanopenPlant<T> {
     }
 
     fn check(&mut self, k: usize, index: u16, sub: u8, want: u32) -> Result<(), CanopenError> {
+        self.check_masked(k, index, sub, want, u32::MAX)
+    }
+
+    /// [`check`](Self::check) comparing only the bits of `mask`.
+    fn check_masked(
+        &mut self,
+        k: usize,
+        index: u16,
+        sub: u8,
+        want: u32,
+        mask: u32,
+    ) -> Result<(), CanopenError> {
         let read = self.read_u32(k, index, sub, "read-back")?;
-        if read != want {
+        if read & mask != want & mask {
             return Err(CanopenError::Readback {
                 node: self.drives[k].node,
                 index,

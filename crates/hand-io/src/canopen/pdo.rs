@@ -34,6 +34,9 @@ pub const TPDO1_MAPPING: [u32; 3] = [
 pub const SYNC_EVERY_CYCLE: u8 = 1;
 /// COB-ID bit 31: the PDO is not valid (disabled).
 pub const COB_ID_INVALID: u32 = 0x8000_0000;
+/// Bit 30 of a PDO COB-ID: no RTR allowed on this PDO. Many drives keep it
+/// set on their TPDOs whatever is written, so a read-back ignores it.
+pub const COB_ID_NO_RTR: u32 = 0x4000_0000;
 
 /// The SYNC frame (no counter).
 pub fn sync_frame() -> CanFrame {
