@@ -126,13 +126,12 @@ seed = 7
     assert_eq!(s["vision"], summary(&sim.join("report"))["vision"]);
 }
 
-/// After start-up the cycles of the plant and the controller allocate
-/// nothing of their own: the only heap allocations are iceoryx2 0.10's,
-/// exactly one per published sample (`Publisher::loan_uninit` allocates
-/// the shared state of the loaned sample), i.e. two per cycle (the sample
-/// and the telemetry record), counted by the binaries' global allocator.
+/// After start-up the cycles of the plant, the controller and vision never
+/// call into the heap: iceoryx2 0.10's one small allocation per loaned
+/// sample is served by the binaries' real-time pool (`procs::alloc`), and
+/// nothing else allocates. Counted by the binaries' global allocator.
 #[test]
-fn cycles_allocate_nothing_but_the_publishes() {
+fn cycles_never_call_into_the_heap() {
     let dir = TempDir::new("alloc");
     let out = dir.join("report");
     let instance = unique_instance("alloc");
@@ -146,11 +145,10 @@ fn cycles_allocate_nothing_but_the_publishes() {
         let proc = &s["processes"][p];
         let cycles = proc["cycles"].as_u64().unwrap();
         assert_eq!(cycles, 500, "{p}");
-        let publishes_per_cycle = 2;
         assert_eq!(
             proc["heap_allocations_in_cycles"].as_u64(),
-            Some(publishes_per_cycle * (cycles - 1)),
-            "{p}: allocations beyond iceoryx2's one per publish"
+            Some(0),
+            "{p}: heap allocations in the cycles"
         );
     }
 }

@@ -101,6 +101,9 @@ fn realtime_run_writes_the_report_with_every_histogram() {
             assert!(proc[key].is_u64(), "{p}.{key}");
         }
         assert!(proc["fifo_granted"].is_boolean(), "{p}");
+        // The real-time cycles, waits and publishes included, never call
+        // into the heap (iceoryx2's per-loan block comes from the pool).
+        assert_eq!(proc["heap_allocations_in_cycles"], 0, "{p}");
     }
     assert!(s["run"]["realtime_scheduling_granted"].is_boolean());
     // The plant ran exactly one cycle per period (catch-up): 3000 samples.
