@@ -43,6 +43,9 @@ use super::{cob, obj, MODE_CST, SUPPORTED_CST};
 use crate::can::{CanFrame, CanTransport, TransportError};
 use crate::cannelloni::CannelloniTransport;
 use crate::tendon::{TendonConfig, TendonError, TendonMap, JOINTS, MOTORS};
+
+/// Emergency messages kept in [`CanopenPlant::emergencies`].
+pub const MAX_KEPT_EMERGENCIES: usize = 64;
 use crate::truth::{Assembler, GroundTruth};
 use std::fmt;
 use std::net::SocketAddr;
@@ -662,7 +665,7 @@ impl<T: CanTransport> CanopenPlant<T> {
             bus,
             drives,
             stop: None,
-            emergencies: Vec::new(),
+            emergencies: Vec::with_capacity(MAX_KEPT_EMERGENCIES),
             operating: false,
             controlwords: [cw::DISABLE_VOLTAGE; MOTORS],
             targets: [0; MOTORS],
@@ -1071,7 +1074,12 @@ impl<T: CanTransport> CanopenPlant<T> {
         } else if let Some(e) = Emergency::parse(f) {
             if let Some(k) = self.drive_index(e.node) {
                 self.drives[k].emergencies += 1;
-                self.emergencies.push(e);
+                // Keep the first ones (what went wrong first), bounded: a
+                // drive repeating its EMCY must not grow memory in the
+                // cycle. The per-drive counters keep counting.
+                if self.emergencies.len() < MAX_KEPT_EMERGENCIES {
+                    self.emergencies.push(e);
+                }
                 if self.operating && !e.is_reset() {
                     self.latch(StopReason::Emergency(e));
                 }
@@ -1099,19 +1107,19 @@ impl<T: CanTransport> CanopenPlant<T> {
     /// RPDOs, SYNC, and the TPDOs of that SYNC (or the timeout). Returns
     /// whether every TPDO came.
     fn sync_exchange(&mut self) -> Result<bool, CanopenError> {
-        let mut frames: Vec<CanFrame> = self
-            .drives
-            .iter()
-            .enumerate()
-            .map(|(k, d)| {
-                Rpdo1 {
-                    controlword: self.controlwords[k],
-                    target_torque: self.targets[k],
-                }
-                .frame(d.node)
-            })
-            .collect();
-        frames.push(pdo::sync_frame());
+        // The RPDOs, then the SYNC; built on the stack (this is the cycle).
+        let frames: [CanFrame; MOTORS + 1] = std::array::from_fn(|k| match self.drives.get(k) {
+            Some(d) => Rpdo1 {
+                controlword: self.controlwords[k],
+                target_torque: self.targets[k],
+            }
+            .frame(d.node),
+            None => pdo::sync_frame(),
+        });
+        // A TPDO of the previous SYNC that came after that cycle's drain
+        // must be taken now, as the previous reading: left in the queue it
+        // would pass for this SYNC's and the readings would lag a cycle.
+        self.drain_pending()?;
         for d in &mut self.drives {
             d.fresh = false;
         }
@@ -1132,12 +1140,7 @@ impl<T: CanTransport> CanopenPlant<T> {
             }
         }
         // Whatever else already arrived (an EMCY right behind a TPDO).
-        for _ in 0..256 {
-            match self.bus.try_recv()? {
-                Some(f) => self.handle(&f, Instant::now()),
-                None => break,
-            }
-        }
+        self.drain_pending()?;
         self.heartbeat_if_due()?;
         let mut all = true;
         for d in &mut self.drives {
@@ -1149,6 +1152,18 @@ impl<T: CanTransport> CanopenPlant<T> {
             }
         }
         Ok(all)
+    }
+
+    /// Handles every frame already received, without waiting (bounded, so
+    /// a babbling bus cannot hold the cycle).
+    fn drain_pending(&mut self) -> Result<(), CanopenError> {
+        for _ in 0..256 {
+            match self.bus.try_recv()? {
+                Some(f) => self.handle(&f, Instant::now()),
+                None => break,
+            }
+        }
+        Ok(())
     }
 
     fn enable_all(&mut self) -> Result<(), CanopenError> {
@@ -1313,7 +1328,8 @@ impl<T: CanTransport> CanopenPlant<T> {
         &self.drives
     }
 
-    /// Every emergency message received, in order.
+    /// The emergency messages received, in order: the first
+    /// [`MAX_KEPT_EMERGENCIES`] (every drive's own count is in its status).
     pub fn emergencies(&self) -> &[Emergency] {
         &self.emergencies
     }
