@@ -570,13 +570,19 @@ impl Recorder {
             let obs = observation_of(&state);
             let est = estimate.and_then(|e| estimate_of(&e, self.epoch_ns));
             let delay_ms = estimate.map_or(self.default_delay_ms, |e| e.delay_ms);
-            let row = timeseries_row(
+            let mut row = timeseries_row(
                 state.sim_time_ns,
                 &obs,
                 est.as_ref(),
                 &command_of(&c),
                 delay_ms,
             );
+            // In real time the controller uses the estimate later than the
+            // sample time: its own measure of the age at use is the one the
+            // column means. (In lockstep the two are the same number.)
+            if self.mode == Mode::Realtime && c.estimate_age_ns != NOT_MEASURED {
+                row.estimate_age_ms = c.estimate_age_ns as f64 * 1e-6;
+            }
             self.writer.write_row(k, &row)?;
             self.summary.push(&row);
             self.rows.push(row);

@@ -13,6 +13,14 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+/// These tests start real stacks, one of them in real time: run them one
+/// at a time so that a loaded two-core machine does not starve the
+/// real-time run of its deadlines (what is tested is the injection path).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The index of a timeseries column by name.
 fn col(name: &str) -> usize {
     supervisor::report::TIMESERIES_HEADER
@@ -91,6 +99,7 @@ fn assert_age_is_latency(rows: &[Vec<f64>], d_ms: f64, frame_period_ms: f64) {
 
 #[test]
 fn fixed_latency_is_the_estimate_age_with_the_1khz_camera() {
+    let _serial = serial();
     let (_dir, out) = lockstep("age1k", "[vision]\nlatency_ms = 50\n", "1");
     let rows = timeseries(&out);
     assert_eq!(rows.len(), 1000);
@@ -101,6 +110,7 @@ fn fixed_latency_is_the_estimate_age_with_the_1khz_camera() {
 
 #[test]
 fn fixed_latency_is_the_estimate_age_with_a_30hz_camera() {
+    let _serial = serial();
     let (_dir, out) = lockstep(
         "age30",
         "[vision]\npreset = \"camera30\"\nlatency_ms = 100\n",
@@ -119,6 +129,7 @@ fn fixed_latency_is_the_estimate_age_with_a_30hz_camera() {
 
 #[test]
 fn scheduled_change_applies_from_the_next_frame_and_lockstep_equals_simulate() {
+    let _serial = serial();
     let config = "[[vision.delay_schedule]]\nat_s = 1.0\ndelay_ms = 80\n";
     let (dir, run) = lockstep("sched", config, "2");
     let sim = simulate(&dir, "2");
@@ -152,6 +163,7 @@ fn scheduled_change_applies_from_the_next_frame_and_lockstep_equals_simulate() {
 
 #[test]
 fn image_estimator_closes_the_loop_like_truth_and_publishes_frames() {
+    let _serial = serial();
     let config = "[vision]\nestimator = \"image\"\n";
     let dir = TempDir::new("image");
     let config_path = write_config(&dir, "stack.toml", config);
@@ -263,6 +275,7 @@ fn inject(args: &[&str]) -> Output {
 
 #[test]
 fn live_injection_into_a_running_stack_is_acknowledged_recorded_or_refused() {
+    let _serial = serial();
     let dir = TempDir::new("live");
     let out = dir.join("run");
     let instance = unique_instance("live");
@@ -321,6 +334,7 @@ fn live_injection_into_a_running_stack_is_acknowledged_recorded_or_refused() {
 
 #[test]
 fn inject_into_no_stack_says_so_and_exits_1() {
+    let _serial = serial();
     let instance = unique_instance("nostack");
     let out = inject(&["--instance", &instance, "--delay-ms", "40"]);
     assert_eq!(out.status.code(), Some(1));
