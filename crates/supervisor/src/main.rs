@@ -171,18 +171,27 @@ enum Command {
         /// Recorded round trips per transport case [default: 100000, 2000 with --quick].
         #[arg(long, value_name = "N")]
         samples: Option<u64>,
+        /// The configuration of the stack case (its [realtime] wait strategy,
+        /// priorities and pinning); without it, the paper's experiment.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
     },
 }
 
 /// `supervisor bench`.
-fn bench_command(out: PathBuf, quick: bool, samples: Option<u64>) -> ExitCode {
+fn bench_command(
+    out: PathBuf,
+    quick: bool,
+    samples: Option<u64>,
+    config: Option<PathBuf>,
+) -> ExitCode {
     let mut opts = supervisor::bench::BenchOptions::new(out, quick);
     if let Some(n) = samples {
         opts.samples = n;
     }
-    // Case 3: the whole stack in real time, with the default configuration
-    // (the paper's experiment; wait strategy `block`).
-    let config = match StackConfig::load(None) {
+    // Case 3: the whole stack in real time, with the given configuration
+    // (default: the paper's experiment, wait strategy `block`).
+    let config = match StackConfig::load(config.as_deref()) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("supervisor: {e}");
@@ -516,7 +525,8 @@ fn main() -> ExitCode {
             out,
             quick,
             samples,
-        } => bench_command(out, quick, samples),
+            config,
+        } => bench_command(out, quick, samples, config),
         Command::Sweep {
             out,
             delays_ms,

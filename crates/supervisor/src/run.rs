@@ -906,7 +906,12 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     // Stop in order, still recording (the plant's last states).
     stop_children(cfg, mode, &ports, &mut rec, &mut children, &events);
     let _ = ports.drain(&mut rec, &mut children);
-    rec.write_rows()?;
+    // A row that cannot be written (a full disk) must not cost the rest of
+    // the report: try to write it anyway, then say what failed.
+    let rows_written = rec.write_rows();
+    if let Err(e) = &rows_written {
+        eprintln!("supervisor: the last rows could not be written: {e}");
+    }
     handle_events(&events, &mut children);
     if failure.is_none() {
         // A child that crashed while being stopped is still a failure.
@@ -927,6 +932,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
         interrupted,
         wall_s,
     )
+    .and_then(|outcome| rows_written.map(|_| outcome).map_err(Into::into))
 }
 
 /// True for the exits our own stop sequence causes (SIGTERM, SIGKILL).
