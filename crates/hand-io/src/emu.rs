@@ -14,7 +14,7 @@
 //! default).
 //!
 //! The motor torques the drives apply move [`HandSim`], the paper's hand
-//! (`plant::Hand`) integrated by RK4, and the encoder positions they
+//! (`hand_model::Hand`) integrated by RK4, and the encoder positions they
 //! report come from its joint angles through the same tendon geometry.
 //! The hand is SYNC-driven: each SYNC advances it by the cycle period of
 //! 0x1006 with the torques applied since the previous SYNC, so the
@@ -43,7 +43,7 @@ use crate::canopen::sdo::{self, Request};
 use crate::canopen::{cob, obj, MODE_CST, SUPPORTED_CST};
 use crate::tendon::{TendonConfig, TendonError, TendonMap, JOINTS, MOTORS};
 use crate::truth::GroundTruth;
-use plant::{
+use hand_model::{
     initial_grasp, GraspError, GraspSetpoints, Hand, HandParams, HandState, InitialGrasp,
     JointTorques, ModelError, Observation, DEG,
 };
@@ -73,7 +73,7 @@ pub struct PaperStart {
 /// `joint_friction` (N·m·s/rad) resting at the grasp. The stiffness stands
 /// for the antagonistic MP pairs under bias co-contraction (motors 1, 2, 5,
 /// 6): without it the grasp under constant torques has a negative
-/// stiffness and drifts away (see `plant::HandParams::joint_stiffness`).
+/// stiffness and drifts away (see `hand_model::HandParams::joint_stiffness`).
 pub fn paper_start(joint_stiffness: f64, joint_friction: f64) -> Result<PaperStart, GraspError> {
     let params = HandParams::default();
     let springless = Hand::new(HandParams {

@@ -1,0 +1,635 @@
+//! The hardware backend's configuration (`[plant] backend = "canopen"`,
+//! `[plant.canopen]`, `[plant.canopen.tendon]`), its translation into
+//! `hand_io`'s [`CanopenConfig`], and the plant's report of the drives.
+//!
+//! # Why the control period is the CAN cycle
+//!
+//! With the canopen backend a plant sample is one SYNC: the drives sample
+//! their encoders at the SYNC and act on the torques of the RPDOs before
+//! it. The controller integrates with the control period as its time step,
+//! so the two must be one number; `plant.canopen.cycle_period_ms` is it, and
+//! `plant.control_period_ms` must equal it (`supervisor run --backend
+//! canopen` sets it). 8 drives on one 1 Mbit/s bus carry at most about
+//! 430 Hz ([`hand_io::canopen::master::BusLoad`]), which is why the default
+//! is 4 ms (250 Hz) and not the simulation's 1 ms.
+//!
+//! # What the hardware cannot know
+//!
+//! Drives measure motor positions, hence joint angles; nothing on the bus
+//! knows where the object is. The plant's `plant/state` therefore carries
+//! NaN for x_o, y_o, θ_o, their rates, d_n and d_t: θ_o must come from a
+//! camera. With the drive emulator the hand is simulated, and so is the
+//! camera, which needs the emulated object's pose to look at: the emulator
+//! offers it on extended CAN identifiers (`hand_io::truth`), and the plant
+//! republishes each state with it on `plant/ground_truth`, which the
+//! simulated camera and the supervisor's recorder read instead of
+//! `plant/state`. The controller reads `plant/state` only, as it would on
+//! the real hand. With real drives `plant/ground_truth` carries NaN too.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use hand_io::canopen::master::{Bus, CanopenConfig, Identity};
+use hand_io::canopen::master::{EMULATOR_PRODUCT_CODE, EMULATOR_VENDOR_ID};
+use hand_io::tendon::{TendonConfig, TendonMap, JOINTS, MOTORS, PAIRS};
+use hand_model::DEG;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ConfigError, StackConfig};
+
+/// What stands behind `plant/state`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PlantBackend {
+    /// The simulated hand (`PHYSICS.md`), stepped by the plant process.
+    #[default]
+    Sim,
+    /// 8 CiA 402 motor drives over CANopen (`[plant.canopen]`): real
+    /// drives, or the drive emulator. Real-time mode only.
+    Canopen,
+}
+
+impl PlantBackend {
+    /// The name in the configuration and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PlantBackend::Sim => "sim",
+            PlantBackend::Canopen => "canopen",
+        }
+    }
+}
+
+/// How the master reaches the CAN bus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CanTransportKind {
+    /// CAN over UDP (cannelloni v2): a CAN-Ethernet gateway or the drive
+    /// emulator, at `remote_udp`.
+    #[default]
+    Cannelloni,
+    /// A SocketCAN interface (`interface`); needs a build with
+    /// `--features hand-io/socketcan`.
+    Socketcan,
+}
+
+/// `[plant.canopen]`: the drives and the bus.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CanopenTable {
+    /// `cannelloni` or `socketcan`.
+    pub transport: CanTransportKind,
+    /// cannelloni: local UDP address to bind (port 0: any free port).
+    pub local_udp: String,
+    /// cannelloni: the gateway's (or the emulator's) UDP address.
+    pub remote_udp: String,
+    /// socketcan: the interface, e.g. `can0`.
+    pub interface: String,
+    /// Node id of the drive of motors 1..8 (Fig. 5 order), 1..=127.
+    pub node_ids: [u8; MOTORS],
+    /// The master's own node id, for its heartbeat.
+    pub master_node_id: u8,
+    /// 0x1018:1 every drive must report (Maxon: 251 = 0xFB; the default is
+    /// the emulator's, 0x48414E44).
+    pub vendor_id: u32,
+    /// 0x1018:2 every drive must report (the default is the emulator's).
+    pub product_code: u32,
+    /// SYNC period = the control sample, ms; `plant.control_period_ms`
+    /// must equal it.
+    pub cycle_period_ms: f64,
+    /// Bit rate of the CAN bus behind the transport, kbit/s.
+    pub bitrate_kbit_per_s: u32,
+    /// Highest bus load accepted, 0..1.
+    pub max_bus_load: f64,
+    /// Encoder increments per motor turn (0x6064 units).
+    pub encoder_increments_per_rev: f64,
+    /// Period of the master's heartbeat, ms.
+    pub master_heartbeat_ms: u32,
+    /// The drives' consumer time of the master's heartbeat (0x1016), ms:
+    /// after it, each drive applies `abort_connection_option` by itself.
+    pub master_heartbeat_timeout_ms: u32,
+    /// The drives' heartbeat period (0x1017), ms.
+    pub drive_heartbeat_ms: u32,
+    /// How long the master tolerates a silent drive, ms.
+    pub drive_heartbeat_timeout_ms: u32,
+    /// 0x6007: 0 none, 1 fault, 2 disable voltage, 3 quick stop.
+    pub abort_connection_option: i16,
+    /// How long the master waits for the TPDOs after a SYNC, ms (less
+    /// than the cycle).
+    pub tpdo_timeout_ms: f64,
+    /// Consecutive cycles a TPDO may be missing before every drive is
+    /// stopped (0: the first).
+    pub missed_tpdo_limit: u32,
+    /// Start-up: wait for each SDO answer at most this long, ms.
+    pub sdo_timeout_ms: f64,
+    /// Start-up: wait for each CiA 402 transition at most this long, ms.
+    pub state_timeout_ms: f64,
+    /// Start-up: wait for every drive's boot-up at most this long, ms.
+    pub boot_timeout_ms: f64,
+    /// NMT reset every node at start and wait for its boot-up.
+    pub reset_nodes_at_start: bool,
+    /// The operator's order to reset drive faults at start (otherwise a
+    /// faulted drive refuses start-up).
+    pub clear_faults_at_start: bool,
+    /// The wires.
+    pub tendon: TendonTable,
+}
+
+impl Default for CanopenTable {
+    fn default() -> Self {
+        Self {
+            transport: CanTransportKind::Cannelloni,
+            local_udp: "127.0.0.1:0".into(),
+            remote_udp: "127.0.0.1:20000".into(),
+            interface: "can0".into(),
+            node_ids: [1, 2, 3, 4, 5, 6, 7, 8],
+            master_node_id: 127,
+            vendor_id: EMULATOR_VENDOR_ID,
+            product_code: EMULATOR_PRODUCT_CODE,
+            cycle_period_ms: 4.0,
+            bitrate_kbit_per_s: 1000,
+            max_bus_load: 0.8,
+            encoder_increments_per_rev: 4096.0,
+            master_heartbeat_ms: 20,
+            master_heartbeat_timeout_ms: 100,
+            drive_heartbeat_ms: 20,
+            drive_heartbeat_timeout_ms: 100,
+            abort_connection_option: 3,
+            tpdo_timeout_ms: 3.0,
+            missed_tpdo_limit: 2,
+            sdo_timeout_ms: 500.0,
+            state_timeout_ms: 500.0,
+            boot_timeout_ms: 5000.0,
+            reset_nodes_at_start: true,
+            clear_faults_at_start: false,
+            tendon: TendonTable::default(),
+        }
+    }
+}
+
+/// `[plant.canopen.tendon]`: the moment-arm geometry of the wires
+/// (`hand_io::tendon`). Defaults: `TendonConfig::paper()`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TendonTable {
+    /// R: row i is wire (motor) i + 1, column j joint θ₁₁ θ₁₂ θ₁₃ θ₂₁ θ₂₂;
+    /// the moment arm, mm, positive where pulling turns the joint toward
+    /// grasping. τ = Rᵀf.
+    pub moment_arms_mm: [[f64; JOINTS]; MOTORS],
+    /// The antagonistic pairs as motor numbers `[agonist, antagonist]`,
+    /// 1..8; their rows of R must be opposite.
+    pub pairs: [[u8; 2]; PAIRS],
+    /// Bias co-contraction tension f_b, N.
+    pub bias_tension_n: f64,
+    /// Lowest tension of any wire, N.
+    pub min_tension_n: f64,
+    /// Highest tension of any wire, N.
+    pub max_tension_n: f64,
+    /// Spool radius on each motor's output, mm.
+    pub spool_radius_mm: [f64; MOTORS],
+    /// Gear ratio of each motor (motor turns per spool turn).
+    pub gear_ratio: [f64; MOTORS],
+    /// +1 where a positive motor torque reels the wire in, −1 otherwise.
+    pub winding_sign: [f64; MOTORS],
+    /// Joint angles at which every encoder reads zero (the homing pose),
+    /// degrees. Absent: the initial grasp of this configuration, which is
+    /// where the drive emulator zeroes its encoders (home the real hand
+    /// there, or give the homing pose here).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub joint_zero_deg: Option<[f64; JOINTS]>,
+}
+
+impl Default for TendonTable {
+    fn default() -> Self {
+        let p = TendonConfig::paper();
+        Self {
+            moment_arms_mm: p.moment_arms.map(|row| row.map(|r| r * 1e3)),
+            pairs: p.pairs.map(|pair| pair.map(|m| m as u8 + 1)),
+            bias_tension_n: p.bias_tension,
+            min_tension_n: p.min_tension,
+            max_tension_n: p.max_tension,
+            spool_radius_mm: p.spool_radius.map(|r| r * 1e3),
+            gear_ratio: p.gear_ratio,
+            winding_sign: p.winding_sign,
+            joint_zero_deg: None,
+        }
+    }
+}
+
+impl TendonTable {
+    /// The geometry in SI; `joint_zero` applies where `joint_zero_deg` is
+    /// absent.
+    pub fn to_config(&self, joint_zero: [f64; JOINTS]) -> TendonConfig {
+        TendonConfig {
+            moment_arms: self.moment_arms_mm.map(|row| row.map(|r| r * 1e-3)),
+            pairs: self
+                .pairs
+                .map(|pair| pair.map(|m| usize::from(m).saturating_sub(1))),
+            bias_tension: self.bias_tension_n,
+            min_tension: self.min_tension_n,
+            max_tension: self.max_tension_n,
+            spool_radius: self.spool_radius_mm.map(|r| r * 1e-3),
+            gear_ratio: self.gear_ratio,
+            winding_sign: self.winding_sign,
+            joint_zero: self
+                .joint_zero_deg
+                .map_or(joint_zero, |z| z.map(|d| d * DEG)),
+        }
+    }
+}
+
+fn invalid(field: &str, value: impl ToString, problem: &str, accepted: &str) -> ConfigError {
+    ConfigError::Invalid {
+        field: format!("plant.canopen.{field}"),
+        value: value.to_string(),
+        problem: problem.into(),
+        accepted: accepted.into(),
+    }
+}
+
+fn within(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+    if !v.is_finite() {
+        return Err(invalid(
+            field,
+            v,
+            "is not a finite number",
+            &format!("{lo} to {hi} ({unit})"),
+        ));
+    }
+    if v < lo || v > hi {
+        return Err(invalid(
+            field,
+            v,
+            "is out of range",
+            &format!("{lo} to {hi} ({unit})"),
+        ));
+    }
+    Ok(())
+}
+
+fn ms(x: f64) -> Duration {
+    Duration::from_secs_f64(x.max(0.0) * 1e-3)
+}
+
+impl CanopenTable {
+    fn socket_addr(&self, field: &str, text: &str) -> Result<SocketAddr, ConfigError> {
+        text.parse().map_err(|_| {
+            invalid(
+                field,
+                format!("{text:?}"),
+                "is not a UDP address",
+                "IP:PORT, e.g. \"127.0.0.1:20000\" (the emulator on loopback) or a gateway's address",
+            )
+        })
+    }
+
+    /// The bus of this table.
+    pub fn bus(&self) -> Result<Bus, ConfigError> {
+        Ok(match self.transport {
+            CanTransportKind::Cannelloni => Bus::Cannelloni {
+                local: self.socket_addr("local_udp", &self.local_udp)?,
+                remote: self.socket_addr("remote_udp", &self.remote_udp)?,
+            },
+            CanTransportKind::Socketcan => Bus::SocketCan {
+                interface: self.interface.clone(),
+            },
+        })
+    }
+
+    /// The master's configuration, with the encoders zeroed at
+    /// `joint_zero` (unless the table says otherwise) and `hold_torques`
+    /// as the holding torques.
+    pub fn to_config(
+        &self,
+        joint_zero: [f64; JOINTS],
+        hold_torques: [f64; JOINTS],
+    ) -> Result<CanopenConfig, ConfigError> {
+        let mut c = CanopenConfig::new(self.bus()?);
+        c.node_ids = self.node_ids;
+        c.master_node_id = self.master_node_id;
+        c.identity = Identity {
+            vendor_id: self.vendor_id,
+            product_code: self.product_code,
+        };
+        c.cycle_period = ms(self.cycle_period_ms);
+        c.tendon = self.tendon.to_config(joint_zero);
+        c.encoder_increments_per_rev = self.encoder_increments_per_rev;
+        c.hold_torques = hold_torques;
+        c.master_heartbeat = Duration::from_millis(self.master_heartbeat_ms.into());
+        c.master_heartbeat_timeout = Duration::from_millis(self.master_heartbeat_timeout_ms.into());
+        c.drive_heartbeat = Duration::from_millis(self.drive_heartbeat_ms.into());
+        c.drive_heartbeat_timeout = Duration::from_millis(self.drive_heartbeat_timeout_ms.into());
+        c.abort_connection_option = self.abort_connection_option;
+        c.reset_nodes_at_start = self.reset_nodes_at_start;
+        c.clear_faults_at_start = self.clear_faults_at_start;
+        c.boot_timeout = ms(self.boot_timeout_ms);
+        c.sdo_timeout = ms(self.sdo_timeout_ms);
+        c.state_timeout = ms(self.state_timeout_ms);
+        c.tpdo_timeout = ms(self.tpdo_timeout_ms);
+        c.missed_tpdo_limit = self.missed_tpdo_limit;
+        c.bitrate = self.bitrate_kbit_per_s.saturating_mul(1000);
+        c.max_bus_load = self.max_bus_load;
+        Ok(c)
+    }
+}
+
+/// Checks `[plant] backend` against the rest and `[plant.canopen]` (also
+/// when the backend is `sim`, so that a file is refused for what it says,
+/// whichever backend it selects).
+pub fn validate(cfg: &StackConfig) -> Result<(), ConfigError> {
+    let t = &cfg.plant.canopen;
+    within("cycle_period_ms", t.cycle_period_ms, 0.1, 1000.0, "ms")?;
+    within(
+        "max_bus_load",
+        t.max_bus_load,
+        0.01,
+        1.0,
+        "fraction of the bit rate",
+    )?;
+    if !(10..=1000).contains(&t.bitrate_kbit_per_s) {
+        return Err(invalid(
+            "bitrate_kbit_per_s",
+            t.bitrate_kbit_per_s,
+            "is out of range",
+            "10 to 1000 (kbit/s, classic CAN)",
+        ));
+    }
+    let c = t.to_config([0.0; JOINTS], [0.0; JOINTS])?;
+    // The bus-load rule, on the field that decides it.
+    let load = c.bus_load();
+    if load.load > c.max_bus_load {
+        return Err(invalid(
+            "cycle_period_ms",
+            t.cycle_period_ms,
+            &format!(
+                "is too short for the bus: a {:.0} Hz cycle of 8 drives needs {:.0}% of the {} kbit/s bus (limit plant.canopen.max_bus_load = {:.0}%)",
+                1e3 / t.cycle_period_ms,
+                100.0 * load.load,
+                t.bitrate_kbit_per_s,
+                100.0 * c.max_bus_load
+            ),
+            &format!(
+                "at least {:.2} ms (the highest rate that fits is {:.0} Hz), or put the drives on two buses",
+                1e3 / load.max_rate_hz.max(1e-9),
+                load.max_rate_hz
+            ),
+        ));
+    }
+    within(
+        "encoder_increments_per_rev",
+        t.encoder_increments_per_rev,
+        1.0,
+        1e9,
+        "increments",
+    )?;
+    within(
+        "tpdo_timeout_ms",
+        t.tpdo_timeout_ms,
+        0.05,
+        t.cycle_period_ms,
+        "ms, at most the cycle period",
+    )?;
+    for (f, v) in [
+        ("sdo_timeout_ms", t.sdo_timeout_ms),
+        ("state_timeout_ms", t.state_timeout_ms),
+        ("boot_timeout_ms", t.boot_timeout_ms),
+    ] {
+        within(f, v, 1.0, 600_000.0, "ms")?;
+    }
+    let tt = &t.tendon;
+    for (f, v) in [
+        ("tendon.bias_tension_n", tt.bias_tension_n),
+        ("tendon.min_tension_n", tt.min_tension_n),
+        ("tendon.max_tension_n", tt.max_tension_n),
+    ] {
+        within(f, v, 0.0, 10_000.0, "N")?;
+    }
+    for (m, &r) in tt.spool_radius_mm.iter().enumerate() {
+        within(
+            &format!("tendon.spool_radius_mm[{m}]"),
+            r,
+            0.1,
+            1000.0,
+            "mm",
+        )?;
+    }
+    for (m, &g) in tt.gear_ratio.iter().enumerate() {
+        within(
+            &format!("tendon.gear_ratio[{m}]"),
+            g,
+            0.01,
+            100_000.0,
+            "motor turns per spool turn",
+        )?;
+    }
+    for (p, pair) in tt.pairs.iter().enumerate() {
+        for &m in pair {
+            if !(1..=MOTORS as u8).contains(&m) {
+                return Err(invalid(
+                    &format!("tendon.pairs[{p}]"),
+                    format!("{pair:?}"),
+                    "names a motor that does not exist",
+                    "motor numbers 1 to 8, [agonist, antagonist]",
+                ));
+            }
+        }
+    }
+    if let Some(z) = tt.joint_zero_deg {
+        for (j, &d) in z.iter().enumerate() {
+            within(
+                &format!("tendon.joint_zero_deg[{j}]"),
+                d,
+                -180.0,
+                180.0,
+                "degrees",
+            )?;
+        }
+    }
+    // The geometry as a whole (pairs opposite, signs ±1, ranges ordered):
+    // hand-io's own checks, reported on the table.
+    TendonMap::new(tt.to_config([0.0; JOINTS])).map_err(|e| {
+        invalid(
+            "tendon",
+            "(the table)",
+            &format!("is not a usable geometry: {}", e.0),
+            "opposite rows of moment_arms_mm for each pair, winding_sign ±1, 0 <= min_tension_n <= bias_tension_n <= max_tension_n",
+        )
+    })?;
+    // Everything else the master checks (node ids, heartbeats, 0x6007).
+    c.validate().map_err(|e| {
+        let msg = e.to_string();
+        let msg = msg.trim_start_matches("CANopen configuration: ");
+        invalid(
+            "node_ids / heartbeats / abort_connection_option",
+            "(see the problem)",
+            &format!("is refused: {msg}"),
+            "distinct node ids 1..=127 (the master's differs), heartbeat timeouts longer than the periods, abort_connection_option 0..=3",
+        )
+    })?;
+    if cfg.plant.backend == PlantBackend::Canopen
+        && cfg.plant.control_period_ms != t.cycle_period_ms
+    {
+        return Err(ConfigError::Invalid {
+            field: "plant.control_period_ms".into(),
+            value: cfg.plant.control_period_ms.to_string(),
+            problem: format!(
+                "differs from plant.canopen.cycle_period_ms = {} (with backend \"canopen\" a control sample is one SYNC of the drives)",
+                t.cycle_period_ms
+            ),
+            accepted: format!(
+                "{} (equal to plant.canopen.cycle_period_ms; `supervisor run --backend canopen` sets it)",
+                t.cycle_period_ms
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// What the plant process reports of the drives in its `DONE` line, and
+/// the supervisor in `summary.json` (`canopen`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CanopenDone {
+    /// The bus, as configured.
+    pub bus: String,
+    /// Node ids of motors 1..8.
+    pub nodes: Vec<u8>,
+    /// Drives in Operation enabled when start-up finished (8 when it
+    /// succeeded).
+    pub enabled_at_start: usize,
+    /// Each drive's rated torque (0x6076), mN·m.
+    pub rated_torque_mnm: Vec<u32>,
+    /// The configured cycle's share of the bus (worst-case stuffing).
+    pub bus_load: f64,
+    /// The highest cycle rate the bus would carry, Hz.
+    pub max_rate_hz: f64,
+    /// SYNCs sent from the run's start to the end of the loop.
+    pub syncs_in_run: u64,
+    /// SYNCs sent in all (start-up and holding before the run included).
+    pub syncs_total: u64,
+    /// Cycles achieved per second of the run (plant cycles over wall time;
+    /// a stop adds an extra SYNC, so `syncs_in_run` can be larger).
+    pub cycle_rate_hz: f64,
+    /// Cycles whose command needed more tension than a wire carries.
+    pub tension_saturated_cycles: u64,
+    /// Complete ground-truth sets from the emulator (0: real drives, or
+    /// an emulator started with `--no-ground-truth`).
+    pub ground_truth_sets: u64,
+    /// Why every drive was stopped, if it was.
+    pub stop_reason: Option<String>,
+    /// The drive concerned, if one.
+    pub stop_node: Option<u8>,
+    /// Cycle (state seq) at which the stop was first reported.
+    pub stopped_at_state: Option<u64>,
+    /// The `hand_io::flags` bits seen in any cycle of the run, OR-ed.
+    pub flags_seen: u32,
+    /// Every emergency message received, as text.
+    pub emergencies: Vec<String>,
+    /// Each drive's CiA 402 state at the end of the loop.
+    pub drive_states_at_end: Vec<String>,
+    /// The orderly shutdown (disable, NMT stop) failed with this.
+    pub shutdown_error: Option<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_defaults_are_the_papers_tendons_on_loopback_at_250_hz() {
+        let t = CanopenTable::default();
+        assert_eq!(t.tendon.to_config([0.0; JOINTS]), TendonConfig::paper());
+        let c = t.to_config([0.0; JOINTS], [0.0; JOINTS]).unwrap();
+        match c.bus {
+            Bus::Cannelloni { local, remote } => {
+                assert!(local.ip().is_loopback() && remote.ip().is_loopback());
+                assert_eq!(remote.port(), 20000);
+            }
+            b => panic!("{b:?}"),
+        }
+        assert_eq!(c.cycle_period, Duration::from_millis(4));
+        c.validate().unwrap();
+        validate(&StackConfig::default()).unwrap();
+    }
+
+    #[test]
+    fn canopen_needs_the_control_period_of_the_can_cycle() {
+        let mut cfg = StackConfig::default();
+        cfg.plant.backend = PlantBackend::Canopen;
+        let e = validate(&cfg).unwrap_err().to_string();
+        assert!(
+            e.contains(
+                "plant.control_period_ms = 1 differs from plant.canopen.cycle_period_ms = 4"
+            ),
+            "{e}"
+        );
+        cfg.select_backend(PlantBackend::Canopen);
+        validate(&cfg).unwrap();
+        cfg.validate().unwrap();
+    }
+
+    #[test]
+    fn a_cycle_the_bus_cannot_carry_is_refused_with_the_rate_that_fits() {
+        let mut cfg = StackConfig::default();
+        cfg.plant.canopen.cycle_period_ms = 1.0;
+        let e = validate(&cfg).unwrap_err();
+        assert_eq!(e.field(), Some("plant.canopen.cycle_period_ms"));
+        let e = e.to_string();
+        assert!(
+            e.contains("1000 Hz") && e.contains("highest rate that fits is 4"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let mut cfg = StackConfig::default();
+        cfg.plant.canopen.remote_udp = "localhost".into();
+        assert_eq!(
+            validate(&cfg).unwrap_err().field(),
+            Some("plant.canopen.remote_udp")
+        );
+        let mut cfg = StackConfig::default();
+        cfg.plant.canopen.node_ids[3] = 2;
+        let e = validate(&cfg).unwrap_err().to_string();
+        assert!(e.contains("node 2 is given to two motors"), "{e}");
+        let mut cfg = StackConfig::default();
+        cfg.plant.canopen.tendon.moment_arms_mm[1][0] = 10.0;
+        assert_eq!(
+            validate(&cfg).unwrap_err().field(),
+            Some("plant.canopen.tendon")
+        );
+        let mut cfg = StackConfig::default();
+        cfg.plant.canopen.tendon.pairs[0] = [1, 9];
+        assert_eq!(
+            validate(&cfg).unwrap_err().field(),
+            Some("plant.canopen.tendon.pairs[0]")
+        );
+        let mut cfg = StackConfig::default();
+        cfg.plant.canopen.tpdo_timeout_ms = 10.0;
+        assert_eq!(
+            validate(&cfg).unwrap_err().field(),
+            Some("plant.canopen.tpdo_timeout_ms")
+        );
+    }
+
+    #[test]
+    fn the_table_round_trips_through_toml() {
+        let mut cfg = StackConfig::default();
+        cfg.select_backend(PlantBackend::Canopen);
+        cfg.plant.canopen.tendon.joint_zero_deg = Some([-40.0, 40.0, 70.0, -40.0, 80.0]);
+        let text = cfg.to_toml_string();
+        assert!(text.contains("[plant.canopen]") && text.contains("[plant.canopen.tendon]"));
+        let back = StackConfig::from_toml_str(&text, std::path::Path::new("<test>")).unwrap();
+        assert_eq!(back.plant, cfg.plant);
+        let e = StackConfig::from_toml_str(
+            "[plant]\nbackend = \"canopen\"\ncontrol_period_ms = 4.0\n[plant.canopen]\ntransport = \"socketcan\"\ninterface = \"can1\"\n",
+            std::path::Path::new("<test>"),
+        )
+        .unwrap();
+        assert_eq!(
+            e.plant.canopen.bus().unwrap(),
+            Bus::SocketCan {
+                interface: "can1".into()
+            }
+        );
+    }
+}

@@ -1,0 +1,447 @@
+//! The three processes of the stack (`plant`, `vision-sim`, `controller`)
+//! as library code, so that the binaries stay thin and the logic is tested
+//! without starting anything.
+//!
+//! # How a child process runs
+//!
+//! The supervisor starts each child with `--config RUN_DIR/config.toml`
+//! (the effective configuration it has already validated), `--instance` and
+//! `--mode`, in a process group of its own (so a Ctrl-C at the terminal
+//! reaches the supervisor only, which then stops the children in order).
+//! A child:
+//!
+//! 1. loads the configuration, finds the initial grasp ([`StartPoint`]),
+//!    opens its ports, and waits until every peer's port is connected
+//!    (publisher and subscriber counts, see [`Expect`]);
+//! 2. in real-time mode applies `[realtime]` ([`hand_bus::apply_rt`]);
+//! 3. prints one line `READY {json}` on stdout ([`ReadyReport`]: its pid and
+//!    what real-time treatment it obtained);
+//! 4. waits for the line `start <t0_ns>` on stdin: `t0_ns` is the common
+//!    start of the run on `CLOCK_MONOTONIC` (real time: the plant's first
+//!    deadline; lockstep ignores it);
+//! 5. runs its loop until the run ends (lockstep: the plant's `STOPPING`
+//!    state), SIGTERM/SIGINT, or the end of its stdin (the supervisor died);
+//! 6. prints one line `DONE {json}` ([`DoneReport`]: its counters) and exits
+//!    0, or prints the error on stderr and exits 1.
+//!
+//! Stdout carries nothing but these two lines; diagnostics go to stderr.
+//!
+//! [`StartPoint`]: crate::closed_loop::StartPoint
+
+use std::io::{BufRead, Write};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use hand_bus::{BusError, Publisher, Subscriber, WaitStrategy};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{self, Mode, StackConfig};
+use crate::signals;
+
+/// Prefix of the line a child prints when its ports are connected.
+pub const READY_PREFIX: &str = "READY ";
+/// Prefix of the line a child prints when its loop has ended.
+pub const DONE_PREFIX: &str = "DONE ";
+/// The supervisor's start line: `start <t0_ns>`.
+pub const START_PREFIX: &str = "start ";
+
+/// Exit code of a child whose configuration or arguments were refused.
+pub const EXIT_BAD_CONFIG: u8 = 2;
+
+/// How long a child waits for its peers' ports at set-up before giving up.
+/// Generous: finding the initial grasp and creating services is quick, but
+/// a loaded machine with two stacks starting at once is slow.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Lockstep flow control: the plant publishes state k only when the
+/// supervisor has written the rows before k − WINDOW. The subscriber
+/// buffers hold 64 samples, so with 48 the supervisor can never lose a
+/// sample, while the three processes run ahead of its file writing by up
+/// to 48 samples (it drains in batches).
+pub const LOCKSTEP_WINDOW: u64 = 48;
+
+/// The command line shared by the three child binaries.
+#[derive(Debug, Clone, clap::Parser)]
+pub struct ChildArgs {
+    /// The effective configuration (written by the supervisor into the run
+    /// directory).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Stack instance: the prefix of every service name.
+    #[arg(long, default_value = hand_bus::DEFAULT_INSTANCE)]
+    pub instance: String,
+    /// Real-time or lockstep.
+    #[arg(long, value_enum)]
+    pub mode: Mode,
+    /// The plant's backend, instead of the configuration's `plant.backend`
+    /// (`canopen` also makes the control period the CAN cycle, as
+    /// `supervisor run --backend canopen` does; every process of a stack
+    /// must be given the same).
+    #[arg(long, value_enum)]
+    pub backend: Option<crate::canopen::PlantBackend>,
+}
+
+/// What a child obtained of the real-time set-up, as reported in its
+/// `READY` line and in `summary.json`.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RtStatus {
+    /// SCHED_FIFO was asked for (a priority is configured, real-time mode).
+    pub fifo_requested: bool,
+    /// SCHED_FIFO was granted.
+    pub fifo_granted: bool,
+    /// mlockall succeeded.
+    pub memory_locked: bool,
+    /// CPU affinity was set.
+    pub affinity_set: bool,
+    /// Why something asked for was not obtained, and how to obtain it.
+    pub warnings: Vec<String>,
+}
+
+/// The `READY` line.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ReadyReport {
+    /// `plant`, `vision` or `controller`.
+    pub process: String,
+    /// The child's pid.
+    pub pid: u32,
+    /// Real-time set-up.
+    pub rt: RtStatus,
+}
+
+/// Frame counters of the camera, as `supervisor simulate` reports them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct VisionCounters {
+    /// Frames exposed.
+    pub frames_captured: u64,
+    /// Frames lost by the camera model.
+    pub frames_dropped: u64,
+    /// Frames delivered and used.
+    pub frames_delivered: u64,
+    /// Frames overtaken by a newer one.
+    pub frames_superseded: u64,
+}
+
+/// The `DONE` line: a child's counters at the end of its loop.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DoneReport {
+    /// `plant`, `vision` or `controller`.
+    pub process: String,
+    /// Cycles run (states published, frames polled, commands sent).
+    pub cycles: u64,
+    /// Cycles whose work ended after the next deadline.
+    pub deadline_misses: u64,
+    /// Inputs skipped (real time: a newer state had arrived).
+    pub sequence_gaps: u64,
+    /// Heap allocations counted by the process's global allocator during
+    /// its cycles after the first one (the start-up is allowed to allocate).
+    pub heap_allocations_in_cycles: u64,
+    /// Plant: watchdog trips (entries into the safe output).
+    pub watchdog_trips: u64,
+    /// Plant: cycles run on the safe output.
+    pub safe_output_cycles: u64,
+    /// Plant: commands refused (non-finite or beyond the torque limit).
+    pub refused_commands: u64,
+    /// Plant: why the physics stopped (the grasp was lost), if it did.
+    pub grasp_lost: Option<String>,
+    /// Vision: the camera's frame counters.
+    pub vision: Option<VisionCounters>,
+    /// CPU time (user + system, the whole process) from the `start` line
+    /// to the end of its loop, s; `None` when it never started.
+    #[serde(default)]
+    pub cpu_s: Option<f64>,
+    /// Vision: every timing change, scheduled or live, applied or refused.
+    #[serde(default)]
+    pub injections: Vec<crate::camera::InjectionRecord>,
+    /// Vision, estimator `image`: error and cost of the image path.
+    #[serde(default)]
+    pub estimator: Option<crate::camera::EstimatorReport>,
+    /// Plant, backend `canopen`: the drives (start-up, stop reason,
+    /// cycle rate).
+    #[serde(default)]
+    pub canopen: Option<crate::canopen::CanopenDone>,
+}
+
+/// Set by SIGTERM/SIGINT or by the end of stdin: the loop must end.
+pub fn stop_requested() -> bool {
+    signals::stop_requested() || STDIN_CLOSED.load(Ordering::Relaxed)
+}
+
+static STDIN_CLOSED: AtomicBool = AtomicBool::new(false);
+static START_NS: AtomicU64 = AtomicU64::new(u64::MAX);
+/// The process's CPU time at the start of the run, ns; `u64::MAX` before.
+static START_CPU_NS: AtomicU64 = AtomicU64::new(u64::MAX);
+
+/// CPU time (user + system) of this process so far, ns.
+fn process_cpu_ns() -> u64 {
+    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
+    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
+    // SAFETY: `ru` is a valid, writable rusage.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
+        return 0;
+    }
+    let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1_000;
+    ns(ru.ru_utime) + ns(ru.ru_stime)
+}
+
+/// Reads the supervisor's lines from stdin in a thread of its own: the
+/// `start` line, then nothing until EOF, which means the supervisor is
+/// gone and the child must stop (a SIGKILLed supervisor cannot send
+/// SIGTERM).
+fn spawn_stdin_watcher() {
+    std::thread::Builder::new()
+        .name("stdin".into())
+        .spawn(|| {
+            let stdin = std::io::stdin();
+            for line in stdin.lock().lines() {
+                let Ok(line) = line else { break };
+                if let Some(t0) = line.trim().strip_prefix(START_PREFIX.trim_end()) {
+                    if let Ok(t0) = t0.trim().parse::<u64>() {
+                        START_NS.store(t0, Ordering::Release);
+                    }
+                }
+            }
+            STDIN_CLOSED.store(true, Ordering::Relaxed);
+        })
+        .expect("spawning the stdin thread at start-up");
+}
+
+/// Whether the `start` line has arrived (then [`wait_for_start`] returns at
+/// once). For a process that must keep working while it waits: the
+/// canopen plant keeps the drives' SYNC and heartbeats going.
+pub fn start_received() -> bool {
+    START_NS.load(Ordering::Acquire) != u64::MAX
+}
+
+/// Waits for the `start` line. `None` when the child must stop instead.
+pub fn wait_for_start() -> Option<u64> {
+    loop {
+        let t0 = START_NS.load(Ordering::Acquire);
+        if t0 != u64::MAX {
+            START_CPU_NS.store(process_cpu_ns(), Ordering::Relaxed);
+            return Some(t0);
+        }
+        if stop_requested() {
+            return None;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+}
+
+/// Prints one protocol line on stdout and flushes it.
+pub fn print_line(prefix: &str, value: &impl Serialize) {
+    let json = serde_json::to_string(value).expect("protocol reports are plain data");
+    let mut out = std::io::stdout().lock();
+    // A closed stdout means the supervisor is gone; the stdin watcher
+    // stops the loop, nothing else to do here.
+    let _ = writeln!(out, "{prefix}{json}");
+    let _ = out.flush();
+}
+
+/// A child's failure, printed on stderr.
+#[derive(Debug, thiserror::Error)]
+pub enum ChildError {
+    /// The configuration file was refused.
+    #[error("{0}")]
+    Config(#[from] config::ConfigError),
+    /// No initial grasp for this configuration.
+    #[error("{0}")]
+    Grasp(#[from] ::hand_model::GraspError),
+    /// The bus failed.
+    #[error("{0}")]
+    Bus(#[from] BusError),
+    /// The peers did not connect in time.
+    #[error("{0}")]
+    NotConnected(String),
+    /// The motor drives could not be started, or their bus failed.
+    #[error("{0}")]
+    Drives(String),
+}
+
+/// The configuration a child runs: its `--config` file, with `--backend`
+/// applied, checked against `--mode`.
+fn child_config(args: &ChildArgs) -> Result<StackConfig, config::ConfigError> {
+    let mut cfg = StackConfig::load(Some(&args.config))?;
+    if let Some(backend) = args.backend {
+        cfg.select_backend(backend);
+        cfg.validate()?;
+    }
+    cfg.check_mode(args.mode)?;
+    Ok(cfg)
+}
+
+/// Runs a child: signal handlers, stdin watcher, configuration, then
+/// `body`; prints `DONE` on success. Returns the process exit code.
+pub fn child_main(
+    name: &str,
+    args: &ChildArgs,
+    body: impl FnOnce(&StackConfig, &ChildArgs) -> Result<DoneReport, ChildError>,
+) -> std::process::ExitCode {
+    signals::install_stop_handlers();
+    let cfg = match child_config(args) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            return std::process::ExitCode::from(EXIT_BAD_CONFIG);
+        }
+    };
+    spawn_stdin_watcher();
+    match body(&cfg, args) {
+        Ok(mut done) => {
+            let cpu0 = START_CPU_NS.load(Ordering::Relaxed);
+            if cpu0 != u64::MAX {
+                done.cpu_s = Some(process_cpu_ns().saturating_sub(cpu0) as f64 * 1e-9);
+            }
+            print_line(DONE_PREFIX, &done);
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            let code = match e {
+                ChildError::Config(_) => EXIT_BAD_CONFIG,
+                _ => 1,
+            };
+            std::process::ExitCode::from(code)
+        }
+    }
+}
+
+/// How a process of `mode` waits for a sample: in real time the strategy
+/// of `[realtime]`; in lockstep always [`WaitStrategy::Block`]. The
+/// lockstep processes form a chain in which only one works at a time, so
+/// a spinning waiter takes a core from the one that works: measured on a
+/// 2-core machine, `spin` makes a 21 s lockstep run a hundred times
+/// slower, and even `spin-then-block` with 20 µs is twice as slow.
+pub fn wait_strategy(mode: Mode, cfg: &StackConfig) -> WaitStrategy {
+    if mode == Mode::Lockstep {
+        return WaitStrategy::Block;
+    }
+    match cfg.realtime.wait_strategy {
+        config::WaitStrategy::Block => WaitStrategy::Block,
+        config::WaitStrategy::Spin => WaitStrategy::Spin,
+        config::WaitStrategy::SpinThenBlock => WaitStrategy::SpinThenBlock {
+            spin_ns: cfg.realtime.spin_ns,
+        },
+    }
+}
+
+/// Applies `[realtime]` for one process in real-time mode; lockstep asks
+/// for nothing (it never sleeps on a deadline, and a SCHED_FIFO process
+/// that spins would starve its peers on a small machine).
+pub fn apply_realtime(
+    mode: Mode,
+    priority: Option<u8>,
+    cpu: Option<u16>,
+    cfg: &StackConfig,
+) -> RtStatus {
+    if mode != Mode::Realtime {
+        return RtStatus::default();
+    }
+    // A thread under normal scheduling has a timer slack of 50 µs: the
+    // kernel may defer its clock_nanosleep wake-up by that much to batch
+    // timers, which shows as a 50-60 µs floor of the wake-up latency.
+    // 1 ns asks for the deadline itself (SCHED_FIFO threads get no slack
+    // anyway). Unprivileged, it cannot fail on Linux.
+    // SAFETY: PR_SET_TIMERSLACK takes an integer argument only.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+    }
+    let report = hand_bus::apply_rt(&hand_bus::RtConfig {
+        priority,
+        lock_memory: cfg.realtime.lock_memory,
+        cpu: cpu.map(usize::from),
+    });
+    RtStatus {
+        fifo_requested: priority.is_some(),
+        fifo_granted: report.fifo_granted,
+        memory_locked: report.memory_locked,
+        affinity_set: report.affinity_set,
+        warnings: report.warnings,
+    }
+}
+
+/// Gets a subscriber ready to block, at start-up: the bus creates a
+/// subscriber's event listener on its first blocking wait (a subscriber
+/// that only spins never needs one), and creating it allocates, as does
+/// the publisher's first notification after a new listener appeared. A
+/// zero-timeout blocking wait here does both before the run, so that the
+/// cycles do not. Nothing to do for [`WaitStrategy::Spin`].
+pub fn prepare_wait<T: hand_bus::BusSample>(
+    sub: &Subscriber<T>,
+    strategy: WaitStrategy,
+) -> Result<(), BusError> {
+    if strategy != WaitStrategy::Spin {
+        sub.wait(WaitStrategy::Block, Duration::ZERO)?;
+    }
+    Ok(())
+}
+
+/// One connection a child waits for before it says `READY`.
+pub enum Expect<'a> {
+    /// At least `n` subscribers on a publisher's service.
+    Subscribers(&'a dyn CountPorts, usize),
+    /// At least one publisher on a subscriber's service.
+    Publisher(&'a dyn CountPorts),
+}
+
+/// A port whose service's peers can be counted.
+pub trait CountPorts {
+    /// Peers on the other side (subscribers of a publisher, publishers of
+    /// a subscriber).
+    fn peers(&self) -> usize;
+    /// The service name, for messages.
+    fn service(&self) -> &str;
+}
+
+impl<T: hand_bus::BusSample> CountPorts for Publisher<T> {
+    fn peers(&self) -> usize {
+        self.subscriber_count()
+    }
+    fn service(&self) -> &str {
+        self.service_name()
+    }
+}
+
+impl<T: hand_bus::BusSample> CountPorts for Subscriber<T> {
+    fn peers(&self) -> usize {
+        self.publisher_count()
+    }
+    fn service(&self) -> &str {
+        self.service_name()
+    }
+}
+
+/// Waits until every expectation holds ([`CONNECT_TIMEOUT`]). Returns
+/// `Ok(false)` when a stop was requested meanwhile.
+///
+/// Counts are lower bounds: a test may add its own ports to a service.
+pub fn wait_connected(expect: &[Expect<'_>]) -> Result<bool, ChildError> {
+    let deadline = std::time::Instant::now() + CONNECT_TIMEOUT;
+    loop {
+        let missing = expect.iter().find_map(|e| match e {
+            Expect::Subscribers(p, n) if p.peers() < *n => Some(format!(
+                "{} has {} of its {n} subscribers",
+                p.service(),
+                p.peers()
+            )),
+            Expect::Publisher(p) if p.peers() < 1 => {
+                Some(format!("{} has no publisher", p.service()))
+            }
+            _ => None,
+        });
+        let Some(missing) = missing else {
+            return Ok(true);
+        };
+        if stop_requested() {
+            return Ok(false);
+        }
+        if std::time::Instant::now() >= deadline {
+            return Err(ChildError::NotConnected(format!(
+                "the other processes of the stack did not connect within {} s ({missing}); \
+                 start the stack with `supervisor run`, which starts every process",
+                CONNECT_TIMEOUT.as_secs()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}

@@ -1,0 +1,371 @@
+//! The plant process with the `canopen` backend: the I/O to the hand's 8
+//! motor drives (CiA 402, cyclic synchronous torque) in place of the
+//! simulated hand, publishing the same [`PlantState`] and taking the same
+//! [`TorqueCommand`], so that the controller cannot tell the difference.
+//!
+//! # Start-up
+//!
+//! After its ports are connected, the plant brings the drives up
+//! ([`CanopenPlant::connect`]: NMT, SDO configuration, the CiA 402 state
+//! machine to Operation enabled) holding the [safe output](safe_torques),
+//! the bias torques that hold the initial grasp. A drive that is missing,
+//! of the wrong identity or faulted fails the start-up with the master's
+//! message, which names the drive and the object; the plant exits 1 before
+//! `READY`. From then until the supervisor's `start` line the plant keeps
+//! cycling with the holding torques: the drives watch the master's
+//! heartbeat and the master their TPDOs, and a silent master would make
+//! every drive quick-stop after its consumer time.
+//!
+//! # The cycle (real time only)
+//!
+//! A [`PeriodicCycle`] at the CAN cycle (`plant.canopen.cycle_period_ms`,
+//! which the configuration makes the control period), first deadline at the
+//! run's `t0`, [`MissedCycles::Skip`]: the hardware keeps its own time, so
+//! a late cycle is not made up with back-to-back SYNCs; state seq is the
+//! deadline's index, and a skipped cycle leaves a gap. Cycle k:
+//!
+//! 1. takes the commands that arrived late;
+//! 2. the watchdog (as in the simulated plant: `plant.watchdog_ms` without
+//!    an acceptable command → the safe output, flagged
+//!    `WATCHDOG_SAFE_OUTPUT`); refused commands are refused as there;
+//! 3. one master cycle ([`CanopenPlant::cycle`]): the torques through the
+//!    tendon mapping into the RPDOs, SYNC k, every TPDO of SYNC k; the
+//!    drives act on these torques at SYNC k + 1 (synchronous PDOs), one
+//!    sample later than the simulation applies a command;
+//! 4. publishes state k, stamped when the TPDOs were in: joint angles from
+//!    the encoders, rates by difference, the master's flags (bits 8..15,
+//!    `hand_io::flags`) OR-ed into the stack's; the object pose NaN (no
+//!    drive knows it); and on `plant/ground_truth` the same state with the
+//!    emulator's object pose where it offers one (see
+//!    `hand_stack::canopen`);
+//! 5. waits until the next deadline for the command answering k, and
+//!    records the sensor-to-actuator latency, as the simulated plant does.
+//!
+//! # Safety
+//!
+//! The master's checks (every TPDO fresh, heartbeats, EMCY, drive states)
+//! latch a stop: every drive goes to quick stop at once and stays there,
+//! the command is ignored, and every later state carries
+//! `hand_io::flags::QUICK_STOP` with the reason's bit. The plant keeps
+//! running (holding the quick stop, publishing the flagged states) until
+//! the supervisor, which ends the run on the first such state, stops it;
+//! its `DONE` line says why ([`CanopenDone::stop_reason`]). Only an operator's
+//! fault reset, not this process, brings the drives back. On SIGTERM the
+//! drives are disabled and sent NMT stop (orderly shutdown); if this
+//! process dies instead, the drives quick-stop by themselves when its
+//! heartbeat stops (0x6007).
+
+use core::time::Duration;
+
+use hand_bus::{
+    monotonic_ns, Bus, MissedCycles, PeriodicCycle, PlantState, ProcessKind, Publisher, Subscriber,
+    TelemetryPublisher, TorqueCommand, NOT_MEASURED,
+};
+use hand_io::{flags, CanopenPlant, JointReadings};
+use hand_model::JointTorques;
+
+use hand_stack::alloc::AllocWindow;
+use hand_stack::canopen::CanopenDone;
+use hand_stack::child::{
+    apply_realtime, prepare_wait, print_line, start_received, stop_requested, wait_connected,
+    wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
+    READY_PREFIX,
+};
+use hand_stack::closed_loop::StartPoint;
+use hand_stack::config::{Mode, StackConfig};
+
+use crate::command::{safe_torques, wait_answer_until, CommandHold, Watchdog};
+
+struct Ports {
+    states: Publisher<PlantState>,
+    truth: Publisher<PlantState>,
+    commands: Subscriber<TorqueCommand>,
+    telemetry: TelemetryPublisher,
+}
+
+fn joints(t: &JointTorques) -> [f64; 5] {
+    [t.index[0], t.index[1], t.index[2], t.thumb[0], t.thumb[1]]
+}
+
+/// The plant process with the canopen backend: see the module
+/// documentation.
+pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError> {
+    let start = StartPoint::new(cfg)?;
+    let bus = Bus::open(&args.instance, "plant")?;
+    let names = bus.names().clone();
+    let ports = Ports {
+        states: bus.publisher(&names.plant_state())?,
+        truth: bus.publisher(&names.plant_ground_truth())?,
+        commands: bus.subscriber(&names.controller_command())?,
+        telemetry: TelemetryPublisher::open(&bus, ProcessKind::Plant)?,
+    };
+    let mut done = DoneReport {
+        process: "plant".into(),
+        ..Default::default()
+    };
+    if !wait_connected(&[
+        // controller
+        Expect::Subscribers(&ports.states, 1),
+        // vision, supervisor
+        Expect::Subscribers(&ports.truth, 2),
+        Expect::Publisher(&ports.commands),
+    ])? {
+        return Ok(done);
+    }
+    prepare_wait(&ports.commands, wait_strategy(args.mode, cfg))?;
+
+    let safe = safe_torques(cfg, &start);
+    let o = start.hand.observe(&start.grasp.state);
+    let grasp_joints = [
+        o.index_joints[0],
+        o.index_joints[1],
+        o.index_joints[2],
+        o.thumb_joints[0],
+        o.thumb_joints[1],
+    ];
+    let table = &cfg.plant.canopen;
+    let can_cfg = table.to_config(grasp_joints, joints(&safe))?;
+    let bus_text = format!("{:?}", can_cfg.bus);
+    let load = can_cfg.bus_load();
+    eprintln!(
+        "plant: starting 8 drives (nodes {:?}) over {bus_text}, {:.0} Hz, bus load {:.0}%",
+        can_cfg.node_ids,
+        1.0 / can_cfg.cycle_period.as_secs_f64(),
+        100.0 * load.load
+    );
+    let mut drives = CanopenPlant::connect(can_cfg.clone()).map_err(|e| {
+        let hint = match &can_cfg.bus {
+            hand_io::Bus::Cannelloni { remote, .. } if remote.ip().is_loopback() => format!(
+                " (nothing answering at {remote}? `supervisor run --backend canopen --start-emulator` starts the drive emulator)"
+            ),
+            _ => String::new(),
+        };
+        ChildError::Drives(format!("the drives did not start: {e}{hint}"))
+    })?;
+    let mut report = CanopenDone {
+        bus: bus_text,
+        nodes: can_cfg.node_ids.to_vec(),
+        enabled_at_start: drives
+            .drives()
+            .iter()
+            .filter(|d| d.state == hand_io::canopen::cia402::DriveState::OperationEnabled)
+            .count(),
+        rated_torque_mnm: drives.drives().iter().map(|d| d.rated_torque_mnm).collect(),
+        bus_load: load.load,
+        max_rate_hz: load.max_rate_hz,
+        ..Default::default()
+    };
+    eprintln!(
+        "plant: {} of 8 drives in Operation enabled, holding the grasp",
+        report.enabled_at_start
+    );
+    let rt = apply_realtime(
+        args.mode,
+        cfg.realtime.plant_priority,
+        cfg.realtime.plant_cpu,
+        cfg,
+    );
+    print_line(
+        READY_PREFIX,
+        &ReadyReport {
+            process: "plant".into(),
+            pid: std::process::id(),
+            rt,
+        },
+    );
+    // Hold, cycling, until the run starts.
+    let hold = joints(&safe);
+    let period = cfg.control_period_ns();
+    let mut next = monotonic_ns();
+    while !start_received() && !stop_requested() {
+        drives
+            .cycle(hold)
+            .map_err(|e| ChildError::Drives(format!("the drives' bus failed: {e}")))?;
+        next += period;
+        let now = monotonic_ns();
+        if next > now {
+            std::thread::sleep(Duration::from_nanos(next - now));
+        } else {
+            next = now;
+        }
+    }
+    let result = match wait_for_start() {
+        Some(t0) => realtime(cfg, &ports, &mut drives, safe, t0, &mut done, &mut report),
+        None => Ok(()),
+    };
+    report.syncs_total = drives.syncs();
+    report.ground_truth_sets = drives.ground_truth_sets();
+    report.emergencies = drives.emergencies().iter().map(|e| e.to_string()).collect();
+    if let Some(r) = drives.stop_reason() {
+        report.stop_reason.get_or_insert_with(|| r.to_string());
+        report.stop_node = r.node();
+    }
+    report.drive_states_at_end = drives
+        .drives()
+        .iter()
+        .map(|d| format!("node {}: {}", d.node, d.state))
+        .collect();
+    if let Err(e) = drives.shutdown() {
+        eprintln!("plant: the orderly shutdown of the drives failed: {e}");
+        report.shutdown_error = Some(e.to_string());
+    }
+    done.canopen = Some(report);
+    result.map(|()| done)
+}
+
+/// State k from the master's readings: what the drives measure, NaN for
+/// what they cannot.
+fn state_of(r: &JointReadings, seq: u64, sim_time_ns: u64) -> PlantState {
+    let mut s = PlantState {
+        seq,
+        sim_time_ns,
+        x_o: f64::NAN,
+        y_o: f64::NAN,
+        theta_o: f64::NAN,
+        dx_o: f64::NAN,
+        dy_o: f64::NAN,
+        dtheta_o: f64::NAN,
+        d_n: [f64::NAN; 2],
+        d_t: [f64::NAN; 2],
+        applied_command_seq: NOT_MEASURED,
+        ..Default::default()
+    };
+    s.set_joint_angles(r.angles);
+    s.set_joint_rates(r.rates);
+    s
+}
+
+/// The state with the emulator's object pose, if it offers one.
+fn with_truth(s: &PlantState, truth: Option<&hand_io::truth::GroundTruth>) -> PlantState {
+    let mut t = *s;
+    if let Some(g) = truth {
+        [t.x_o, t.y_o, t.theta_o] = g.object;
+        [t.dx_o, t.dy_o, t.dtheta_o] = g.object_rate;
+        t.d_n = g.d_n;
+        t.d_t = g.d_t;
+        if g.lost {
+            t.flags |= PlantState::GRASP_LOST;
+        }
+    }
+    t
+}
+
+#[allow(clippy::too_many_arguments)]
+fn realtime(
+    cfg: &StackConfig,
+    ports: &Ports,
+    drives: &mut CanopenPlant,
+    safe: JointTorques,
+    t0: u64,
+    done: &mut DoneReport,
+    report: &mut CanopenDone,
+) -> Result<(), ChildError> {
+    let period = cfg.control_period_ns();
+    let strategy = wait_strategy(Mode::Realtime, cfg);
+    let mut cycle = PeriodicCycle::with_first_deadline(t0, period, MissedCycles::Skip);
+    let mut hold = CommandHold::new(safe);
+    let mut watchdog = Watchdog::new(cfg.watchdog_ns(), t0);
+    let mut allocs = AllocWindow::default();
+    let syncs_at_start = drives.syncs();
+    let samples = cfg.total_samples();
+    let bus_failed =
+        |e: hand_io::CanopenError| ChildError::Drives(format!("the drives' bus failed: {e}"));
+    let mut k = 0;
+    let mut applied = NOT_MEASURED;
+    while !stop_requested() {
+        let start = cycle.wait();
+        k = start.cycle;
+        let deadline = start.deadline_ns;
+        while let Some(c) = ports.commands.receive()? {
+            if hold.take(&c) {
+                watchdog.feed(deadline);
+            }
+        }
+        let safe_now = watchdog.check(deadline);
+        let mut fl = 0;
+        let torques = if safe_now {
+            done.safe_output_cycles += 1;
+            fl |= PlantState::WATCHDOG_SAFE_OUTPUT;
+            applied = NOT_MEASURED;
+            joints(&safe)
+        } else {
+            applied = hold.seq();
+            joints(hold.torques())
+        };
+        let r = drives.cycle(torques).map_err(bus_failed)?;
+        let t_sample = monotonic_ns();
+        if hold.take_refused_flag() {
+            fl |= PlantState::COMMAND_REFUSED;
+        }
+        let mut state = state_of(&r, k, k * period);
+        state.flags = fl | r.flags;
+        state.t_sample_ns = t_sample;
+        state.applied_command_seq = applied;
+        state.watchdog_trips = watchdog.trips();
+        state.refused_commands = hold.refused();
+        ports.states.publish(state)?;
+        let truth = with_truth(&state, drives.ground_truth());
+        ports.truth.publish(truth)?;
+        if truth.has_flag(PlantState::GRASP_LOST) && done.grasp_lost.is_none() {
+            done.grasp_lost = Some(format!(
+                "the emulated hand lost the grasp by {:.3} s of the run (the drive emulator's ground truth)",
+                k as f64 * period as f64 * 1e-9
+            ));
+        }
+        if k < samples {
+            report.flags_seen |= r.flags;
+            if r.flags & flags::TENSION_SATURATED != 0 {
+                report.tension_saturated_cycles += 1;
+            }
+        }
+        if r.flags & flags::QUICK_STOP != 0 && report.stopped_at_state.is_none() {
+            report.stopped_at_state = Some(k);
+            if let Some(reason) = drives.stop_reason() {
+                eprintln!("plant: every drive is in quick stop: {reason}");
+                report.stop_reason = Some(reason.to_string());
+                report.stop_node = reason.node();
+            }
+        }
+        let end = cycle.end();
+        if end.overrun {
+            done.deadline_misses += 1;
+        }
+        let latency = wait_answer_until(
+            &ports.commands,
+            k,
+            strategy,
+            end.next_deadline_ns,
+            t_sample,
+            &mut hold,
+            &mut watchdog,
+            deadline,
+        )?;
+        ports.telemetry.publish_cycle(&start, &end, |t| {
+            t.latency_ns = latency;
+            t.compute_ns = t_sample - start.wake_ns;
+        })?;
+        done.cycles += 1;
+        allocs.cycle_done();
+    }
+    let wall_s = monotonic_ns().saturating_sub(t0) as f64 * 1e-9;
+    report.syncs_in_run = drives.syncs() - syncs_at_start;
+    report.cycle_rate_hz = if wall_s > 0.0 {
+        done.cycles as f64 / wall_s
+    } else {
+        0.0
+    };
+    done.heap_allocations_in_cycles = allocs.count();
+    done.refused_commands = hold.refused();
+    done.watchdog_trips = watchdog.trips();
+    // The last state, flagged STOPPING, with the drives' last readings.
+    let r = drives.cycle(joints(&safe)).map_err(bus_failed)?;
+    let mut s = state_of(&r, k + 1, (k + 1) * period);
+    s.flags = r.flags | PlantState::STOPPING;
+    s.t_sample_ns = monotonic_ns();
+    s.applied_command_seq = applied;
+    s.watchdog_trips = watchdog.trips();
+    s.refused_commands = hold.refused();
+    ports.states.publish(s)?;
+    ports.truth.publish(with_truth(&s, drives.ground_truth()))?;
+    Ok(())
+}

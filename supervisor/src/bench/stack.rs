@@ -1,0 +1,257 @@
+//! Case 3: the whole stack in real time, as [`crate::run::run`] runs it,
+//! measured by its own telemetry.
+//!
+//! [`RealtimeStack`] runs `plant`, `vision-sim` and `controller` (found
+//! beside the executable, as `supervisor run` finds them) for the bench's
+//! cycle time and turns the run's histograms into report rows:
+//!
+//! - `stack-s2a`, the sensor-to-actuator latency: the plant stamps state k
+//!   just before publishing it; the controller wakes on it, takes the
+//!   newest estimate, computes and publishes the command answering k; the
+//!   plant, waiting for that command until its next deadline, receives it.
+//!   That is one round trip through the state and command topics, waited
+//!   for with the configured strategy at both ends, as in case 1's state
+//!   round trip of the same strategy, plus the controller's work between
+//!   the two (shown as `stack-controller-compute`);
+//! - `stack-wake-plant`, `stack-wake-vision`: the wake-up latency of the two
+//!   periodic processes, compared with the bare loop of case 2;
+//! - `stack-wake-controller`: the controller has no timer; its "wake-up" is
+//!   the state's publication → the controller running, a one-way hand-off,
+//!   reported without a target;
+//! - `stack-controller-compute`: the controller's wake → command published.
+//!
+//! Scheduling: a configuration without any `[realtime]` priority that waits
+//! with `block` gets the layout [`RealtimeStack::effective_config`]
+//! describes (the bench's priority for the plant, one less for the others,
+//! plant and controller sharing a core), so that the wake-ups compare with
+//! case 2's loops, which run at that priority. Measured on 2 cores (load
+//! about 3): with the three at one priority and no pinning the median
+//! sensor-to-actuator latency was 57 µs, of which the controller's wake-up
+//! 30 µs and its compute 13 µs, because each hand-off woke the other core
+//! (an inter-processor interrupt, in a VM an exit to the host); with the
+//! plant and controller on one core 37 µs, and with the plant above the
+//! controller there (it runs the moment the command is published) 32 µs.
+//! The two never run at once (the plant waits for the command), so the
+//! shared core costs nothing. Which core mattered for the plant's wake-up
+//! tail on the quiet machine: pinned with vision alone on core 0, the
+//! plant's p99 wake-up was 46 and 72 µs in two of three 5 s runs (a core
+//! that idles between cycles is a halted vCPU, slow to wake); on core 0
+//! with vision free, 23 and 22 µs, as unpinned (19, 27 µs). A handful of
+//! runs, not a proof: the bench reports what it measured. A spinning strategy gets no such layout: a
+//! spinner under `SCHED_FIFO` on a shared core starves its peer.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use hand_bus::WaitStrategy;
+use hdrhistogram::Histogram;
+
+use super::{BenchError, StackContext, StackRole, StackRow, StackRunner, STATE_BYTES};
+use crate::run::{run, RunOptions};
+use hand_stack::child::wait_strategy;
+use hand_stack::config::Mode;
+use hand_stack::config::StackConfig;
+
+/// The whole stack in real-time mode, for [`super::run_bench_with`].
+#[derive(Debug, Clone)]
+pub struct RealtimeStack {
+    /// The stack's configuration; the bench sets the duration and a unique
+    /// instance name, and priorities when it has none.
+    pub config: StackConfig,
+}
+
+impl RealtimeStack {
+    /// A runner over `config` (e.g. `StackConfig::default()`: the paper's
+    /// experiment, waiting with `block`).
+    pub fn new(config: StackConfig) -> Self {
+        Self { config }
+    }
+
+    /// The configuration the bench runs: `self.config` with the duration
+    /// and a unique instance. When it sets no priority and waits with
+    /// `block`: `SCHED_FIFO` `priority` for the plant and `priority − 1`
+    /// for the controller and vision, locked memory, and on two or more
+    /// cores the plant and controller pinned to core 0, vision free (see
+    /// the module documentation for why).
+    pub fn effective_config(&self, duration_s: f64, priority: u8) -> StackConfig {
+        static RUN: AtomicU64 = AtomicU64::new(0);
+        let mut cfg = self.config.clone();
+        cfg.supervisor.duration_s = duration_s;
+        cfg.supervisor.instance = format!(
+            "bench{}-stack{}",
+            std::process::id(),
+            RUN.fetch_add(1, Ordering::Relaxed)
+        );
+        let rt = &mut cfg.realtime;
+        if rt.plant_priority.is_none()
+            && rt.controller_priority.is_none()
+            && rt.vision_priority.is_none()
+            && rt.wait_strategy == hand_stack::config::WaitStrategy::Block
+        {
+            let below = priority.saturating_sub(1).max(1);
+            rt.plant_priority = Some(priority);
+            rt.controller_priority = Some(below);
+            rt.vision_priority = Some(below);
+            rt.lock_memory = true;
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if cores >= 2 && rt.plant_cpu.is_none() && rt.controller_cpu.is_none() {
+                rt.plant_cpu = Some(0);
+                rt.controller_cpu = Some(0);
+            }
+        }
+        cfg
+    }
+}
+
+fn strategy_text(s: WaitStrategy) -> String {
+    match s {
+        WaitStrategy::Block => "block".into(),
+        WaitStrategy::Spin => "spin".into(),
+        WaitStrategy::SpinThenBlock { spin_ns } => {
+            format!("spin-then-block ({} µs)", spin_ns as f64 / 1e3)
+        }
+    }
+}
+
+impl StackRunner for RealtimeStack {
+    fn run(&mut self, ctx: &StackContext<'_>) -> Result<Vec<StackRow>, BenchError> {
+        let case = |detail: String| BenchError::Case {
+            case: "stack".into(),
+            detail,
+        };
+        let cfg = self.effective_config(ctx.duration_s, ctx.priority);
+        cfg.validate()
+            .map_err(|e| BenchError::Options(format!("the stack's configuration: {e}")))?;
+        let strategy = wait_strategy(Mode::Realtime, &cfg);
+        let rt = &cfg.realtime;
+        let prio = |p: Option<u8>, cpu: Option<u16>| {
+            let p = p.map_or("normal".to_owned(), |p| format!("FIFO {p}"));
+            cpu.map_or(p.clone(), |c| format!("{p} on CPU {c}"))
+        };
+        let out = ctx.out.join("stack");
+        let opts = RunOptions {
+            config: cfg.clone(),
+            out: out.clone(),
+            mode: Mode::Realtime,
+        };
+        // The run prints its own lines (and a progress line on a
+        // terminal); keep the bench's bar out of their way.
+        let outcome = ctx
+            .progress
+            .suspend(|| run(&opts))
+            .map_err(|e| case(format!("supervisor::run refused or failed: {e}")))?;
+        ctx.progress.inc(self.progress_units(ctx.duration_s));
+        if let Some(f) = &outcome.failure {
+            return Err(case(format!(
+                "the stack's {} {} at {:.3} s (report in {}): {}",
+                f.process,
+                f.what,
+                f.at_s,
+                out.display(),
+                f.stderr_tail.join(" | ")
+            )));
+        }
+        if let Some(e) = &outcome.stopped {
+            return Err(case(format!(
+                "the stack's plant stopped: {e} (report in {})",
+                out.display()
+            )));
+        }
+        if let Some(sig) = outcome.interrupted {
+            return Err(case(format!(
+                "the stack's run was interrupted by signal {sig}"
+            )));
+        }
+        let hist = |name: &str| -> Result<Histogram<u64>, BenchError> {
+            match outcome.histogram(name) {
+                Some(h) if !h.is_empty() => Ok(h.clone()),
+                _ => Err(case(format!(
+                    "the run recorded no {name} histogram (report in {})",
+                    out.display()
+                ))),
+            }
+        };
+        let cpu = |p: &str| outcome.cpu_s(p).unwrap_or(0.0);
+        let wall_s = cfg.duration_s();
+        let s2a = hist("sensor_to_actuator")?;
+        let plant_wake = hist("plant_wakeup")?;
+        // Plant cycles whose command came after the next deadline have no
+        // sensor-to-actuator sample.
+        let late = plant_wake.len().saturating_sub(s2a.len());
+        let common = format!(
+            "{} s in real time, wait strategy {}, plant {} / controller {} / vision {}, memory {}; report in {}",
+            cfg.duration_s(),
+            strategy_text(strategy),
+            prio(rt.plant_priority, rt.plant_cpu),
+            prio(rt.controller_priority, rt.controller_cpu),
+            prio(rt.vision_priority, rt.vision_cpu),
+            if rt.lock_memory { "locked" } else { "not locked" },
+            out.display(),
+        );
+        Ok(vec![
+            StackRow {
+                name: "stack-s2a".into(),
+                role: StackRole::SensorToActuator { strategy },
+                payload_bytes: STATE_BYTES,
+                hist: s2a,
+                cpu_s: cpu("plant") + cpu("controller"),
+                wall_s,
+                detail: format!(
+                    "sensor to actuator: the plant stamps state k and publishes it; the controller wakes ({s}), \
+                     takes the newest state and estimate, computes and publishes the command answering k; the plant, \
+                     waiting ({s}) until its next deadline, receives it. One round trip through the state and command \
+                     topics like case 1's state round trip, plus the controller's compute (stack-controller-compute) \
+                     and the delivery to the other subscribers (vision, supervisor: they poll, so no extra \
+                     notification); commands that came after the next deadline are not in it ({late} of them). CPU: plant + \
+                     controller. {common}",
+                    s = strategy_text(strategy),
+                ),
+            },
+            StackRow {
+                name: "stack-wake-plant".into(),
+                role: StackRole::WakeUp,
+                payload_bytes: 0,
+                hist: plant_wake,
+                cpu_s: cpu("plant"),
+                wall_s,
+                detail: format!(
+                    "plant's PeriodicCycle (CatchUp) wake-up latency, the stack's clock; {common}"
+                ),
+            },
+            StackRow {
+                name: "stack-wake-vision".into(),
+                role: StackRole::WakeUp,
+                payload_bytes: 0,
+                hist: hist("vision_wakeup")?,
+                cpu_s: cpu("vision"),
+                wall_s,
+                detail: format!(
+                    "vision's PeriodicCycle (Skip) wake-up latency, half a period after the plant; {common}"
+                ),
+            },
+            StackRow {
+                name: "stack-wake-controller".into(),
+                role: StackRole::Info,
+                payload_bytes: STATE_BYTES,
+                hist: hist("controller_wakeup")?,
+                cpu_s: cpu("controller"),
+                wall_s,
+                detail: format!(
+                    "controller: state stamped → controller running, a one-way hand-off (it has no timer; no \
+                     target); {common}"
+                ),
+            },
+            StackRow {
+                name: "stack-controller-compute".into(),
+                role: StackRole::Info,
+                payload_bytes: 0,
+                hist: hist("controller_compute")?,
+                cpu_s: cpu("controller"),
+                wall_s,
+                detail: format!(
+                    "controller: wake → command published (receive the newest state, drain the estimates, the \
+                     control law, publish and notify the plant); part of stack-s2a; {common}"
+                ),
+            },
+        ])
+    }
+}

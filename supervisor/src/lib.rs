@@ -1,0 +1,15 @@
+//! The operator's command line of the hand stack, as a library: `run`
+//! (start, watch, stop the processes and record them), `simulate` (the
+//! same closed loop in one process), `sweep`, `bench`, `inject`, and the
+//! reports, histograms and plots they write. `main.rs` only parses the
+//! command line and calls these.
+
+pub mod bench;
+pub mod hardware;
+pub mod histogram;
+pub mod inject;
+pub mod plot;
+pub mod report;
+pub mod run;
+pub mod simulate;
+pub mod sweep;

@@ -1,0 +1,313 @@
+//! The bench in quick mode, as CI runs it: two real processes per case,
+//! a consistent report. No wall-clock figure is asserted: this machine is
+//! shared, only the shape and the bookkeeping are ours to check.
+
+use stack_tests::*;
+use std::path::Path;
+use std::process::Command;
+
+use hdrhistogram::Histogram;
+use serde_json::Value;
+use supervisor::bench::{
+    run_bench, run_bench_with, BenchCase, BenchError, BenchOptions, CycleKind, Payload,
+    StackContext, StackRole, StackRow, StackRunner, Transport,
+};
+use supervisor::histogram::new_latency_histogram;
+
+const SAMPLES: u64 = 2000;
+
+fn quick(out: &Path) -> BenchOptions {
+    let mut o = BenchOptions::new(out, true);
+    o.samples = SAMPLES;
+    o.peer = Some(binary("bench-peer"));
+    o.progress = false;
+    o
+}
+
+fn u(v: &Value, k: &str) -> u64 {
+    v[k].as_u64()
+        .unwrap_or_else(|| panic!("{k} missing or not an integer in {v}"))
+}
+
+#[test]
+fn quick_bench_writes_a_consistent_report() {
+    let _serial = serial();
+    let dir = TempDir::new("bench-quick");
+    let out = dir.join("out");
+    let opts = quick(&out);
+    let report = run_bench(&opts).unwrap_or_else(|e| panic!("{e}"));
+
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let machine = &json["machine"];
+    assert!(u(machine, "cores") >= 1);
+    assert!(machine["kernel"].as_str().is_some_and(|k| !k.is_empty()));
+    assert!(machine["rt_granted"].is_boolean());
+    let cases = json["cases"].as_array().expect("cases is an array");
+    assert_eq!(cases.len(), report.cases.len());
+
+    let cyclictest_ran = report.cases.iter().any(|c| c.name == "cyclictest");
+    let mut expected: Vec<(String, u64)> = Vec::new();
+    for p in ["state", "frame"] {
+        for t in [
+            "iceoryx2-spin",
+            "iceoryx2-block",
+            "iceoryx2-spin-then-block",
+            "uds",
+        ] {
+            expected.push((format!("{t}-{p}"), SAMPLES));
+        }
+    }
+    expected.push(("eventfd".into(), SAMPLES));
+    expected.push(("periodic-cycle".into(), opts.cycles()));
+    expected.push(("bare-loop".into(), opts.cycles()));
+    if cyclictest_ran {
+        expected.push(("cyclictest".into(), opts.cycles()));
+    } else {
+        let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+        assert!(
+            md.contains("cyclictest"),
+            "the report must say cyclictest did not run"
+        );
+    }
+    let ids: Vec<&str> = cases.iter().map(|c| c["id"].as_str().unwrap()).collect();
+    assert_eq!(ids.len(), expected.len(), "{ids:?}");
+
+    for (id, count) in &expected {
+        let c = cases
+            .iter()
+            .find(|c| c["id"] == id.as_str())
+            .unwrap_or_else(|| panic!("case {id} missing from {ids:?}"));
+        assert_eq!(u(c, "count"), *count, "{id}");
+        let p = ["p50_ns", "p90_ns", "p99_ns", "p999_ns", "max_ns"].map(|k| u(c, k));
+        assert!(p[0] > 0, "{id}: zero p50 {c}");
+        assert!(
+            p.windows(2).all(|w| w[0] <= w[1]),
+            "{id}: percentiles out of order {p:?}"
+        );
+        let kind = c["kind"].as_str().unwrap();
+        assert_eq!(
+            kind,
+            if id.contains("cycle") || id == "bare-loop" || id == "cyclictest" {
+                "cycle"
+            } else {
+                "roundtrip"
+            },
+            "{id}"
+        );
+        assert!(c["cpu_s"].as_f64().is_some_and(|v| v >= 0.0), "{id}: {c}");
+        assert!(
+            c["name"].is_string() && c["payload_bytes"].is_u64(),
+            "{id}: {c}"
+        );
+        let hgrm = out.join(format!("{id}.hgrm"));
+        assert_eq!(hgrm_total_count(&hgrm), *count, "{}", hgrm.display());
+    }
+    for (id, bytes) in [("uds-state", 216), ("uds-frame", 307_200), ("eventfd", 0)] {
+        let c = cases.iter().find(|c| c["id"] == id).unwrap();
+        assert_eq!(u(c, "payload_bytes"), bytes, "{id}");
+    }
+
+    let ratios = json["ratios"].as_object().expect("ratios is an object");
+    for k in [
+        "iceoryx2_spin_over_uds_p50_state",
+        "iceoryx2_spin_over_uds_p50_frame",
+        "cycle_p99_over_bare_p99",
+    ] {
+        assert!(
+            ratios[k].as_f64().is_some_and(|v| v > 0.0),
+            "{k} in {ratios:?}"
+        );
+    }
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(md.contains("## Targets"), "{md}");
+    assert!(md.contains("met") || md.contains("missed"), "{md}");
+    assert!(md.contains("## Noise"), "{md}");
+    for svg in ["latency.svg", "cycle.svg"] {
+        let s = std::fs::read_to_string(out.join(svg)).unwrap();
+        assert!(s.contains("<svg"), "{svg}");
+        assert!(
+            s.contains("iceoryx2-spin-frame") || svg == "cycle.svg",
+            "{svg}"
+        );
+    }
+}
+
+/// A stand-in for case 3: fixed histograms, so the hook, the rows and the
+/// ratios are checked without the real stack.
+struct FakeStack;
+
+impl StackRunner for FakeStack {
+    fn run(&mut self, ctx: &StackContext<'_>) -> Result<Vec<StackRow>, BenchError> {
+        assert!(ctx.duration_s > 0.0 && ctx.out.is_dir());
+        let hist = |base: u64| -> Histogram<u64> {
+            let mut h = new_latency_histogram();
+            for v in 0..1000 {
+                h.record(base + v).unwrap();
+            }
+            h
+        };
+        Ok(vec![
+            StackRow {
+                name: "stack-s2a".into(),
+                role: StackRole::SensorToActuator {
+                    strategy: hand_bus::WaitStrategy::Block,
+                },
+                payload_bytes: 216,
+                hist: hist(50_000),
+                cpu_s: 0.1,
+                wall_s: 1.0,
+                detail: "fake".into(),
+            },
+            StackRow {
+                name: "stack-wake-plant".into(),
+                role: StackRole::WakeUp,
+                payload_bytes: 0,
+                hist: hist(20_000),
+                cpu_s: 0.1,
+                wall_s: 1.0,
+                detail: "fake".into(),
+            },
+        ])
+    }
+}
+
+#[test]
+fn stack_hook_adds_rows_and_ratios() {
+    let _serial = serial();
+    let dir = TempDir::new("bench-stack");
+    let out = dir.join("out");
+    let mut opts = quick(&out);
+    opts.samples = 300;
+    opts.cycle_s = Some(0.2);
+    opts.cases = Some(vec![
+        BenchCase::RoundTrip {
+            transport: Transport::IoxBlock,
+            payload: Payload::State,
+        },
+        BenchCase::Cycle(CycleKind::Bare),
+    ]);
+    let report = run_bench_with(&opts, Some(&mut FakeStack)).unwrap_or_else(|e| panic!("{e}"));
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let stack: Vec<&Value> = json["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["kind"] == "stack")
+        .collect();
+    assert_eq!(stack.len(), 2, "{json}");
+    assert_eq!(u(stack[0], "count"), 1000);
+    let ratios = &json["ratios"];
+    let s2a = ratios["stack_s2a_p50_over_roundtrip_p50"].as_f64().unwrap();
+    let rt = report.case("iceoryx2-block-state").unwrap().p50_ns as f64;
+    let fake_p50 = report.case("stack-s2a").unwrap().p50_ns as f64;
+    assert!((s2a - fake_p50 / rt).abs() < 1e-9);
+    assert!(ratios["stack_wake_plant_p99_over_bare_p99"]
+        .as_f64()
+        .is_some());
+    assert_eq!(hgrm_total_count(&out.join("stack-s2a.hgrm")), 1000);
+    assert!(report
+        .targets
+        .iter()
+        .any(|t| t.ratio == "stack_s2a_p50_over_roundtrip_p50" && t.met.is_some()));
+}
+
+#[test]
+fn a_missing_peer_says_how_to_build_it() {
+    let _serial = serial();
+    let dir = TempDir::new("bench-nopeer");
+    let out = dir.join("out");
+    let mut opts = quick(&out);
+    opts.peer = Some(out.join("no-such-bench-peer"));
+    let e = run_bench(&opts).unwrap_err();
+    assert!(matches!(e, BenchError::PeerNotFound { .. }), "{e}");
+    assert!(e.to_string().contains("cargo build -p supervisor"), "{e}");
+}
+
+/// `supervisor bench --quick` as a user runs it: cases 1 and 2, and case 3
+/// with the real stack (three processes over iceoryx2 in real time for
+/// 2 s, started by `supervisor::run::run` from beside the executable).
+#[test]
+fn quick_bench_with_the_real_stack() {
+    let _serial = serial();
+    let dir = TempDir::new("bench-real-stack");
+    let out = dir.join("out");
+    let run = Command::new(supervisor_bin())
+        .args([
+            "bench",
+            "--quick",
+            "--samples",
+            &SAMPLES.to_string(),
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .expect("the supervisor binary starts");
+    assert!(
+        run.status.success(),
+        "supervisor bench failed ({}):\n{}",
+        run.status,
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let cases = json["cases"].as_array().expect("cases is an array");
+    let stack: Vec<&Value> = cases.iter().filter(|c| c["kind"] == "stack").collect();
+    let ids: Vec<&str> = stack.iter().map(|c| c["id"].as_str().unwrap()).collect();
+    assert_eq!(
+        ids,
+        [
+            "stack-s2a",
+            "stack-wake-plant",
+            "stack-wake-vision",
+            "stack-wake-controller",
+            "stack-controller-compute"
+        ],
+        "{json}"
+    );
+    // 1 kHz for the quick mode's 2 s: about 2000 of each (the plant runs
+    // exactly one cycle per period; a command that misses the next deadline
+    // has no latency sample, a vision cycle may be skipped).
+    let expected = 1000.0 * json["machine"]["cycle_s"].as_f64().unwrap();
+    for c in &stack {
+        let id = c["id"].as_str().unwrap();
+        let count = u(c, "count") as f64;
+        assert!(
+            (count - expected).abs() <= 0.2 * expected,
+            "{id}: count {count}, expected about {expected}"
+        );
+        let p = ["p50_ns", "p90_ns", "p99_ns", "p999_ns", "max_ns"].map(|k| u(c, k));
+        assert!(p[0] > 0, "{id}: zero p50 {c}");
+        assert!(
+            p.windows(2).all(|w| w[0] <= w[1]),
+            "{id}: percentiles out of order {p:?}"
+        );
+        assert!(c["cpu_s"].as_f64().is_some_and(|v| v > 0.0), "{id}: {c}");
+        assert_eq!(
+            hgrm_total_count(&out.join(format!("{id}.hgrm"))),
+            u(c, "count"),
+            "{id}"
+        );
+    }
+    let ratios = &json["ratios"];
+    for k in [
+        "stack_s2a_p50_over_roundtrip_p50",
+        "stack_wake_plant_p99_over_bare_p99",
+        "stack_wake_vision_p99_over_bare_p99",
+    ] {
+        assert!(
+            ratios[k].as_f64().is_some_and(|v| v > 0.0),
+            "{k} in {ratios}"
+        );
+    }
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(md.contains("## The whole stack in real time"), "{md}");
+    assert!(
+        md.contains("stack-s2a p50 / iceoryx2-block state round trip p50"),
+        "{md}"
+    );
+    assert!(md.contains("controller's compute"), "{md}");
+    // The run's own report is kept beside the bench's.
+    assert!(out.join("stack/summary.json").is_file());
+}

@@ -1,0 +1,207 @@
+//! Lockstep: the four processes reproduce `supervisor simulate` bit for
+//! bit, and nothing in the cycles allocates but iceoryx2's loans.
+
+use stack_tests::*;
+
+/// Runs `supervisor run --mode lockstep` and `supervisor simulate` with the
+/// same configuration and duration; returns the two run directories.
+fn lockstep_and_simulate(tag: &str, config: Option<&str>, duration: &str) -> (TempDir, TempDir) {
+    let run_dir = TempDir::new(&format!("{tag}-run"));
+    let sim_dir = TempDir::new(&format!("{tag}-sim"));
+    let config_path = config.map(|text| write_config(&run_dir, "stack.toml", text));
+    let instance = unique_instance(tag);
+    let out = run_dir.join("report");
+    let args = run_args(
+        &out,
+        "lockstep",
+        duration,
+        config_path.as_deref(),
+        &instance,
+    );
+    let run = run_supervisor(&strs(&args), &[]);
+    assert_eq!(
+        run.code(),
+        Some(0),
+        "supervisor run failed:\n{}",
+        run.stderr
+    );
+
+    let sim_out = sim_dir.join("report");
+    let mut sim_args = vec![
+        "simulate".to_string(),
+        "--out".into(),
+        sim_out.display().to_string(),
+        "--duration".into(),
+        duration.into(),
+    ];
+    if let Some(c) = &config_path {
+        sim_args.push("--config".into());
+        sim_args.push(c.display().to_string());
+    }
+    let sim = run_supervisor(&strs(&sim_args), &[]);
+    assert_eq!(
+        sim.code(),
+        Some(0),
+        "supervisor simulate failed:\n{}",
+        sim.stderr
+    );
+    (run_dir, sim_dir)
+}
+
+fn assert_identical(run: &TempDir, sim: &TempDir, expected_rows: usize) {
+    let a = std::fs::read(run.join("report/timeseries.csv")).expect("run timeseries");
+    let b = std::fs::read(sim.join("report/timeseries.csv")).expect("simulate timeseries");
+    let (la, lb) = (
+        String::from_utf8(a.clone()).unwrap(),
+        String::from_utf8(b.clone()).unwrap(),
+    );
+    assert_eq!(la.lines().count(), expected_rows + 1, "rows + header");
+    for (i, (x, y)) in la.lines().zip(lb.lines()).enumerate() {
+        assert_eq!(x, y, "line {i} differs");
+    }
+    assert_eq!(a, b, "timeseries.csv differ byte for byte");
+}
+
+#[test]
+fn lockstep_stp_is_bit_identical_to_simulate() {
+    let (run, sim) = lockstep_and_simulate("ls-stp", None, "6");
+    assert_identical(&run, &sim, 6000);
+    let s = summary(&run.join("report"));
+    let r = summary(&sim.join("report"));
+    assert_eq!(s["run"]["mode"], "lockstep");
+    assert_eq!(s["run"]["rows_written"], 6000);
+    assert_eq!(s["run"]["rows_missing"], 0);
+    assert!(s["run"]["failure"].is_null());
+    // The summary's numbers come from the same rows.
+    for key in [
+        "samples",
+        "final_abs_error_deg",
+        "rms_error_deg",
+        "min_d_n_mm",
+        "max_abs_error_last_second_of_each_step_deg",
+        "vision",
+        "initial_grasp",
+    ] {
+        assert_eq!(s[key], r[key], "{key}");
+    }
+    // No sample lost anywhere, every process answered every sample.
+    for p in ["plant", "vision", "controller"] {
+        let proc = &s["processes"][p];
+        assert_eq!(proc["cycles"], 6000, "{p}");
+        assert_eq!(proc["telemetry_records"], 6000, "{p}");
+        assert_eq!(proc["sequence_gaps"], 0, "{p}");
+        assert_eq!(proc["exit"], "exit code 0", "{p}");
+    }
+    assert_eq!(s["run"]["plant_state_gaps"], 0);
+    assert_eq!(s["latency"]["sensor_to_actuator"]["count"], 6000);
+    assert_eq!(s["latency"]["plant_compute"]["count"], 6000);
+}
+
+/// The integral controller with a camera that delays, jitters, drops and
+/// adds noise: the seeded camera, the invalid estimates before the first
+/// frame and Eq. (12) cross the process boundaries exactly too.
+#[test]
+fn lockstep_integral_with_a_noisy_camera_is_bit_identical_to_simulate() {
+    let config = r#"
+[controller]
+kind = "integral"
+[vision]
+preset = "camera30"
+latency_ms = 40
+jitter_ms = 5
+jitter_distribution = "exponential"
+drop_probability = 0.1
+noise_std_deg = 0.05
+seed = 7
+"#;
+    let (run, sim) = lockstep_and_simulate("ls-int", Some(config), "2");
+    assert_identical(&run, &sim, 2000);
+    let s = summary(&run.join("report"));
+    assert_eq!(s["controller"], "integral");
+    let rows = timeseries(&run.join("report"));
+    // Before the first frame arrives (40 ms and more) there is no estimate.
+    assert!(rows[0][3].is_nan(), "θ_o measured at t = 0 must be NaN");
+    assert!(rows[1999][3].is_finite());
+    assert_eq!(s["vision"], summary(&sim.join("report"))["vision"]);
+}
+
+/// After start-up the cycles of the plant, the controller and vision never
+/// call into the heap: iceoryx2 0.10's one small allocation per loaned
+/// sample is served by the binaries' real-time pool (`procs::alloc`), and
+/// nothing else allocates. Counted by the binaries' global allocator.
+#[test]
+fn cycles_never_call_into_the_heap() {
+    let dir = TempDir::new("alloc");
+    let out = dir.join("report");
+    let instance = unique_instance("alloc");
+    let run = run_supervisor(
+        &strs(&run_args(&out, "lockstep", "0.5", None, &instance)),
+        &[],
+    );
+    assert_eq!(run.code(), Some(0), "{}", run.stderr);
+    let s = summary(&out);
+    for p in ["plant", "controller", "vision"] {
+        let proc = &s["processes"][p];
+        let cycles = proc["cycles"].as_u64().unwrap();
+        assert_eq!(cycles, 500, "{p}");
+        assert_eq!(
+            proc["heap_allocations_in_cycles"].as_u64(),
+            Some(0),
+            "{p}: heap allocations in the cycles"
+        );
+    }
+}
+
+/// A run whose grasp is lost: the lockstep stack stops where `simulate`
+/// stops, with the same rows, says why, and exits 1 like `simulate`.
+#[test]
+fn a_lost_grasp_stops_lockstep_where_simulate_stops() {
+    // An integrator forty times the paper's on a 30° step: the object
+    // rolls out of the fingers within about 0.1 s, with torques still
+    // inside the plant's limit (so nothing is refused).
+    let config = "[controller]\nki_stp_per_s = 8\n[controller.trajectory]\nkind = \"staircase\"\nlevels_deg = [0, 30]\nfirst_step_s = 0.1\n";
+    let dir = TempDir::new("lost");
+    let config = write_config(&dir, "stack.toml", config);
+    let (run_out, sim_out) = (dir.join("run"), dir.join("sim"));
+    let instance = unique_instance("lost");
+    let run = run_supervisor(
+        &strs(&run_args(
+            &run_out,
+            "lockstep",
+            "3",
+            Some(&config),
+            &instance,
+        )),
+        &[],
+    );
+    let sim = run_supervisor(
+        &[
+            "simulate",
+            "--out",
+            &sim_out.display().to_string(),
+            "--duration",
+            "3",
+            "--config",
+            &config.display().to_string(),
+        ],
+        &[],
+    );
+    let (s, r) = (summary(&run_out), summary(&sim_out));
+    assert_eq!(
+        r["grasp_lost"], true,
+        "the premise: simulate loses the grasp"
+    );
+    assert_eq!((run.code(), sim.code()), (Some(1), Some(1)));
+    assert_eq!(s["grasp_lost"], true);
+    assert_eq!(s["grasp_lost_at_s"], r["grasp_lost_at_s"]);
+    assert_eq!(s["stopped"], r["stopped"]);
+    assert_eq!(s["processes"]["plant"]["refused_commands"], 0);
+    assert!(
+        s["run"]["failure"].is_null(),
+        "a lost grasp is not a process failure"
+    );
+    let a = std::fs::read(run_out.join("timeseries.csv")).unwrap();
+    let b = std::fs::read(sim_out.join("timeseries.csv")).unwrap();
+    assert!(a == b, "the rows up to the loss differ");
+    assert!(run.stderr.contains("grasp lost"), "{}", run.stderr);
+}

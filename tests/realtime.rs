@@ -1,0 +1,308 @@
+//! Real-time mode and the safety paths that need it: the report and its
+//! histograms, the watchdog after the controller's death, refused
+//! commands, a hung child, SIGINT.
+//!
+//! The tests of this file run one at a time ([`serial`]): each is a
+//! real-time stack of three processes on a small machine, and two at once
+//! would only measure each other. Nothing here asserts a duration: counts,
+//! sequence numbers, flags, exit codes and files.
+
+use stack_tests::*;
+
+use std::time::{Duration, Instant};
+
+use hand_bus::{Bus, PlantState, TorqueCommand, WaitStrategy, NOT_MEASURED};
+
+const HISTOGRAMS: [&str; 8] = [
+    "plant_wakeup",
+    "vision_wakeup",
+    "controller_wakeup",
+    "plant_compute",
+    "vision_compute",
+    "controller_compute",
+    "sensor_to_actuator",
+    "estimate_age",
+];
+
+#[test]
+fn realtime_run_writes_the_report_with_every_histogram() {
+    let _serial = serial();
+    let dir = TempDir::new("rt");
+    let out = dir.join("report");
+    let instance = unique_instance("rt");
+    let run = run_supervisor(
+        &strs(&run_args(&out, "realtime", "3", None, &instance)),
+        &[],
+    );
+    assert_eq!(run.code(), Some(0), "{}", run.stderr);
+
+    // The files of `simulate`, and they parse.
+    for f in ["timeseries.csv", "summary.json", "fig3.svg", "config.toml"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    hand_stack::config::StackConfig::load(Some(&out.join("config.toml")))
+        .expect("config.toml loads");
+    assert!(out.join("histograms/latency.svg").is_file());
+    let s = summary(&out);
+    let rows = timeseries(&out);
+    assert_eq!(s["run"]["mode"], "realtime");
+    assert_eq!(s["run"]["rows_written"].as_u64(), Some(rows.len() as u64));
+    assert!(s["run"]["failure"].is_null());
+
+    // Every histogram: a count within 10 % of what the rates imply (1 kHz
+    // for 3 s: the plant state, the controller's answer, vision's poll),
+    // the same count in its .hgrm file, and the statistics asked for.
+    let expected = 3000.0;
+    for name in HISTOGRAMS {
+        let h = &s["latency"][name];
+        let count = h["count"].as_u64().unwrap_or_else(|| panic!("{name}: {h}"));
+        assert!(
+            (count as f64 - expected).abs() <= 0.1 * expected,
+            "{name}: count {count}, expected about {expected}"
+        );
+        assert_eq!(
+            hgrm_total_count(&out.join(format!("histograms/{name}.hgrm"))),
+            count,
+            "{name}"
+        );
+        for key in ["p50_ns", "p90_ns", "p99_ns", "p999_ns", "max_ns"] {
+            assert!(h[key].is_u64(), "{name}.{key}");
+        }
+        assert!(
+            h["p50_ns"].as_u64() <= h["p99_ns"].as_u64()
+                && h["p99_ns"].as_u64() <= h["max_ns"].as_u64()
+        );
+    }
+    for p in ["plant", "vision", "controller"] {
+        let proc = &s["processes"][p];
+        for key in ["deadline_misses", "sequence_gaps"] {
+            assert!(proc[key].is_u64(), "{p}.{key}");
+        }
+        assert!(proc["fifo_granted"].is_boolean(), "{p}");
+        // The real-time cycles, waits and publishes included, never call
+        // into the heap (iceoryx2's per-loan block comes from the pool).
+        assert_eq!(proc["heap_allocations_in_cycles"], 0, "{p}");
+    }
+    assert!(s["run"]["realtime_scheduling_granted"].is_boolean());
+    // The plant ran exactly one cycle per period (catch-up): 3000 samples.
+    assert_eq!(s["processes"]["plant"]["telemetry_records"], 3000);
+    assert_eq!(s["processes"]["plant"]["sequence_gaps"], 0);
+    assert_eq!(s["watchdog"]["trips_during_run"], 0);
+
+    // θ_o tracks the trajectory: the first step (3° at 1 s) has settled
+    // within 0.5° by 2.9 s, as it does in simulation (2.7 s).
+    let late: Vec<&Vec<f64>> = rows.iter().filter(|r| r[0] >= 2.9).collect();
+    assert!(late.len() > 50, "too few rows after 2.9 s: {}", late.len());
+    for r in late {
+        assert!(
+            (r[1] - r[2]).abs() < 0.5,
+            "t = {} s: θo {} vs θo^d {}",
+            r[0],
+            r[1],
+            r[2]
+        );
+    }
+}
+
+#[test]
+fn killing_the_controller_trips_the_watchdog_and_fails_the_run() {
+    let _serial = serial();
+    let dir = TempDir::new("kill");
+    let out = dir.join("report");
+    let instance = unique_instance("kill");
+    let args = run_args(&out, "realtime", "30", None, &instance);
+    let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
+    let [_, _, controller] = parse_pids(&sup.line_containing("pids plant"));
+    sup.line_containing("run started");
+    std::thread::sleep(Duration::from_millis(700));
+    // SAFETY: kill with the pid the supervisor reported for its child.
+    assert_eq!(unsafe { libc::kill(controller, libc::SIGKILL) }, 0);
+    let status = sup.wait();
+    assert_eq!(status.code(), Some(1), "the run must fail");
+
+    let s = summary(&out);
+    let f = &s["run"]["failure"];
+    assert_eq!(f["process"], "controller", "{f}");
+    assert_eq!(f["signal"], "SIGKILL", "{f}");
+    assert_eq!(f["what"], "killed by signal", "{f}");
+    assert!(f["at_s"].as_f64().unwrap() > 0.0, "{f}");
+    // The plant went to its safe output within the watchdog time plus one
+    // cycle, as its own states record it.
+    let w = &s["watchdog"];
+    let cycles = w["cycles_to_safe_output"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{w}"));
+    let limit = w["cycles_to_safe_output_limit"].as_u64().unwrap();
+    assert_eq!(limit, 21, "20 ms watchdog at 1 kHz, plus one cycle");
+    assert!(
+        cycles <= limit,
+        "safe output after {cycles} cycles, limit {limit}: {w}"
+    );
+    assert!(cycles >= 20, "the watchdog must not trip early: {w}");
+    assert!(s["processes"]["plant"]["watchdog_trips"].as_u64() >= Some(1));
+    // The report is complete anyway.
+    assert!(timeseries(&out).len() > 100);
+    assert!(out.join("histograms/plant_wakeup.hgrm").is_file());
+
+    // A new run right after, on the same instance, starts cleanly (the
+    // killed controller's iceoryx2 resources are cleaned at start).
+    let out2 = dir.join("again");
+    let again = run_supervisor(
+        &strs(&run_args(&out2, "lockstep", "0.3", None, &instance)),
+        &[],
+    );
+    assert_eq!(again.code(), Some(0), "{}", again.stderr);
+    assert_eq!(summary(&out2)["run"]["rows_written"], 300);
+}
+
+#[test]
+fn nan_and_out_of_range_commands_are_refused_counted_and_the_object_stays_held() {
+    let _serial = serial();
+    let dir = TempDir::new("nan");
+    let out = dir.join("report");
+    let instance = unique_instance("nan");
+    let args = run_args(&out, "realtime", "2", None, &instance);
+    // The test's own ports on the stack's services, opened before the
+    // stack so that nothing is missed.
+    let bus = Bus::open(&instance, "test").expect("test node");
+    let commands = bus.publisher(&bus.names().controller_command()).unwrap();
+    let states = bus.subscriber(&bus.names().plant_state()).unwrap();
+    let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
+    sup.line_containing("run started");
+
+    let deadline = Instant::now() + PATIENCE;
+    let mut newest = 0;
+    while newest < 500 {
+        assert!(
+            Instant::now() < deadline,
+            "the plant never reached state 500"
+        );
+        states
+            .wait(WaitStrategy::Block, Duration::from_millis(100))
+            .unwrap();
+        if let Some(s) = states.receive_latest().unwrap() {
+            newest = s.seq;
+        }
+    }
+    let mut nan = TorqueCommand {
+        seq: u64::MAX - 1,
+        answers_state_seq: NOT_MEASURED,
+        ..Default::default()
+    };
+    nan.set_torques([0.1, f64::NAN, 0.0, 0.1, 0.0]);
+    commands.publish(nan).unwrap();
+    let mut huge = nan;
+    huge.set_torques([100.0, 0.0, 0.0, 0.1, 0.0]);
+    commands.publish(huge).unwrap();
+    // Watch the plant's states until one is flagged.
+    let mut flagged = None;
+    while flagged.is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "no state was flagged COMMAND_REFUSED"
+        );
+        states
+            .wait(WaitStrategy::Block, Duration::from_millis(100))
+            .unwrap();
+        while let Some(s) = states.receive().unwrap() {
+            if s.has_flag(PlantState::COMMAND_REFUSED) {
+                flagged = Some(s);
+            }
+        }
+    }
+    let flagged = flagged.unwrap();
+    assert!(flagged.refused_commands >= 1);
+    assert_ne!(
+        flagged.applied_command_seq,
+        u64::MAX - 1,
+        "the refused command was applied"
+    );
+    drop((commands, states, bus));
+
+    let status = sup.wait();
+    assert_eq!(status.code(), Some(0), "refusals do not fail the run");
+    let s = summary(&out);
+    assert_eq!(s["processes"]["plant"]["refused_commands"], 2);
+    assert_eq!(s["watchdog"]["refused_commands"], 2);
+    assert_eq!(
+        s["watchdog"]["trips_during_run"], 0,
+        "the controller kept the plant fed"
+    );
+    assert_eq!(s["grasp_lost"], false);
+    let rows = timeseries(&out);
+    let last = rows.last().unwrap();
+    assert!(
+        (last[1] - last[2]).abs() < 1.5,
+        "θo {} vs θo^d {}",
+        last[1],
+        last[2]
+    );
+    assert!(
+        rows.iter().all(|r| r[8].is_finite() && r[9].is_finite()),
+        "a NaN torque was recorded"
+    );
+}
+
+#[test]
+fn a_child_that_stops_publishing_is_noticed_and_the_run_fails() {
+    let _serial = serial();
+    let dir = TempDir::new("hang");
+    let out = dir.join("report");
+    let instance = unique_instance("hang");
+    let config = write_config(
+        &dir,
+        "stack.toml",
+        "[supervisor]\nheartbeat_timeout_ms = 200\n",
+    );
+    let args = run_args(&out, "realtime", "30", Some(&config), &instance);
+    let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
+    let [_, vision, _] = parse_pids(&sup.line_containing("pids plant"));
+    sup.line_containing("run started");
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: the pid the supervisor reported for its child. SIGSTOP: alive
+    // but silent, the case an exit status cannot reveal.
+    assert_eq!(unsafe { libc::kill(vision, libc::SIGSTOP) }, 0);
+    let status = sup.wait();
+    assert_eq!(status.code(), Some(1));
+    let s = summary(&out);
+    let f = &s["run"]["failure"];
+    assert_eq!(f["process"], "vision", "{f}");
+    assert!(
+        f["what"].as_str().unwrap().contains("stopped publishing"),
+        "{f}"
+    );
+    assert!(
+        !process_alive(vision),
+        "the stopped child was not stopped for good"
+    );
+}
+
+#[test]
+fn sigint_stops_the_run_cleanly_with_the_report_written() {
+    let _serial = serial();
+    let dir = TempDir::new("int");
+    let out = dir.join("report");
+    let instance = unique_instance("int");
+    let args = run_args(&out, "realtime", "30", None, &instance);
+    let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
+    let pids = parse_pids(&sup.line_containing("pids plant"));
+    sup.line_containing("run started");
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: our own child.
+    assert_eq!(unsafe { libc::kill(sup.pid(), libc::SIGINT) }, 0);
+    let status = sup.wait();
+    assert_eq!(status.code(), Some(130), "128 + SIGINT");
+    let s = summary(&out);
+    assert_eq!(s["run"]["interrupted"], "SIGINT");
+    assert!(s["run"]["failure"].is_null(), "{}", s["run"]["failure"]);
+    assert!(s["run"]["rows_written"].as_u64() > Some(0));
+    assert!(!timeseries(&out).is_empty());
+    for (name, pid) in ["plant", "vision", "controller"].iter().zip(pids) {
+        assert!(!process_alive(pid), "{name} still runs");
+        assert_eq!(
+            s["processes"][*name]["exit"], "exit code 0",
+            "{name} did not stop cleanly"
+        );
+        assert_eq!(s["processes"][*name]["reported_done"], true, "{name}");
+    }
+}

@@ -1,0 +1,386 @@
+//! The support library of the cross-process suite: every helper the
+//! tests share, written once.
+//!
+//! - The stack's binaries are found beside the test executables
+//!   (`target/<profile>/`, one level above `deps/`) or in
+//!   `$HAND_STACK_BIN_DIR` ([`binary`]). `cargo test --workspace` builds
+//!   them: every process package has tests of its own binary, and cargo
+//!   builds a package's binaries for its tests before any test runs.
+//! - Every test uses its own instance name ([`unique_instance`]), so that
+//!   tests running in parallel, and other people's stacks on this machine,
+//!   never see each other.
+//! - Every process a test starts is held by a [`Reaped`] guard: dropped
+//!   (also when the test panics) it sends SIGTERM, waits, then SIGKILLs and
+//!   reaps. The supervisor stops its own children on SIGTERM; a child whose
+//!   supervisor was killed stops when its stdin closes.
+//! - Waits have generous timeouts that only fire when something is broken;
+//!   no test asserts a duration.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{mpsc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// Far beyond any healthy run of these tests; only reached when broken.
+pub const PATIENCE: Duration = Duration::from_secs(120);
+
+/// Environment variable naming the directory of the stack's binaries
+/// (the supervisor honours the same one).
+pub const BIN_DIR_ENV: &str = supervisor::run::BIN_DIR_ENV;
+
+/// The directory of the stack's binaries: `$HAND_STACK_BIN_DIR`, or the
+/// cargo target directory of this test executable (`target/<profile>/`).
+pub fn bin_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os(BIN_DIR_ENV) {
+        return PathBuf::from(dir);
+    }
+    let exe = std::env::current_exe().expect("the test executable's path");
+    // target/<profile>/deps/<test>-<hash> → target/<profile>
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("the test executable lies in target/<profile>/deps")
+        .to_path_buf()
+}
+
+/// The stack's binary `name` (`supervisor`, `plant`, `drive-emu`, ...),
+/// which must exist: a missing one fails the test with the command that
+/// builds it.
+pub fn binary(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: build the stack's binaries with `cargo build --workspace --bins` \
+         (`cargo test --workspace` builds them too), or point {BIN_DIR_ENV} at them",
+        path.display()
+    );
+    path
+}
+
+/// The supervisor's binary.
+pub fn supervisor_bin() -> PathBuf {
+    binary("supervisor")
+}
+
+/// One test of a file at a time, for the tests that start real-time
+/// stacks: two at once on a small machine would only measure, or starve,
+/// each other. (Cargo runs the test files one after the other.)
+pub fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// An instance name no other test (or test run) uses.
+pub fn unique_instance(tag: &str) -> String {
+    static COUNTER: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "t{}-{tag}-{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A fresh directory under the system's temp dir (`tempfile`), removed on
+/// drop unless the test failed: then it is kept for inspection and its
+/// path printed.
+pub struct TempDir {
+    /// The directory.
+    pub path: PathBuf,
+    dir: Option<tempfile::TempDir>,
+}
+
+impl TempDir {
+    /// A directory whose name says which test made it.
+    pub fn new(tag: &str) -> Self {
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("hand-{tag}-"))
+            .tempdir()
+            .expect("creating a temp dir");
+        Self {
+            path: dir.path().to_path_buf(),
+            dir: Some(dir),
+        }
+    }
+
+    /// `path/p`.
+    pub fn join(&self, p: &str) -> PathBuf {
+        self.path.join(p)
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            if let Some(dir) = self.dir.take() {
+                eprintln!("kept {} for inspection", dir.keep().display());
+            }
+        }
+    }
+}
+
+/// A started process that is always reaped.
+pub struct Reaped {
+    pub child: Option<Child>,
+    pub stdout_lines: Option<mpsc::Receiver<String>>,
+}
+
+impl Reaped {
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().expect("running").id() as i32
+    }
+
+    /// Waits for the exit (panics after [`PATIENCE`]).
+    pub fn wait(&mut self) -> ExitStatus {
+        let child = self.child.as_mut().expect("not yet waited for");
+        let deadline = Instant::now() + PATIENCE;
+        loop {
+            if let Some(status) = child.try_wait().expect("try_wait") {
+                self.child = None;
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the process did not exit within {PATIENCE:?}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The next stdout line that contains `needle` (stdout must have been
+    /// captured with [`spawn_supervisor_piped`]).
+    pub fn line_containing(&mut self, needle: &str) -> String {
+        let rx = self.stdout_lines.as_ref().expect("stdout captured");
+        let deadline = Instant::now() + PATIENCE;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match rx.recv_timeout(left) {
+                Ok(line) if line.contains(needle) => return line,
+                Ok(_) => continue,
+                Err(e) => panic!("no stdout line with {needle:?}: {e}"),
+            }
+        }
+    }
+}
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let Some(mut child) = self.child.take() else {
+            return;
+        };
+        if child.try_wait().ok().flatten().is_some() {
+            return;
+        }
+        // SAFETY: kill with the pid of our own unreaped child.
+        unsafe {
+            libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if child.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
+/// Starts `supervisor ARGS` with stdout captured line by line (stderr
+/// inherited, so a failing test shows what the stack said).
+pub fn spawn_supervisor_piped(args: &[&str], envs: &[(&str, &str)]) -> Reaped {
+    let mut cmd = Command::new(supervisor_bin());
+    cmd.args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit());
+    for (k, v) in envs {
+        cmd.env(k, v);
+    }
+    let mut child = cmd.spawn().expect("starting the supervisor");
+    let stdout = child.stdout.take().expect("piped");
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            println!("supervisor stdout: {line}");
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    Reaped {
+        child: Some(child),
+        stdout_lines: Some(rx),
+    }
+}
+
+/// What a finished supervisor said.
+pub struct Finished {
+    pub status: ExitStatus,
+    pub stderr: String,
+}
+
+impl Finished {
+    pub fn code(&self) -> Option<i32> {
+        self.status.code()
+    }
+}
+
+/// Runs `supervisor ARGS` to completion, capturing stderr (and echoing
+/// it, so a failing test shows it).
+pub fn run_supervisor(args: &[&str], envs: &[(&str, &str)]) -> Finished {
+    let mut cmd = Command::new(supervisor_bin());
+    cmd.args(args)
+        .stdout(Stdio::inherit())
+        .stderr(Stdio::piped());
+    for (k, v) in envs {
+        cmd.env(k, v);
+    }
+    let mut child = cmd.spawn().expect("starting the supervisor");
+    let stderr = child.stderr.take().expect("piped");
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    let mut guard = Reaped {
+        child: Some(child),
+        stdout_lines: None,
+    };
+    let status = guard.wait();
+    let stderr = reader.join().expect("stderr reader");
+    Finished { status, stderr }
+}
+
+/// `supervisor run` of `duration` s in `mode` into `out`.
+pub fn run_args<'a>(
+    out: &'a Path,
+    mode: &'a str,
+    duration: &'a str,
+    config: Option<&'a Path>,
+    instance: &'a str,
+) -> Vec<String> {
+    let mut a = vec![
+        "run".to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--mode".into(),
+        mode.into(),
+        "--duration".into(),
+        duration.into(),
+        "--instance".into(),
+        instance.into(),
+    ];
+    if let Some(c) = config {
+        a.push("--config".into());
+        a.push(c.display().to_string());
+    }
+    a
+}
+
+pub fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+pub fn summary(dir: &Path) -> serde_json::Value {
+    let path = dir.join("summary.json");
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{} does not parse: {e}", path.display()))
+}
+
+/// The index of the timeseries column `name`.
+pub fn column(name: &str) -> usize {
+    supervisor::report::TIMESERIES_HEADER
+        .split(',')
+        .position(|c| c == name)
+        .unwrap_or_else(|| panic!("no timeseries column {name}"))
+}
+
+/// The `Total count` of an `.hgrm` file's footer (HdrHistogram's
+/// percentile format), after checking its header.
+pub fn hgrm_total_count(path: &Path) -> u64 {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(
+        text.starts_with("       Value     Percentile TotalCount 1/(1-Percentile)"),
+        "{} does not start with the hgrm header",
+        path.display()
+    );
+    let footer = text
+        .lines()
+        .find(|l| l.contains("Total count"))
+        .unwrap_or_else(|| panic!("{} has no Total count line", path.display()));
+    footer
+        .rsplit('=')
+        .next()
+        .and_then(|n| n.trim().trim_end_matches(']').trim().parse().ok())
+        .unwrap_or_else(|| panic!("unreadable footer {footer:?}"))
+}
+
+/// The timeseries as rows of numbers (header checked against the lib's).
+pub fn timeseries(dir: &Path) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(dir.join("timeseries.csv")).expect("timeseries.csv");
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some(supervisor::report::TIMESERIES_HEADER),
+        "header"
+    );
+    lines
+        .map(|l| {
+            l.split(',')
+                .map(|c| {
+                    c.parse::<f64>()
+                        .unwrap_or_else(|e| panic!("{c:?} in {l:?}: {e}"))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Whether a process exists (and is not a zombie).
+pub fn process_alive(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => false,
+        Ok(stat) => {
+            // The state is the field after the parenthesised command name.
+            let state = stat
+                .rsplit(')')
+                .next()
+                .and_then(|r| r.split_whitespace().next());
+            !matches!(state, Some("Z") | Some("X"))
+        }
+    }
+}
+
+/// The pids the supervisor printed on its stdout line
+/// `... pids plant P vision V controller C`.
+pub fn parse_pids(line: &str) -> [i32; 3] {
+    let word = |name: &str| -> i32 {
+        let mut it = line.split_whitespace();
+        while let Some(w) = it.next() {
+            if w == name {
+                if let Some(n) = it.next().and_then(|n| n.parse().ok()) {
+                    return n;
+                }
+            }
+        }
+        panic!("no pid of {name} in {line:?}")
+    };
+    [word("plant"), word("vision"), word("controller")]
+}
+
+pub fn write_config(dir: &TempDir, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).expect("writing a config");
+    p
+}

@@ -1,0 +1,483 @@
+//! The delay study: its files, its stability classifier, its bisection,
+//! and the real loop's verdicts on both sides of the critical delay.
+//!
+//! Real runs use `quick` (30 s simulated each); everything else runs on
+//! synthetic series or a synthetic runner, so the file takes seconds.
+
+use stack_tests::*;
+use std::path::Path;
+use std::sync::Mutex;
+
+use hand_stack::config::{ControllerKind, StackConfig};
+use supervisor::report::{RunDir, Summary, TimeseriesRow, TimeseriesWriter};
+use supervisor::sweep::critical::{bisect_with, Bisection};
+use supervisor::sweep::metrics::{classify, StabilityCriteria, StepInput, TraceSample};
+use supervisor::sweep::{
+    run_sweep, InProcessRunner, PointError, PointResult, PointRunner, SweepError, SweepOptions,
+    SWEEP_CSV_HEADER,
+};
+
+fn quick(out: &Path, controllers: Vec<ControllerKind>, delays_ms: Vec<f64>) -> SweepOptions {
+    SweepOptions {
+        out: out.to_path_buf(),
+        delays_ms,
+        controllers,
+        quick: true,
+        jobs: Some(2),
+        progress: false,
+        ..Default::default()
+    }
+}
+
+fn csv_rows(dir: &Path) -> (String, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().to_string();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    (header, rows)
+}
+
+/// The test: two delays in quick mode. The csv has its header and
+/// one row per point, the larger delay has the larger RMS error, and each
+/// point's report exists with the study's step in its configuration.
+///
+/// 1000 ms, not 300 ms: up to about 500 ms the delay makes the integrator
+/// push harder during the rise (it sees the old, larger error), so the
+/// RMS error first falls slightly (0.27° at 0 ms, 0.23° at 500 ms) before
+/// the overshoot makes it grow.
+#[test]
+fn quick_sweep_writes_the_csv_and_every_points_report() {
+    let dir = TempDir::new("t");
+    let opts = quick(dir.path(), vec![ControllerKind::Stp], vec![1000.0, 0.0]);
+    let report = run_sweep(&opts, &InProcessRunner).unwrap();
+
+    let (header, rows) = csv_rows(dir.path());
+    assert_eq!(
+        header,
+        "controller,delay_ms,jitter_ms,rms_error_deg,max_steady_error_deg,settling_time_s,overshoot_deg,stable"
+    );
+    assert_eq!(header, SWEEP_CSV_HEADER);
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    assert_eq!(rows[0][..3], ["stp", "0", "0"]);
+    assert_eq!(rows[1][..3], ["stp", "1000", "0"]);
+    for r in &rows {
+        assert_eq!(r.len(), 8, "{r:?}");
+        assert_eq!(
+            r[7], "true",
+            "both delays are far below the critical one: {r:?}"
+        );
+    }
+    let rms = |r: &Vec<String>| r[3].parse::<f64>().unwrap();
+    assert!(rms(&rows[1]) > rms(&rows[0]), "{rows:?}");
+    // The larger delay overshoots, and settles later.
+    let col = |r: &Vec<String>, k: usize| r[k].parse::<f64>().unwrap();
+    assert_eq!(
+        col(&rows[0], 6),
+        0.0,
+        "no overshoot without delay: {rows:?}"
+    );
+    assert!(col(&rows[1], 6) > 0.5, "{rows:?}");
+    assert!(col(&rows[1], 5) > col(&rows[0], 5), "{rows:?}");
+
+    for p in ["stp_0ms", "stp_1000ms"] {
+        let point = dir.path().join("points").join(p);
+        for f in [
+            "timeseries.csv",
+            "summary.json",
+            "config.toml",
+            "fig3.svg",
+            "sweep_point.json",
+        ] {
+            assert!(
+                point.join(f).is_file(),
+                "{}/{f} is missing",
+                point.display()
+            );
+        }
+        let cfg = StackConfig::load(Some(&point.join("config.toml"))).unwrap();
+        assert_eq!(cfg.duration_s(), 30.0);
+        let text = std::fs::read_to_string(point.join("config.toml")).unwrap();
+        assert!(text.contains("levels_deg = [0.0, 3.0]"), "{text}");
+    }
+    assert!(dir.path().join("sweep.svg").is_file());
+    assert!(dir.path().join("sweep.json").is_file());
+    assert!(!dir.path().join("critical.json").exists());
+    assert_eq!(report.points.len(), 2);
+    assert_eq!(report.runs, 2);
+}
+
+/// The real loop on both sides of the boundary (linear theory: 1.47 s):
+/// stable at 100 ms, not stable at 3 s.
+#[test]
+fn stp_is_stable_at_100_ms_and_not_at_3_s() {
+    let dir = TempDir::new("t");
+    let opts = quick(dir.path(), vec![ControllerKind::Stp], vec![100.0, 3000.0]);
+    let report = run_sweep(&opts, &InProcessRunner).unwrap();
+    let [slow, fast] = [100.0, 3000.0].map(|d| {
+        report
+            .points
+            .iter()
+            .find(|p| p.delay_ms == d)
+            .unwrap()
+            .clone()
+    });
+    assert!(slow.stable, "{:?}", slow.stability);
+    assert!(!fast.stable, "{:?}", fast.stability);
+    assert!(slow.settling_time_s.is_some());
+    assert_eq!(fast.settling_time_s, None, "{fast:?}");
+    let p = &report.predictions[0];
+    assert!((p.static_gain + 5.34).abs() < 0.05, "{p:?}");
+    assert!((p.critical_latency_ms - 1471.0).abs() < 15.0, "{p:?}");
+}
+
+// ---- the classifier on synthetic series ----
+
+const END_S: f64 = 60.0;
+
+fn criteria() -> StabilityCriteria {
+    StabilityCriteria::for_step(StepInput::default(), END_S, 0.01, 8.8, 0.0)
+}
+
+/// e(t) after a 3° step at 1 s, sampled every 10 ms to the end.
+fn trace(e: impl Fn(f64) -> f64) -> Vec<TraceSample> {
+    (0..(END_S * 100.0) as usize)
+        .map(|k| {
+            let t = k as f64 * 0.01;
+            TraceSample {
+                t_s: t,
+                error_deg: if t < 1.0 { 0.0 } else { e(t - 1.0) },
+                min_d_n_mm: 1.0,
+            }
+        })
+        .collect()
+}
+
+/// −3 e^{σt} cos(2πt/P): the free response of a loop near its boundary.
+fn oscillation(sigma: f64, period_s: f64) -> impl Fn(f64) -> f64 {
+    move |t| -3.0 * (sigma * t).exp() * (std::f64::consts::TAU * t / period_s).cos()
+}
+
+#[test]
+fn a_decaying_oscillation_is_stable() {
+    let v = classify(&trace(oscillation(-0.05, 6.0)), false, &criteria());
+    assert!(v.stable, "{v:?}");
+    assert!(v.decay_rate_per_s.unwrap() < -0.04, "{v:?}");
+}
+
+/// 1 % below the boundary the envelope falls by only 8 % per window; a
+/// window-to-window test with a margin would call this unstable.
+#[test]
+fn a_slowly_decaying_oscillation_is_stable() {
+    for period in [5.0, 6.0, 7.3] {
+        let v = classify(&trace(oscillation(-0.009, period)), false, &criteria());
+        assert!(v.stable, "period {period}: {v:?}");
+    }
+}
+
+#[test]
+fn a_growing_oscillation_is_not_stable() {
+    for sigma in [0.003, 0.02] {
+        let v = classify(&trace(oscillation(sigma, 6.0)), false, &criteria());
+        assert!(!v.stable && v.grasp_held && v.bounded, "σ {sigma}: {v:?}");
+        assert!(!v.decays, "σ {sigma}: {v:?}");
+    }
+    // Fast growth leaves the bound.
+    let v = classify(&trace(oscillation(0.2, 6.0)), false, &criteria());
+    assert!(!v.stable && !v.bounded, "{v:?}");
+}
+
+/// A limit cycle after an initial drop: the first windows fall, the
+/// envelope does not.
+#[test]
+fn a_limit_cycle_is_not_stable() {
+    let e = |t: f64| {
+        let transient = 2.0 * (-t).exp();
+        -(1.0 + transient) * (std::f64::consts::TAU * t / 6.0).cos()
+    };
+    let v = classify(&trace(e), false, &criteria());
+    assert!(!v.stable && !v.decays, "{v:?}");
+}
+
+#[test]
+fn a_first_order_response_settles_and_is_stable() {
+    let v = classify(&trace(|t| -3.0 * (-t).exp()), false, &criteria());
+    assert!(v.stable, "{v:?}");
+    assert_eq!(v.decay_rate_per_s, None, "settled below the floor: {v:?}");
+}
+
+#[test]
+fn a_lost_grasp_is_not_stable() {
+    // Decaying, but a fingertip lets go at 20 s and the run stops there.
+    let mut tr: Vec<TraceSample> = trace(oscillation(-0.05, 6.0))
+        .into_iter()
+        .filter(|s| s.t_s <= 20.0)
+        .collect();
+    tr.last_mut().unwrap().min_d_n_mm = -0.01;
+    let v = classify(&tr, true, &criteria());
+    assert!(!v.stable && !v.grasp_held, "{v:?}");
+    assert!(v.reason.contains("grasp was lost"), "{}", v.reason);
+    // The same run reported complete but with d_n ≤ 0 in one sample.
+    let mut tr = trace(oscillation(-0.05, 6.0));
+    tr[3000].min_d_n_mm = 0.0;
+    let v = classify(&tr, false, &criteria());
+    assert!(!v.stable && !v.grasp_held, "{v:?}");
+    // And a run that stops early without saying why is not stable either.
+    let tr: Vec<TraceSample> = trace(|t| -3.0 * (-t).exp())
+        .into_iter()
+        .filter(|s| s.t_s < 40.0)
+        .collect();
+    assert!(!classify(&tr, false, &criteria()).stable);
+}
+
+#[test]
+fn a_non_finite_error_is_not_stable() {
+    let mut tr = trace(oscillation(-0.05, 6.0));
+    tr[2000].error_deg = f64::NAN;
+    let v = classify(&tr, false, &criteria());
+    assert!(!v.stable && !v.bounded, "{v:?}");
+}
+
+#[test]
+fn rising_again_from_the_floor_is_not_stable() {
+    // Settles, then something starts to grow late in the run.
+    let e = |t: f64| -3.0 * (-t).exp() + if t > 45.0 { 0.01 * (t - 45.0) } else { 0.0 };
+    let v = classify(&trace(e), false, &criteria());
+    assert!(!v.stable, "{v:?}");
+}
+
+// ---- the bisection on a synthetic monotone predicate ----
+
+#[test]
+fn bisection_finds_a_threshold_within_two_percent() {
+    for threshold in [37.3, 812.0, 1234.5, 6543.2] {
+        for per_round in [1, 3] {
+            let mut calls = 0;
+            let out = bisect_with(Bisection::new(0.02, 1.0, 10_000.0), per_round, |d| {
+                calls += 1;
+                Ok::<_, ()>(d < threshold)
+            })
+            .unwrap();
+            let c = out.critical_delay_ms.unwrap();
+            let [lo, hi] = out.bracket_ms.map(Option::unwrap);
+            assert!(lo < threshold && threshold <= hi, "{threshold}: {out:?}");
+            assert!(
+                c >= threshold && c <= threshold * 1.02 + 1.0,
+                "{threshold}: {out:?}"
+            );
+            assert!(out.converged && !out.non_monotone, "{out:?}");
+            assert_eq!(out.runs, calls);
+            assert!(calls <= 20, "{threshold}/{per_round}: {calls} runs");
+        }
+    }
+}
+
+#[test]
+fn bisection_starts_from_known_points_and_reports_non_monotone_ones() {
+    let mut b = Bisection::new(0.02, 1.0, 10_000.0);
+    b.seed(0.0, true);
+    b.seed(1000.0, true);
+    b.seed(2000.0, false);
+    let out = bisect_with(b, 1, |d| Ok::<_, ()>(d < 1500.0)).unwrap();
+    assert!(out.runs <= 6, "{out:?}");
+    assert!(
+        (1500.0..=1530.0).contains(&out.critical_delay_ms.unwrap()),
+        "{out:?}"
+    );
+
+    let mut b = Bisection::new(0.02, 1.0, 10_000.0);
+    b.seed(0.0, true);
+    b.seed(500.0, false);
+    b.seed(900.0, true);
+    assert!(b.outcome().non_monotone);
+}
+
+// ---- the pipeline on a synthetic runner ----
+
+/// Writes the files of a run without simulating: a 3° step answered by
+/// e(t) = −3 e^{σ(τ)(t − 1)} cos(2π(t − 1)/5 s), σ(τ) = (τ − 700 ms)/1000 ms
+/// per second, so the study's critical delay is 700 ms. Records the
+/// instance names and directories it was given.
+struct SyntheticRunner {
+    calls: Mutex<Vec<(String, String, std::path::PathBuf)>>,
+    fail_at_ms: Option<f64>,
+}
+
+impl PointRunner for SyntheticRunner {
+    fn run_point(
+        &self,
+        cfg: &StackConfig,
+        instance: &str,
+        out_dir: &Path,
+    ) -> Result<PointResult, PointError> {
+        let delay = cfg.vision.latency_ms.unwrap();
+        self.calls.lock().unwrap().push((
+            instance.to_string(),
+            cfg.supervisor.instance.clone(),
+            out_dir.to_path_buf(),
+        ));
+        if self.fail_at_ms == Some(delay) {
+            return Err("the synthetic stack refused to start".into());
+        }
+        let run = RunDir::create(out_dir)?;
+        let period_ns = cfg.control_period_ns();
+        let mut w = TimeseriesWriter::create(&run.timeseries_csv(), period_ns)?;
+        let traj = cfg.trajectory();
+        let sigma = (delay - 700.0) / 1000.0;
+        let mut rows = Vec::new();
+        for k in 0..cfg.total_samples() {
+            let t = k as f64 * period_ns as f64 * 1e-9;
+            let target = traj.desired(t);
+            let e_deg = if t < 1.0 {
+                0.0
+            } else {
+                -3.0 * (sigma * (t - 1.0)).exp() * (std::f64::consts::TAU * (t - 1.0) / 5.0).cos()
+            };
+            let row = TimeseriesRow {
+                t_s: t,
+                theta_o: target + e_deg.to_radians(),
+                theta_o_desired: target,
+                d_n1: 1e-3,
+                d_n2: 1e-3,
+                ..Default::default()
+            };
+            w.write_row(k, &row)?;
+            rows.push(row);
+        }
+        w.finish()?;
+        let summary = Summary::from_rows(
+            &rows,
+            cfg.controller_kind().as_str(),
+            &traj,
+            cfg.duration_s(),
+            0.0,
+        );
+        summary.write_json(&run.summary_json())?;
+        PointResult::from_dir(out_dir)
+    }
+}
+
+fn synthetic_options(out: &Path) -> SweepOptions {
+    let mut base = StackConfig::default();
+    // 10 ms samples: a tenth of the rows, the same study.
+    base.plant.control_period_ms = 10.0;
+    SweepOptions {
+        delays_ms: vec![0.0, 200.0, 400.0, 1000.0],
+        jobs: Some(3),
+        find_critical: true,
+        base,
+        ..quick(
+            out,
+            vec![ControllerKind::Stp, ControllerKind::Integral],
+            vec![],
+        )
+    }
+}
+
+#[test]
+fn find_critical_brackets_the_synthetic_boundary_and_writes_critical_json() {
+    let dir = TempDir::new("t");
+    let runner = SyntheticRunner {
+        calls: Mutex::new(Vec::new()),
+        fail_at_ms: None,
+    };
+    let report = run_sweep(&synthetic_options(dir.path()), &runner).unwrap();
+
+    let (_, rows) = csv_rows(dir.path());
+    assert_eq!(rows.len(), 8, "two controllers × four delays");
+    assert_eq!(rows[0][0], "stp");
+    assert_eq!(rows[4][0], "integral");
+    let stable: Vec<&str> = rows.iter().map(|r| r[7].as_str()).collect();
+    assert_eq!(stable, ["true", "true", "true", "false"].repeat(2));
+
+    assert_eq!(report.critical.len(), 2);
+    for c in &report.critical {
+        let m = c.measured_critical_delay_ms.unwrap();
+        // The classifier's margin (0.002 1/s) moves the boundary by 2 ms.
+        assert!((700.0..=714.0).contains(&m), "{c:?}");
+        assert!(c.search.converged);
+        assert_eq!(c.reused_sweep_points, 4);
+        assert_eq!(c.search.runs, c.probes.len());
+        let ratio = c.ratio_measured_to_predicted.unwrap();
+        assert_eq!(ratio, m / c.predicted_critical_delay_ms);
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("critical.json")).unwrap())
+            .unwrap();
+    let stp = &json["controllers"][0];
+    assert_eq!(stp["controller"], "stp");
+    for key in [
+        "measured_critical_delay_ms",
+        "predicted_critical_delay_ms",
+        "ratio_measured_to_predicted",
+    ] {
+        assert!(stp[key].is_number(), "{key}: {stp}");
+    }
+    assert!(stp["search"]["bracket_ms"][0].is_number());
+    assert!(stp["search"]["runs"].is_number());
+    assert!(stp["prediction"]["static_gain"].as_f64().unwrap() < -5.0);
+    assert!(
+        json["controllers"][1]["prediction"]["loop_gain_per_s"]
+            .as_f64()
+            .unwrap()
+            > 1.0
+    );
+
+    // Every run had its own instance, given both as the argument and in
+    // the configuration, and its own directory under points/.
+    let calls = runner.calls.lock().unwrap();
+    assert_eq!(calls.len(), report.runs);
+    let mut instances: Vec<&str> = calls.iter().map(|c| c.0.as_str()).collect();
+    instances.sort();
+    instances.dedup();
+    assert_eq!(instances.len(), calls.len());
+    for (arg, in_cfg, out) in calls.iter() {
+        assert_eq!(arg, in_cfg);
+        assert!(arg.starts_with(&format!("sweep-{}-", std::process::id())));
+        assert_eq!(out.parent().unwrap(), dir.path().join("points"));
+    }
+    assert!(dir
+        .path()
+        .join("points/stp_1000ms/sweep_point.json")
+        .is_file());
+}
+
+#[test]
+fn a_failing_point_stops_the_sweep_and_names_the_point() {
+    let dir = TempDir::new("t");
+    let runner = SyntheticRunner {
+        calls: Mutex::new(Vec::new()),
+        fail_at_ms: Some(400.0),
+    };
+    let mut opts = synthetic_options(dir.path());
+    opts.controllers = vec![ControllerKind::Stp];
+    let err = run_sweep(&opts, &runner).unwrap_err();
+    assert!(matches!(err, SweepError::Point { .. }), "{err}");
+    assert!(err.to_string().contains("stp_400ms"), "{err}");
+    assert!(err.to_string().contains("refused to start"), "{err}");
+}
+
+#[test]
+fn bad_options_are_refused_before_anything_runs() {
+    let dir = TempDir::new("t");
+    let mut opts = quick(dir.path(), vec![ControllerKind::Stp], vec![0.0]);
+    opts.duration_s = Some(10.0);
+    let err = run_sweep(&opts, &InProcessRunner).unwrap_err().to_string();
+    assert!(
+        err.contains("too short") && err.contains("at least 28"),
+        "{err}"
+    );
+
+    opts.duration_s = None;
+    opts.delays_ms = vec![20_000.0];
+    let err = run_sweep(&opts, &InProcessRunner).unwrap_err().to_string();
+    assert!(err.contains("20000") && err.contains("0 to 10000"), "{err}");
+
+    opts.delays_ms = vec![];
+    assert!(run_sweep(&opts, &InProcessRunner).is_err());
+    assert!(
+        !dir.path().join("points").exists(),
+        "nothing may be written"
+    );
+}
