@@ -113,8 +113,40 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         return Ok(done);
     }
     prepare_wait(&ports.commands, wait_strategy(args.mode, cfg))?;
-
     let safe = safe_torques(cfg, &start);
+    let (mut drives, mut report) = connect_drives(cfg, &start, &safe)?;
+    let rt = apply_realtime(
+        args.mode,
+        cfg.realtime.plant_priority,
+        cfg.realtime.plant_cpu,
+        cfg,
+    );
+    print_line(
+        READY_PREFIX,
+        &ReadyReport {
+            process: "plant".into(),
+            pid: std::process::id(),
+            rt,
+        },
+    );
+    hold_until_start(&mut drives, joints(&safe), cfg.control_period_ns())?;
+    let result = match wait_for_start() {
+        Some(t0) => realtime(cfg, &ports, &mut drives, safe, t0, &mut done, &mut report),
+        None => Ok(()),
+    };
+    shut_down(&mut drives, &mut report);
+    done.canopen = Some(report);
+    result.map(|()| done)
+}
+
+/// Brings the 8 drives up holding the safe output (encoders zeroed at the
+/// initial grasp unless the table gives a homing pose), and starts the
+/// report of the drives.
+fn connect_drives(
+    cfg: &StackConfig,
+    start: &StartPoint,
+    safe: &JointTorques,
+) -> Result<(CanopenPlant, CanopenDone), ChildError> {
     let o = start.hand.observe(&start.grasp.state);
     let grasp_joints = [
         o.index_joints[0],
@@ -123,8 +155,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         o.thumb_joints[0],
         o.thumb_joints[1],
     ];
-    let table = &cfg.plant.canopen;
-    let can_cfg = table.to_config(grasp_joints, joints(&safe))?;
+    let can_cfg = cfg.plant.canopen.to_config(grasp_joints, joints(safe))?;
     let bus_text = format!("{:?}", can_cfg.bus);
     let load = can_cfg.bus_load();
     eprintln!(
@@ -133,7 +164,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         1.0 / can_cfg.cycle_period.as_secs_f64(),
         100.0 * load.load
     );
-    let mut drives = CanopenPlant::connect(can_cfg.clone()).map_err(|e| {
+    let drives = CanopenPlant::connect(can_cfg.clone()).map_err(|e| {
         let hint = match &can_cfg.bus {
             hand_io::Bus::Cannelloni { remote, .. } if remote.ip().is_loopback() => format!(
                 " (nothing answering at {remote}? `supervisor run --backend canopen --start-emulator` starts the drive emulator)"
@@ -142,7 +173,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         };
         ChildError::Drives(format!("the drives did not start: {e}{hint}"))
     })?;
-    let mut report = CanopenDone {
+    let report = CanopenDone {
         bus: bus_text,
         nodes: can_cfg.node_ids.to_vec(),
         enabled_at_start: drives
@@ -159,29 +190,23 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         "plant: {} of 8 drives in Operation enabled, holding the grasp",
         report.enabled_at_start
     );
-    let rt = apply_realtime(
-        args.mode,
-        cfg.realtime.plant_priority,
-        cfg.realtime.plant_cpu,
-        cfg,
-    );
-    print_line(
-        READY_PREFIX,
-        &ReadyReport {
-            process: "plant".into(),
-            pid: std::process::id(),
-            rt,
-        },
-    );
-    // Hold, cycling, until the run starts.
-    let hold = joints(&safe);
-    let period = cfg.control_period_ns();
+    Ok((drives, report))
+}
+
+/// Keeps cycling the drives with `hold` until the run starts (or a stop
+/// is asked for): the drives watch the master's heartbeat and the master
+/// their TPDOs, so a silent master would quick-stop every drive.
+fn hold_until_start(
+    drives: &mut CanopenPlant,
+    hold: [f64; 5],
+    period_ns: u64,
+) -> Result<(), ChildError> {
     let mut next = monotonic_ns();
     while !start_received() && !stop_requested() {
         drives
             .cycle(hold)
             .map_err(|e| ChildError::Drives(format!("the drives' bus failed: {e}")))?;
-        next += period;
+        next += period_ns;
         let now = monotonic_ns();
         if next > now {
             std::thread::sleep(Duration::from_nanos(next - now));
@@ -189,10 +214,12 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
             next = now;
         }
     }
-    let result = match wait_for_start() {
-        Some(t0) => realtime(cfg, &ports, &mut drives, safe, t0, &mut done, &mut report),
-        None => Ok(()),
-    };
+    Ok(())
+}
+
+/// The drives' end of the report (SYNCs, EMCYs, stop reason, states), then
+/// the orderly shutdown: disable and NMT stop.
+fn shut_down(drives: &mut CanopenPlant, report: &mut CanopenDone) {
     report.syncs_total = drives.syncs();
     report.ground_truth_sets = drives.ground_truth_sets();
     report.emergencies = drives.emergencies().iter().map(|e| e.to_string()).collect();
@@ -209,8 +236,6 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         eprintln!("plant: the orderly shutdown of the drives failed: {e}");
         report.shutdown_error = Some(e.to_string());
     }
-    done.canopen = Some(report);
-    result.map(|()| done)
 }
 
 /// State k from the master's readings: what the drives measure, NaN for
@@ -312,20 +337,7 @@ fn realtime(
                 k as f64 * period as f64 * 1e-9
             ));
         }
-        if k < samples {
-            report.flags_seen |= r.flags;
-            if r.flags & flags::TENSION_SATURATED != 0 {
-                report.tension_saturated_cycles += 1;
-            }
-        }
-        if r.flags & flags::QUICK_STOP != 0 && report.stopped_at_state.is_none() {
-            report.stopped_at_state = Some(k);
-            if let Some(reason) = drives.stop_reason() {
-                eprintln!("plant: every drive is in quick stop: {reason}");
-                report.stop_reason = Some(reason.to_string());
-                report.stop_node = reason.node();
-            }
-        }
+        note_drive_flags(report, drives, r.flags, k, k < samples);
         let end = cycle.end();
         if end.overrun {
             done.deadline_misses += 1;
@@ -368,4 +380,30 @@ fn realtime(
     ports.states.publish(s)?;
     ports.truth.publish(with_truth(&s, drives.ground_truth()))?;
     Ok(())
+}
+
+/// The master's flags of cycle `k` into the drives' report: what was seen
+/// during the run, tension saturation, and the first quick stop with its
+/// reason.
+fn note_drive_flags(
+    report: &mut CanopenDone,
+    drives: &CanopenPlant,
+    cycle_flags: u32,
+    k: u64,
+    in_run: bool,
+) {
+    if in_run {
+        report.flags_seen |= cycle_flags;
+        if cycle_flags & flags::TENSION_SATURATED != 0 {
+            report.tension_saturated_cycles += 1;
+        }
+    }
+    if cycle_flags & flags::QUICK_STOP != 0 && report.stopped_at_state.is_none() {
+        report.stopped_at_state = Some(k);
+        if let Some(reason) = drives.stop_reason() {
+            eprintln!("plant: every drive is in quick stop: {reason}");
+            report.stop_reason = Some(reason.to_string());
+            report.stop_node = reason.node();
+        }
+    }
 }

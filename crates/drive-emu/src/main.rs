@@ -20,17 +20,11 @@
 
 use hand_io::cannelloni::CannelloniTransport;
 use hand_io::emu::{self, EmuConfig, Emulator, LinkFaults, Overcurrent};
+use hand_stack::signals;
 use std::io::Write;
 use std::net::SocketAddr;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Relaxed);
-}
 
 struct Args {
     listen: SocketAddr,
@@ -144,12 +138,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    // SAFETY: the handler only stores to an atomic, which is
-    // async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-    }
+    signals::install_stop_handlers();
     let start = match emu::paper_start(args.stiffness, args.friction) {
         Ok(s) => s,
         Err(e) => {
@@ -186,7 +175,13 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     }
-    match emu::run(&mut emu, &mut transport, args.faults, &STOP, args.duration) {
+    match emu::run(
+        &mut emu,
+        &mut transport,
+        args.faults,
+        signals::stop_flag(),
+        args.duration,
+    ) {
         Ok(s) => {
             eprintln!(
                 "drive-emu: stopped after {} SYNCs, {:.3} s of simulated hand, {} frames dropped on purpose",

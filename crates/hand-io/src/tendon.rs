@@ -166,109 +166,10 @@ pub struct TendonMap {
 impl TendonMap {
     /// Checks the configuration and precomputes the inverses.
     pub fn new(cfg: TendonConfig) -> Result<Self, TendonError> {
+        check_motors(&cfg)?;
+        check_pairs(&cfg)?;
+        let pair_pinv = pair_pseudo_inverse(&cfg)?;
         let err = |s: String| Err(TendonError(s));
-        let all_finite = cfg.moment_arms.iter().flatten().all(|x| x.is_finite())
-            && cfg.spool_radius.iter().all(|x| x.is_finite())
-            && cfg.gear_ratio.iter().all(|x| x.is_finite())
-            && cfg.joint_zero.iter().all(|x| x.is_finite())
-            && [cfg.bias_tension, cfg.min_tension, cfg.max_tension]
-                .iter()
-                .all(|x| x.is_finite());
-        if !all_finite {
-            return err("every number of the configuration must be finite".into());
-        }
-        if !(cfg.min_tension >= 0.0 && cfg.min_tension < cfg.max_tension) {
-            return err(format!(
-                "tension range [{}, {}] N is invalid: need 0 <= min_tension < max_tension",
-                cfg.min_tension, cfg.max_tension
-            ));
-        }
-        if !(cfg.min_tension..=cfg.max_tension).contains(&cfg.bias_tension) {
-            return err(format!(
-                "bias_tension = {} N is outside [min_tension, max_tension] = [{}, {}] N",
-                cfg.bias_tension, cfg.min_tension, cfg.max_tension
-            ));
-        }
-        for i in 0..MOTORS {
-            if cfg.spool_radius[i] <= 0.0 || cfg.gear_ratio[i] <= 0.0 {
-                return err(format!(
-                    "motor {}: spool_radius ({} m) and gear_ratio ({}) must be > 0",
-                    i + 1,
-                    cfg.spool_radius[i],
-                    cfg.gear_ratio[i]
-                ));
-            }
-            if cfg.winding_sign[i] != 1.0 && cfg.winding_sign[i] != -1.0 {
-                return err(format!(
-                    "motor {}: winding_sign = {} must be +1 or -1",
-                    i + 1,
-                    cfg.winding_sign[i]
-                ));
-            }
-        }
-        let mut seen = [0usize; MOTORS];
-        for (p, &[ag, an]) in cfg.pairs.iter().enumerate() {
-            if ag >= MOTORS || an >= MOTORS || ag == an {
-                return err(format!(
-                    "pair {}: motors [{}, {}] must be two different indices below {MOTORS}",
-                    p + 1,
-                    ag,
-                    an
-                ));
-            }
-            seen[ag] += 1;
-            seen[an] += 1;
-            let (a, b) = (&cfg.moment_arms[ag], &cfg.moment_arms[an]);
-            let scale = a.iter().map(|x| x.abs()).fold(0.0, f64::max);
-            if scale == 0.0 {
-                return err(format!(
-                    "pair {} (motors {} and {}): the wire crosses no joint; give it a moment arm",
-                    p + 1,
-                    ag + 1,
-                    an + 1
-                ));
-            }
-            if a.iter().zip(b).any(|(x, y)| (x + y).abs() > 1e-9 * scale) {
-                return err(format!(
-                    "pair {} (motors {} and {}): the two rows of the moment-arm matrix must be \
-                     opposite (an antagonistic pair pulls the same joints the two ways); \
-                     found {:?} and {:?}",
-                    p + 1,
-                    ag + 1,
-                    an + 1,
-                    a,
-                    b
-                ));
-            }
-        }
-        if let Some(m) = seen.iter().position(|&n| n != 1) {
-            return err(format!(
-                "motor {} belongs to {} pairs; every motor must be in exactly one",
-                m + 1,
-                seen[m]
-            ));
-        }
-        // Pair pseudo-inverse: A is 5 × 4 with column p the agonist's row.
-        let col = |p: usize| cfg.moment_arms[cfg.pairs[p][0]];
-        let mut ata = [[0.0; PAIRS]; PAIRS];
-        for (p, row) in ata.iter_mut().enumerate() {
-            for (q, x) in row.iter_mut().enumerate() {
-                *x = dot(&col(p), &col(q));
-            }
-        }
-        let ata_inv = invert(ata).ok_or_else(|| {
-            TendonError(
-                "the pairs' moment-arm rows are linearly dependent: two pairs drive the same \
-                 combination of joints, so their pulls cannot be told apart"
-                    .into(),
-            )
-        })?;
-        let mut pair_pinv = [[0.0; JOINTS]; PAIRS];
-        for p in 0..PAIRS {
-            for j in 0..JOINTS {
-                pair_pinv[p][j] = (0..PAIRS).map(|q| ata_inv[p][q] * col(q)[j]).sum();
-            }
-        }
         if let Some(j) = (0..JOINTS).find(|&j| (0..MOTORS).all(|i| cfg.moment_arms[i][j] == 0.0)) {
             return err(format!(
                 "joint {} is crossed by no wire: it can be neither driven nor measured; give it a \
@@ -376,6 +277,126 @@ impl TendonMap {
             c.joint_zero[j] + (0..PAIRS).map(|p| self.pair_pinv[p][j] * y[p]).sum::<f64>()
         })
     }
+}
+
+/// Every number finite, the tension range ordered around the bias, each
+/// motor's spool, gear and winding usable.
+fn check_motors(cfg: &TendonConfig) -> Result<(), TendonError> {
+    let err = |s: String| Err(TendonError(s));
+    let all_finite = cfg.moment_arms.iter().flatten().all(|x| x.is_finite())
+        && cfg.spool_radius.iter().all(|x| x.is_finite())
+        && cfg.gear_ratio.iter().all(|x| x.is_finite())
+        && cfg.joint_zero.iter().all(|x| x.is_finite())
+        && [cfg.bias_tension, cfg.min_tension, cfg.max_tension]
+            .iter()
+            .all(|x| x.is_finite());
+    if !all_finite {
+        return err("every number of the configuration must be finite".into());
+    }
+    if !(cfg.min_tension >= 0.0 && cfg.min_tension < cfg.max_tension) {
+        return err(format!(
+            "tension range [{}, {}] N is invalid: need 0 <= min_tension < max_tension",
+            cfg.min_tension, cfg.max_tension
+        ));
+    }
+    if !(cfg.min_tension..=cfg.max_tension).contains(&cfg.bias_tension) {
+        return err(format!(
+            "bias_tension = {} N is outside [min_tension, max_tension] = [{}, {}] N",
+            cfg.bias_tension, cfg.min_tension, cfg.max_tension
+        ));
+    }
+    for i in 0..MOTORS {
+        if cfg.spool_radius[i] <= 0.0 || cfg.gear_ratio[i] <= 0.0 {
+            return err(format!(
+                "motor {}: spool_radius ({} m) and gear_ratio ({}) must be > 0",
+                i + 1,
+                cfg.spool_radius[i],
+                cfg.gear_ratio[i]
+            ));
+        }
+        if cfg.winding_sign[i] != 1.0 && cfg.winding_sign[i] != -1.0 {
+            return err(format!(
+                "motor {}: winding_sign = {} must be +1 or -1",
+                i + 1,
+                cfg.winding_sign[i]
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Every motor in exactly one antagonistic pair, whose two rows of the
+/// moment-arm matrix are opposite and not zero.
+fn check_pairs(cfg: &TendonConfig) -> Result<(), TendonError> {
+    let err = |s: String| Err(TendonError(s));
+    let mut seen = [0usize; MOTORS];
+    for (p, &[ag, an]) in cfg.pairs.iter().enumerate() {
+        if ag >= MOTORS || an >= MOTORS || ag == an {
+            return err(format!(
+                "pair {}: motors [{}, {}] must be two different indices below {MOTORS}",
+                p + 1,
+                ag,
+                an
+            ));
+        }
+        seen[ag] += 1;
+        seen[an] += 1;
+        let (a, b) = (&cfg.moment_arms[ag], &cfg.moment_arms[an]);
+        let scale = a.iter().map(|x| x.abs()).fold(0.0, f64::max);
+        if scale == 0.0 {
+            return err(format!(
+                "pair {} (motors {} and {}): the wire crosses no joint; give it a moment arm",
+                p + 1,
+                ag + 1,
+                an + 1
+            ));
+        }
+        if a.iter().zip(b).any(|(x, y)| (x + y).abs() > 1e-9 * scale) {
+            return err(format!(
+                "pair {} (motors {} and {}): the two rows of the moment-arm matrix must be \
+                 opposite (an antagonistic pair pulls the same joints the two ways); \
+                 found {:?} and {:?}",
+                p + 1,
+                ag + 1,
+                an + 1,
+                a,
+                b
+            ));
+        }
+    }
+    if let Some(m) = seen.iter().position(|&n| n != 1) {
+        return err(format!(
+            "motor {} belongs to {} pairs; every motor must be in exactly one",
+            m + 1,
+            seen[m]
+        ));
+    }
+    Ok(())
+}
+
+/// P = (AᵀA)⁻¹Aᵀ, with A (5 × 4) the agonists' rows as columns.
+fn pair_pseudo_inverse(cfg: &TendonConfig) -> Result<[[f64; JOINTS]; PAIRS], TendonError> {
+    let col = |p: usize| cfg.moment_arms[cfg.pairs[p][0]];
+    let mut ata = [[0.0; PAIRS]; PAIRS];
+    for (p, row) in ata.iter_mut().enumerate() {
+        for (q, x) in row.iter_mut().enumerate() {
+            *x = dot(&col(p), &col(q));
+        }
+    }
+    let ata_inv = invert(ata).ok_or_else(|| {
+        TendonError(
+            "the pairs' moment-arm rows are linearly dependent: two pairs drive the same \
+             combination of joints, so their pulls cannot be told apart"
+                .into(),
+        )
+    })?;
+    let mut pair_pinv = [[0.0; JOINTS]; PAIRS];
+    for p in 0..PAIRS {
+        for j in 0..JOINTS {
+            pair_pinv[p][j] = (0..PAIRS).map(|q| ata_inv[p][q] * col(q)[j]).sum();
+        }
+    }
+    Ok(pair_pinv)
 }
 
 fn dot<const N: usize>(a: &[f64; N], b: &[f64; N]) -> f64 {

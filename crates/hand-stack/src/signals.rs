@@ -31,6 +31,11 @@ pub fn install_stop_handlers() {
     }
 }
 
+/// The flag the handlers set, for loops that take an `&AtomicBool`.
+pub fn stop_flag() -> &'static AtomicBool {
+    &STOP
+}
+
 /// True once SIGINT or SIGTERM arrived.
 pub fn stop_requested() -> bool {
     STOP.load(Ordering::Relaxed)

@@ -15,7 +15,8 @@
 //! where mᵢ(θ) is the effective inertia of finger i about its base and the
 //! velocity term of a finger is ½ mᵢ′(θ) θ̇². Every derivative here is derived
 //! by hand and checked against automatic differentiation in the tests and
-//! against the independent 12-coordinate KKT form in [`crate::kkt`].
+//! against the independent 12-coordinate KKT form of the `kkt` module,
+//! which is written on top of this one.
 
 // Index loops over coordinates read as the maths they implement.
 #![allow(clippy::needless_range_loop)]

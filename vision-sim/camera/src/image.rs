@@ -2,9 +2,11 @@
 //! as the camera sees it, rendered into a caller-supplied buffer.
 //!
 //! The delay line ([`crate::DelayLine`]) models *when* a measurement
-//! arrives; this module and [`crate::estimator`] model *what* it is made
-//! from, so that the estimator's error (edge quantisation, sensor noise,
-//! blur) comes from an image rather than from an assumed Gaussian.
+//! arrives; this module and the estimator
+//! ([`estimate_orientation`](crate::estimate_orientation)) model
+//! *what* it is made from, so that the estimator's error (edge
+//! quantisation, sensor noise, blur) comes from an image rather than from
+//! an assumed Gaussian.
 //!
 //! # Frames and conventions
 //!

@@ -734,8 +734,28 @@ impl<T: CanTransport> CanopenPlant<T> {
         Ok(())
     }
 
-    /// The SDO configuration of drive `k`.
+    /// The SDO configuration of drive `k`: identity and modes checked, the
+    /// cycle period written, the PDOs mapped, heartbeats and the reaction
+    /// to a lost master set, cyclic synchronous torque selected.
     fn configure(&mut self, k: usize) -> Result<(), CanopenError> {
+        self.check_identity(k)?;
+        let period_us = self.cfg.cycle_period.as_micros() as u32;
+        self.write(
+            k,
+            obj::CYCLE_PERIOD,
+            0,
+            &period_us.to_le_bytes(),
+            "communication cycle period",
+        )?;
+        self.map_pdos(k)?;
+        self.write_error_control(k)?;
+        self.select_cst(k)
+    }
+
+    /// 0x1018 (identity) against the configured one, 0x6502 (supported
+    /// modes) for CST, 0x6076 (rated torque) set: a drive that is not the
+    /// one configured, or cannot do the job, is refused before it moves.
+    fn check_identity(&mut self, k: usize) -> Result<(), CanopenError> {
         let node = self.drives[k].node;
         let id = self.cfg.identity;
         let vendor = self.read_u32(k, obj::IDENTITY, 1, "identity: vendor id")?;
@@ -776,18 +796,17 @@ impl<T: CanTransport> CanopenPlant<T> {
             });
         }
         self.drives[k].rated_torque_mnm = rated;
-        let period_us = self.cfg.cycle_period.as_micros() as u32;
-        self.write(
-            k,
-            obj::CYCLE_PERIOD,
-            0,
-            &period_us.to_le_bytes(),
-            "communication cycle period",
-        )?;
+        Ok(())
+    }
+
+    /// RPDO1 and TPDO1 of drive `k`, by the CiA 301 procedure: invalidate
+    /// the PDO, clear the mapping, write the entries, set their number,
+    /// validate the PDO; then all of it read back, since a drive may
+    /// accept a write and keep another value.
+    fn map_pdos(&mut self, k: usize) -> Result<(), CanopenError> {
+        let node = self.drives[k].node;
         let rx_cob = u32::from(cob::RPDO1 + u16::from(node));
         let tx_cob = u32::from(cob::TPDO1 + u16::from(node));
-        // CiA 301 procedure: invalidate the PDO, clear the mapping, write
-        // the entries, set their number, validate the PDO.
         for (comm, map, cob_id, entries) in [
             (
                 obj::RPDO1_COMM,
@@ -822,8 +841,6 @@ impl<T: CanTransport> CanopenPlant<T> {
             }
             self.write(k, map, 0, &[entries.len() as u8], "PDO mapping count")?;
             self.write(k, comm, 1, &cob_id.to_le_bytes(), "PDO COB-ID (enable)")?;
-            // Read it all back: a drive may accept a write and keep
-            // another value.
             self.check_masked(k, comm, 1, cob_id, !pdo::COB_ID_NO_RTR)?;
             self.check(k, comm, 2, pdo::SYNC_EVERY_CYCLE.into())?;
             self.check(k, map, 0, entries.len() as u32)?;
@@ -831,6 +848,12 @@ impl<T: CanTransport> CanopenPlant<T> {
                 self.check(k, map, s as u8 + 1, *e)?;
             }
         }
+        Ok(())
+    }
+
+    /// The drive's heartbeat (0x1017), its watch of the master's (0x1016),
+    /// and what it does by itself when the master falls silent (0x6007).
+    fn write_error_control(&mut self, k: usize) -> Result<(), CanopenError> {
         let hb = self.cfg.drive_heartbeat.as_millis() as u16;
         self.write(
             k,
@@ -854,7 +877,13 @@ impl<T: CanTransport> CanopenPlant<T> {
             0,
             &self.cfg.abort_connection_option.to_le_bytes(),
             "abort connection option code",
-        )?;
+        )
+    }
+
+    /// Mode 10 (cyclic synchronous torque) written to 0x6060 and waited
+    /// for in 0x6061.
+    fn select_cst(&mut self, k: usize) -> Result<(), CanopenError> {
+        let node = self.drives[k].node;
         self.write(
             k,
             obj::MODES_OF_OPERATION,
@@ -867,7 +896,7 @@ impl<T: CanTransport> CanopenPlant<T> {
             let shown =
                 self.read_u32(k, obj::MODES_DISPLAY, 0, "modes of operation display")? as u8 as i8;
             if shown == MODE_CST {
-                break;
+                return Ok(());
             }
             if Instant::now() >= deadline {
                 return Err(CanopenError::Sdo {
@@ -880,7 +909,6 @@ impl<T: CanTransport> CanopenPlant<T> {
                 });
             }
         }
-        Ok(())
     }
 
     fn check(&mut self, k: usize, index: u16, sub: u8, want: u32) -> Result<(), CanopenError> {
