@@ -382,6 +382,15 @@ impl BenchOptions {
         }
     }
 
+    /// Units of the progress bar for `case`: its warm-up and recorded
+    /// round trips or cycles.
+    fn progress_units(&self, case: &BenchCase) -> u64 {
+        match case {
+            BenchCase::RoundTrip { .. } => self.warmup() + self.samples,
+            BenchCase::Cycle(_) | BenchCase::Cyclictest => self.cycle_warmup() + self.cycles(),
+        }
+    }
+
     fn validate(&self) -> Result<(), BenchError> {
         if self.samples == 0 {
             return Err(BenchError::Options(
@@ -609,19 +618,39 @@ pub fn run_bench_with(
         Ok(r) => notes.extend(r.warnings),
         Err(e) => notes.push(format!("stale iceoryx2 resources not checked: {e}")),
     }
-    let mut machine = MachineInfo::probe(opts);
+    let machine = MachineInfo::probe(opts);
     let cases = opts.cases.clone().unwrap_or_else(BenchCase::all);
-    let warmup = opts.warmup();
-    let cycles = opts.cycles();
-    let cycle_warmup = opts.cycle_warmup();
-    let units = |c: &BenchCase| match c {
-        BenchCase::RoundTrip { .. } => warmup + opts.samples,
-        BenchCase::Cycle(_) | BenchCase::Cyclictest => cycle_warmup + cycles,
-    };
-    let mut total: u64 = cases.iter().map(units).sum();
-    if let Some(s) = stack.as_deref() {
-        total += s.progress_units(opts.cycle_s());
+    let stack_units = stack
+        .as_deref()
+        .map_or(0, |s| s.progress_units(opts.cycle_s()));
+    let pb = progress_bar(opts, &cases, stack_units);
+
+    let mut run = CaseRun::new(opts, &peer_exe, &pb, machine, notes, &cases);
+    for (i, case) in cases.iter().enumerate() {
+        pb.set_message(case.id());
+        match *case {
+            BenchCase::RoundTrip { transport, payload } => run.round_trip(i, transport, payload)?,
+            BenchCase::Cycle(kind) => run.cycle(kind)?,
+            BenchCase::Cyclictest => run.cyclictest(),
+        }
     }
+    if let Some(cf) = run.cycle_fifo {
+        run.machine.rt_granted = cf;
+    }
+    if let Some(runner) = stack {
+        run.stack(runner)?;
+    }
+    pb.finish_and_clear();
+
+    let report = report::assemble(run.machine, &run.measured, run.notes);
+    report::write_all(&opts.out, &report, &run.measured)?;
+    Ok(report)
+}
+
+/// The bench's progress bar, `stack_units` long for case 3 beside the
+/// units of `cases`.
+fn progress_bar(opts: &BenchOptions, cases: &[BenchCase], stack_units: u64) -> ProgressBar {
+    let total: u64 = cases.iter().map(|c| opts.progress_units(c)).sum::<u64>() + stack_units;
     let pb = if opts.progress {
         ProgressBar::new(total)
     } else {
@@ -634,198 +663,277 @@ pub fn run_bench_with(
         .expect("a valid template")
         .progress_chars("=> "),
     );
+    pb
+}
 
-    static RUN: AtomicU64 = AtomicU64::new(0);
-    let run_no = RUN.fetch_add(1, Ordering::Relaxed);
-    let mut measured: Vec<Measured> = Vec::new();
-    let mut cycle_fifo = None;
-    // Both cycle loops in the list: run them interleaved (see
-    // `cycle::run_interleaved`); the second finds its result here.
-    let interleave = cases.contains(&BenchCase::Cycle(CycleKind::Periodic))
-        && cases.contains(&BenchCase::Cycle(CycleKind::Bare));
-    let segments = if opts.quick { 4 } else { 10 };
-    let mut cycle_done: Vec<(CycleKind, cycle::CycleResult)> = Vec::new();
-    for (i, case) in cases.iter().enumerate() {
-        let id = case.id();
-        pb.set_message(id.clone());
-        match *case {
-            BenchCase::RoundTrip { transport, payload } => {
-                let payload = if transport == Transport::Eventfd {
-                    Payload::Empty
-                } else if payload == Payload::Empty {
-                    return Err(BenchError::Options(format!(
-                        "{} needs a payload (state or frame)",
-                        transport.name()
-                    )));
-                } else {
-                    payload
-                };
-                let tag = format!("bench{}-{run_no}-{i}", std::process::id());
-                let plan = roundtrip::RoundTripPlan {
-                    case: &id,
-                    transport,
-                    payload,
-                    samples: opts.samples,
-                    warmup,
-                    spin_ns: opts.spin_ns,
-                    peer_exe: &peer_exe,
-                    tag: &tag,
-                };
-                let r = roundtrip::run(&plan, &pb)?;
-                let count = r.hist.len();
-                if count != opts.samples {
-                    return Err(BenchError::Case {
-                        case: id,
-                        detail: format!("{count} samples recorded, {} asked for", opts.samples),
-                    });
-                }
-                measured.push(Measured {
-                    row: row(
-                        case.name(),
-                        case.id(),
-                        payload.bytes(),
-                        CaseKind::Roundtrip,
-                        &r.hist,
-                        Costs {
-                            bench_s: Some(r.cpu_bench_s),
-                            peer_s: Some(r.cpu_peer_s),
-                            wall_s: r.wall_s,
-                        },
-                        r.detail,
-                    ),
-                    hist: r.hist,
-                    stack_role: None,
-                });
-            }
-            BenchCase::Cycle(kind) => {
-                let plan = cycle::CyclePlan {
-                    case: &id,
-                    kind,
-                    peer_exe: &peer_exe,
-                    period_ns: CYCLE_PERIOD_NS,
-                    cycles,
-                    warmup: cycle_warmup,
-                    priority: opts.priority,
-                };
-                let r = if let Some(k) = cycle_done.iter().position(|(k, _)| *k == kind) {
-                    cycle_done.swap_remove(k).1
-                } else if interleave {
-                    let other = match kind {
-                        CycleKind::Periodic => CycleKind::Bare,
-                        CycleKind::Bare => CycleKind::Periodic,
-                    };
-                    let other_id = BenchCase::Cycle(other).id();
-                    let other_plan = cycle::CyclePlan {
-                        case: &other_id,
-                        kind: other,
-                        ..plan
-                    };
-                    let [mine, theirs] =
-                        cycle::run_interleaved([&plan, &other_plan], segments, &pb)?;
-                    cycle_done.push((other, theirs));
-                    mine
-                } else {
-                    cycle::run(&plan, &pb)?
-                };
-                for w in &r.warnings {
-                    if !notes.contains(w) {
-                        notes.push(w.clone());
-                    }
-                }
-                machine.memory_locked |= r.memory_locked;
-                cycle_fifo = Some(cycle_fifo.unwrap_or(true) && r.fifo_granted);
-                let what = match kind {
-                    CycleKind::Periodic => "hand_bus::PeriodicCycle (MissedCycles::Skip)",
-                    CycleKind::Bare => {
-                        "bare clock_nanosleep(TIMER_ABSTIME) loop, passed deadlines skipped"
-                    }
-                };
-                let detail = format!(
-                    "{what}, 1 kHz, wake-up latency; SCHED_FIFO {} {}{}",
-                    opts.priority,
-                    if r.fifo_granted {
-                        "granted"
-                    } else {
-                        "refused (normal scheduling)"
-                    },
-                    if interleave {
-                        format!(
-                            "; run in {segments} slices alternating with the other loop, merged"
-                        )
-                    } else {
-                        String::new()
-                    }
-                );
-                measured.push(Measured {
-                    row: row(
-                        case.name(),
-                        id,
-                        0,
-                        CaseKind::Cycle,
-                        &r.hist,
-                        Costs {
-                            bench_s: None,
-                            peer_s: Some(r.cpu_s),
-                            wall_s: cycles as f64 * CYCLE_PERIOD_NS as f64 * 1e-9,
-                        },
-                        detail,
-                    ),
-                    hist: r.hist,
-                    stack_role: None,
-                });
-            }
-            BenchCase::Cyclictest => {
-                let prio = if cycle_fifo.unwrap_or(machine.rt_granted) {
-                    opts.priority
-                } else {
-                    0
-                };
-                match cycle::run_cyclictest(CYCLE_PERIOD_NS, cycles, prio, CYCLICTEST_MAX_US) {
-                    cycle::Cyclictest::Ran {
-                        hist,
-                        cpu_s,
-                        command,
-                    } => measured.push(Measured {
-                        row: row(
-                            case.name(),
-                            id,
-                            0,
-                            CaseKind::Cycle,
-                            &hist,
-                            Costs {
-                                bench_s: None,
-                                peer_s: Some(cpu_s),
-                                wall_s: cycles as f64 * CYCLE_PERIOD_NS as f64 * 1e-9,
-                            },
-                            format!("`{command}`, 1 µs buckets recorded at their lower edge"),
-                        ),
-                        hist,
-                        stack_role: None,
-                    }),
-                    cycle::Cyclictest::Missing(why) => {
-                        machine.cyclictest = why.clone();
-                        notes.push(why);
-                    }
-                }
-                pb.inc(units(case));
-            }
+/// One run of the bench while its cases run: what they measured, and what
+/// the cycles learned about the machine.
+struct CaseRun<'a> {
+    opts: &'a BenchOptions,
+    peer_exe: &'a Path,
+    pb: &'a ProgressBar,
+    /// Numbers the runs of one process apart in the iceoryx2 service names.
+    run_no: u64,
+    machine: MachineInfo,
+    notes: Vec<String>,
+    measured: Vec<Measured>,
+    /// Whether every cycle process got `SCHED_FIFO`; `None` before the
+    /// first.
+    cycle_fifo: Option<bool>,
+    /// Both cycle loops in the list: run them interleaved (see
+    /// `cycle::run_interleaved`); the second finds its result in
+    /// `cycle_done`.
+    interleave: bool,
+    cycle_done: Vec<(CycleKind, cycle::CycleResult)>,
+}
+
+impl<'a> CaseRun<'a> {
+    fn new(
+        opts: &'a BenchOptions,
+        peer_exe: &'a Path,
+        pb: &'a ProgressBar,
+        machine: MachineInfo,
+        notes: Vec<String>,
+        cases: &[BenchCase],
+    ) -> Self {
+        static RUN: AtomicU64 = AtomicU64::new(0);
+        CaseRun {
+            opts,
+            peer_exe,
+            pb,
+            run_no: RUN.fetch_add(1, Ordering::Relaxed),
+            machine,
+            notes,
+            measured: Vec::new(),
+            cycle_fifo: None,
+            interleave: cases.contains(&BenchCase::Cycle(CycleKind::Periodic))
+                && cases.contains(&BenchCase::Cycle(CycleKind::Bare)),
+            cycle_done: Vec::new(),
         }
     }
-    if let Some(cf) = cycle_fifo {
-        machine.rt_granted = cf;
+
+    /// The slices of an interleaved pair of cycle loops.
+    fn segments(&self) -> u64 {
+        if self.opts.quick {
+            4
+        } else {
+            10
+        }
     }
 
-    if let Some(runner) = stack {
-        pb.set_message("stack");
+    /// The wall time of a cycle case's recorded cycles, s.
+    fn cycle_wall_s(&self) -> f64 {
+        self.opts.cycles() as f64 * CYCLE_PERIOD_NS as f64 * 1e-9
+    }
+
+    /// Case 1: the round trip of `payload` over `transport`, the `index`th
+    /// case of the run.
+    fn round_trip(
+        &mut self,
+        index: usize,
+        transport: Transport,
+        payload: Payload,
+    ) -> Result<(), BenchError> {
+        let case = BenchCase::RoundTrip { transport, payload };
+        let id = case.id();
+        let payload = if transport == Transport::Eventfd {
+            Payload::Empty
+        } else if payload == Payload::Empty {
+            return Err(BenchError::Options(format!(
+                "{} needs a payload (state or frame)",
+                transport.name()
+            )));
+        } else {
+            payload
+        };
+        let opts = self.opts;
+        let tag = format!("bench{}-{}-{index}", std::process::id(), self.run_no);
+        let plan = roundtrip::RoundTripPlan {
+            case: &id,
+            transport,
+            payload,
+            samples: opts.samples,
+            warmup: opts.warmup(),
+            spin_ns: opts.spin_ns,
+            peer_exe: self.peer_exe,
+            tag: &tag,
+        };
+        let r = roundtrip::run(&plan, self.pb)?;
+        let count = r.hist.len();
+        if count != opts.samples {
+            return Err(BenchError::Case {
+                case: id,
+                detail: format!("{count} samples recorded, {} asked for", opts.samples),
+            });
+        }
+        self.measured.push(Measured {
+            row: row(
+                case.name(),
+                id,
+                payload.bytes(),
+                CaseKind::Roundtrip,
+                &r.hist,
+                Costs {
+                    bench_s: Some(r.cpu_bench_s),
+                    peer_s: Some(r.cpu_peer_s),
+                    wall_s: r.wall_s,
+                },
+                r.detail,
+            ),
+            hist: r.hist,
+            stack_role: None,
+        });
+        Ok(())
+    }
+
+    /// Case 2: the cycle loop `kind`, with the other loop when both run.
+    fn cycle(&mut self, kind: CycleKind) -> Result<(), BenchError> {
+        let case = BenchCase::Cycle(kind);
+        let id = case.id();
+        let r = self.cycle_result(kind, &id)?;
+        for w in &r.warnings {
+            if !self.notes.contains(w) {
+                self.notes.push(w.clone());
+            }
+        }
+        self.machine.memory_locked |= r.memory_locked;
+        self.cycle_fifo = Some(self.cycle_fifo.unwrap_or(true) && r.fifo_granted);
+        let detail = self.cycle_detail(kind, r.fifo_granted);
+        self.measured.push(Measured {
+            row: row(
+                case.name(),
+                id,
+                0,
+                CaseKind::Cycle,
+                &r.hist,
+                Costs {
+                    bench_s: None,
+                    peer_s: Some(r.cpu_s),
+                    wall_s: self.cycle_wall_s(),
+                },
+                detail,
+            ),
+            hist: r.hist,
+            stack_role: None,
+        });
+        Ok(())
+    }
+
+    /// The result of cycle loop `kind`: kept from the interleaved run of
+    /// the other loop, or run now (interleaved with the other, keeping its
+    /// result, when both are in the list).
+    fn cycle_result(
+        &mut self,
+        kind: CycleKind,
+        id: &str,
+    ) -> Result<cycle::CycleResult, BenchError> {
+        if let Some(k) = self.cycle_done.iter().position(|(k, _)| *k == kind) {
+            return Ok(self.cycle_done.swap_remove(k).1);
+        }
+        let plan = cycle::CyclePlan {
+            case: id,
+            kind,
+            peer_exe: self.peer_exe,
+            period_ns: CYCLE_PERIOD_NS,
+            cycles: self.opts.cycles(),
+            warmup: self.opts.cycle_warmup(),
+            priority: self.opts.priority,
+        };
+        if !self.interleave {
+            return cycle::run(&plan, self.pb);
+        }
+        let other = match kind {
+            CycleKind::Periodic => CycleKind::Bare,
+            CycleKind::Bare => CycleKind::Periodic,
+        };
+        let other_id = BenchCase::Cycle(other).id();
+        let other_plan = cycle::CyclePlan {
+            case: &other_id,
+            kind: other,
+            ..plan
+        };
+        let [mine, theirs] =
+            cycle::run_interleaved([&plan, &other_plan], self.segments(), self.pb)?;
+        self.cycle_done.push((other, theirs));
+        Ok(mine)
+    }
+
+    /// How cycle loop `kind` ran, for the report.
+    fn cycle_detail(&self, kind: CycleKind, fifo_granted: bool) -> String {
+        let what = match kind {
+            CycleKind::Periodic => "hand_bus::PeriodicCycle (MissedCycles::Skip)",
+            CycleKind::Bare => "bare clock_nanosleep(TIMER_ABSTIME) loop, passed deadlines skipped",
+        };
+        format!(
+            "{what}, 1 kHz, wake-up latency; SCHED_FIFO {} {}{}",
+            self.opts.priority,
+            if fifo_granted {
+                "granted"
+            } else {
+                "refused (normal scheduling)"
+            },
+            if self.interleave {
+                format!(
+                    "; run in {} slices alternating with the other loop, merged",
+                    self.segments()
+                )
+            } else {
+                String::new()
+            }
+        )
+    }
+
+    /// Case 2's `cyclictest`, at the cycles' priority where they got it;
+    /// a note where it is not installed.
+    fn cyclictest(&mut self) {
+        let opts = self.opts;
+        let prio = if self.cycle_fifo.unwrap_or(self.machine.rt_granted) {
+            opts.priority
+        } else {
+            0
+        };
+        match cycle::run_cyclictest(CYCLE_PERIOD_NS, opts.cycles(), prio, CYCLICTEST_MAX_US) {
+            cycle::Cyclictest::Ran {
+                hist,
+                cpu_s,
+                command,
+            } => self.measured.push(Measured {
+                row: row(
+                    BenchCase::Cyclictest.name(),
+                    BenchCase::Cyclictest.id(),
+                    0,
+                    CaseKind::Cycle,
+                    &hist,
+                    Costs {
+                        bench_s: None,
+                        peer_s: Some(cpu_s),
+                        wall_s: self.cycle_wall_s(),
+                    },
+                    format!("`{command}`, 1 µs buckets recorded at their lower edge"),
+                ),
+                hist,
+                stack_role: None,
+            }),
+            cycle::Cyclictest::Missing(why) => {
+                self.machine.cyclictest = why.clone();
+                self.notes.push(why);
+            }
+        }
+        self.pb.inc(opts.progress_units(&BenchCase::Cyclictest));
+    }
+
+    /// Case 3: the rows of `runner`.
+    fn stack(&mut self, runner: &mut dyn StackRunner) -> Result<(), BenchError> {
+        self.pb.set_message("stack");
         let ctx = StackContext {
-            out: &opts.out,
-            duration_s: opts.cycle_s(),
-            quick: opts.quick,
-            priority: opts.priority,
-            progress: &pb,
+            out: &self.opts.out,
+            duration_s: self.opts.cycle_s(),
+            quick: self.opts.quick,
+            priority: self.opts.priority,
+            progress: self.pb,
         };
         for r in runner.run(&ctx)? {
-            measured.push(Measured {
+            self.measured.push(Measured {
                 row: row(
                     &r.name,
                     r.name.clone(),
@@ -843,10 +951,6 @@ pub fn run_bench_with(
                 stack_role: Some(r.role),
             });
         }
+        Ok(())
     }
-    pb.finish_and_clear();
-
-    let report = report::assemble(machine, &measured, notes);
-    report::write_all(&opts.out, &report, &measured)?;
-    Ok(report)
 }

@@ -1,5 +1,6 @@
-//! iceoryx2 ports for the frame round trip, used directly rather than
-//! through `hand_bus`.
+//! The iceoryx2 ends of the round trips: the state sample's through
+//! `hand_bus`, as the stack sends it, and the frame's, used directly
+//! rather than through `hand_bus`.
 //!
 //! Why: `hand_bus::Publisher::publish` takes the sample by value and
 //! copies it into the loan, and `hand_bus::Subscriber::receive` copies the
@@ -18,7 +19,7 @@
 use core::mem::MaybeUninit;
 use core::time::Duration;
 
-use hand_bus::{monotonic_ns, WaitStrategy};
+use hand_bus::{monotonic_ns, PlantState, WaitStrategy};
 use iceoryx2::config::Config;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
@@ -43,6 +44,59 @@ pub type FrameLoan = SampleMutUninit<ipc::Service, MaybeUninit<BenchFrame>, ()>;
 pub type FrameOut = SampleMut<ipc::Service, BenchFrame, ()>;
 /// A received frame, read in place.
 pub type FrameIn = Sample<ipc::Service, BenchFrame, ()>;
+
+/// One process's end of the state ping-pong, with the sample it sends
+/// next and the one it received last.
+pub struct StateEnd {
+    tx: hand_bus::Publisher<PlantState>,
+    rx: hand_bus::Subscriber<PlantState>,
+    strategy: WaitStrategy,
+    /// The sample to send next.
+    pub out: PlantState,
+    /// The sample received last.
+    pub got: PlantState,
+}
+
+impl StateEnd {
+    /// The end publishing on `tx` and receiving on `rx`, waiting with
+    /// `strategy`.
+    pub fn new(
+        tx: hand_bus::Publisher<PlantState>,
+        rx: hand_bus::Subscriber<PlantState>,
+        strategy: WaitStrategy,
+    ) -> Self {
+        Self {
+            tx,
+            rx,
+            strategy,
+            out: PlantState::default(),
+            got: PlantState::default(),
+        }
+    }
+
+    /// Publishes `out`; how many subscribers it reached.
+    #[inline]
+    pub fn send(&self) -> Result<usize, String> {
+        self.tx.publish(self.out).map_err(|e| e.to_string())
+    }
+
+    /// Waits up to `slices` times `slice` for a sample and keeps it in
+    /// `got` (true), or none came (false).
+    #[inline]
+    pub fn wait_receive(&mut self, slice: Duration, slices: u32) -> Result<bool, String> {
+        for _ in 0..slices {
+            if let Some(s) = self
+                .rx
+                .wait_receive(self.strategy, slice)
+                .map_err(|e| e.to_string())?
+            {
+                self.got = s;
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+}
 
 /// One process's end of the frame ping-pong: a publisher (and notifier) on
 /// `tx`, a subscriber (and listener) on `rx`.
@@ -169,6 +223,25 @@ impl FramePorts {
         self.subscriber
             .receive()
             .map_err(|e| format!("receiving a frame: {e}"))
+    }
+
+    /// Waits up to `slices` times `slice` for a frame and takes it; `None`
+    /// if none came.
+    #[inline]
+    pub fn wait_receive(
+        &self,
+        strategy: WaitStrategy,
+        slice: Duration,
+        slices: u32,
+    ) -> Result<Option<FrameIn>, String> {
+        for _ in 0..slices {
+            if self.wait(strategy, slice.as_nanos() as u64)? {
+                if let Some(s) = self.receive()? {
+                    return Ok(Some(s));
+                }
+            }
+        }
+        Ok(None)
     }
 
     /// Waits until a frame is buffered (true) or `timeout_ns` passed

@@ -15,11 +15,11 @@ use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use hand_bus::{
-    apply_rt, monotonic_ns, Bus, MissedCycles, PeriodicCycle, PlantState, RtConfig, ServiceNames,
-    WaitStrategy, NS_PER_SEC,
+    apply_rt, monotonic_ns, Bus, MissedCycles, PeriodicCycle, RtConfig, ServiceNames, WaitStrategy,
+    NS_PER_SEC,
 };
 
-use super::iox::{FrameIn, FrameLoan, FramePorts};
+use super::iox::{FrameIn, FrameLoan, FramePorts, StateEnd};
 use super::payload::{
     check_body, check_state, fill_body, kind, make_state, read_header, read_state_header, set_kind,
     stamp, word_buffer, BenchFrame, FRAME_WORDS,
@@ -196,17 +196,13 @@ fn roundtrip(
             let tx = ServiceNames::new(&need(tx, "tx")?).map_err(|e| e.to_string())?;
             let rx = ServiceNames::new(&need(rx, "rx")?).map_err(|e| e.to_string())?;
             let bus = Bus::open(tx.instance(), "peer").map_err(|e| e.to_string())?;
-            serve(&mut IoxStateEcho {
-                tx: bus
-                    .publisher(&tx.plant_state())
+            serve(&mut StateEnd::new(
+                bus.publisher(&tx.plant_state())
                     .map_err(|e| e.to_string())?,
-                rx: bus
-                    .subscriber(&rx.plant_state())
+                bus.subscriber(&rx.plant_state())
                     .map_err(|e| e.to_string())?,
                 strategy,
-                out: PlantState::default(),
-                got: PlantState::default(),
-            })?
+            ))?
         }
         (TransportArg::Iceoryx2, PayloadArg::Frame) => {
             let tx = need(tx, "tx")?;
@@ -266,32 +262,18 @@ fn serve<S: EchoSide>(side: &mut S) -> Result<f64, String> {
     }
 }
 
-struct IoxStateEcho {
-    tx: hand_bus::Publisher<PlantState>,
-    rx: hand_bus::Subscriber<PlantState>,
-    strategy: WaitStrategy,
-    out: PlantState,
-    got: PlantState,
-}
-
-impl EchoSide for IoxStateEcho {
+impl EchoSide for StateEnd {
     fn prepare(&mut self, seq: u64) -> Result<(), String> {
         self.out = make_state(seq, kind::NORMAL);
         Ok(())
     }
 
     fn receive(&mut self) -> Result<(u64, u64), String> {
-        for _ in 0..SLICES {
-            if let Some(s) = self
-                .rx
-                .wait_receive(self.strategy, SLICE)
-                .map_err(|e| e.to_string())?
-            {
-                self.got = s;
-                return read_state_header(&self.got);
-            }
+        if self.wait_receive(SLICE, SLICES)? {
+            read_state_header(&self.got)
+        } else {
+            Err("no message for 30 s".into())
         }
-        Err("no message for 30 s".into())
     }
 
     fn verify_body(&mut self, seq: u64) -> Result<(), String> {
@@ -301,7 +283,7 @@ impl EchoSide for IoxStateEcho {
     fn reply(&mut self, _seq: u64, kind: u64) -> Result<(), String> {
         // The echo is make_state(seq) with the kind: whole on every message.
         self.out.watchdog_trips = kind;
-        self.tx.publish(self.out).map_err(|e| e.to_string())?;
+        self.send()?;
         Ok(())
     }
 }
@@ -330,17 +312,14 @@ impl EchoSide for IoxFrameEcho {
     }
 
     fn receive(&mut self) -> Result<(u64, u64), String> {
-        for _ in 0..SLICES {
-            if self.ports.wait(self.strategy, SLICE.as_nanos() as u64)? {
-                if let Some(s) = self.ports.receive()? {
-                    let p = (s.payload() as *const BenchFrame).cast::<u64>();
-                    self.got = Some(s);
-                    // SAFETY: the bench stamps header and tail of every frame.
-                    return unsafe { read_header(p, FRAME_WORDS) };
-                }
-            }
-        }
-        Err("no message for 30 s".into())
+        let s = self
+            .ports
+            .wait_receive(self.strategy, SLICE, SLICES)?
+            .ok_or("no message for 30 s")?;
+        let p = (s.payload() as *const BenchFrame).cast::<u64>();
+        self.got = Some(s);
+        // SAFETY: the bench stamps header and tail of every frame.
+        unsafe { read_header(p, FRAME_WORDS) }
     }
 
     fn verify_body(&mut self, seq: u64) -> Result<(), String> {

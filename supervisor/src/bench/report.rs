@@ -184,102 +184,145 @@ fn find<'a>(m: &'a [Measured], name: &str, payload: usize) -> Option<&'a CaseRow
         .find(|r| r.name == name && r.payload_bytes == payload && r.kind != CaseKind::Stack)
 }
 
+/// The ratios measured and the targets they are held to, collected case
+/// by case.
+#[derive(Default)]
+struct Comparisons {
+    ratios: BTreeMap<String, f64>,
+    /// What is compared, the key in `ratios`, the limit.
+    targets: Vec<(String, String, f64)>,
+}
+
+impl Comparisons {
+    /// Ratio `key` = `a / b`, where `b` is not zero.
+    fn put(&mut self, key: &str, a: u64, b: u64) {
+        if b > 0 {
+            self.ratios.insert(key.to_owned(), a as f64 / b as f64);
+        }
+    }
+
+    fn target(&mut self, what: String, key: String, limit: f64) {
+        self.targets.push((what, key, limit));
+    }
+
+    /// iceoryx2-spin against the Unix socket, per payload.
+    fn transports(&mut self, measured: &[Measured]) {
+        for (p, limit) in [(Payload::State, 1.0 / 3.0), (Payload::Frame, 1.0 / 20.0)] {
+            let key = format!("iceoryx2_spin_over_uds_p50_{}", p.label());
+            if let (Some(s), Some(u)) = (
+                find(measured, Transport::IoxSpin.name(), p.bytes()),
+                find(measured, Transport::Uds.name(), p.bytes()),
+            ) {
+                self.put(&key, s.p50_ns, u.p50_ns);
+            }
+            self.target(
+                format!(
+                    "iceoryx2-spin p50 / uds p50, {} ({} B)",
+                    if p == Payload::State {
+                        "state sample"
+                    } else {
+                        "640×480 frame"
+                    },
+                    p.bytes()
+                ),
+                key,
+                limit,
+            );
+        }
+    }
+
+    /// `PeriodicCycle` against the bare loop.
+    fn cycles(&mut self, measured: &[Measured]) {
+        if let (Some(c), Some(b)) = (
+            find(measured, "periodic-cycle", 0),
+            find(measured, "bare-loop", 0),
+        ) {
+            self.put("cycle_p99_over_bare_p99", c.p99_ns, b.p99_ns);
+        }
+        self.target(
+            "PeriodicCycle p99 wake-up / bare loop p99".into(),
+            "cycle_p99_over_bare_p99".into(),
+            1.5,
+        );
+    }
+
+    /// Each stack row against the case it compares with; a note where
+    /// that case did not run.
+    fn stack(&mut self, measured: &[Measured], notes: &mut Vec<String>) {
+        let bare = find(measured, "bare-loop", 0);
+        let mut s2a_rows = 0;
+        for m in measured {
+            match m.stack_role {
+                Some(StackRole::SensorToActuator { strategy }) => {
+                    s2a_rows += 1;
+                    let rt = Transport::for_strategy(strategy).name();
+                    let key = format!("{}_p50_over_roundtrip_p50", snake(&m.row.name));
+                    if let Some(r) = find(measured, rt, Payload::State.bytes()) {
+                        self.put(&key, m.row.p50_ns, r.p50_ns);
+                    } else {
+                        notes.push(format!(
+                            "{}: no {rt} state round trip in this run to compare with",
+                            m.row.name
+                        ));
+                    }
+                    self.target(
+                        format!("{} p50 / {rt} state round trip p50", m.row.name),
+                        key,
+                        1.5,
+                    );
+                }
+                Some(StackRole::WakeUp) => {
+                    let key = format!("{}_p99_over_bare_p99", snake(&m.row.name));
+                    if let Some(b) = bare {
+                        self.put(&key, m.row.p99_ns, b.p99_ns);
+                    }
+                    self.target(format!("{} p99 / bare loop p99", m.row.name), key, 1.5);
+                }
+                Some(StackRole::Info) | None => {}
+            }
+        }
+        if s2a_rows == 0 {
+            self.target(
+                "stack sensor-to-actuator p50 / round trip of its wait strategy (case 3 not run)"
+                    .into(),
+                "stack_s2a_p50_over_roundtrip_p50".into(),
+                1.5,
+            );
+        }
+    }
+
+    /// The ratios, and each target met, missed or not measured.
+    fn checked(self) -> (BTreeMap<String, f64>, Vec<TargetCheck>) {
+        let ratios = self.ratios;
+        let targets = self
+            .targets
+            .into_iter()
+            .map(|(what, ratio, limit)| {
+                let value = ratios.get(&ratio).copied();
+                TargetCheck {
+                    what,
+                    ratio,
+                    value,
+                    limit,
+                    met: value.map(|v| v <= limit),
+                }
+            })
+            .collect();
+        (ratios, targets)
+    }
+}
+
 /// Builds the report's ratios and targets from the measured rows.
 pub(super) fn assemble(
     machine: MachineInfo,
     measured: &[Measured],
     mut notes: Vec<String>,
 ) -> BenchReport {
-    let mut ratios = BTreeMap::new();
-    let mut targets = Vec::new();
-    let put = |ratios: &mut BTreeMap<String, f64>, key: &str, a: u64, b: u64| {
-        if b > 0 {
-            ratios.insert(key.to_owned(), a as f64 / b as f64);
-        }
-    };
-    for (p, limit) in [(Payload::State, 1.0 / 3.0), (Payload::Frame, 1.0 / 20.0)] {
-        let key = format!("iceoryx2_spin_over_uds_p50_{}", p.label());
-        if let (Some(s), Some(u)) = (
-            find(measured, Transport::IoxSpin.name(), p.bytes()),
-            find(measured, Transport::Uds.name(), p.bytes()),
-        ) {
-            put(&mut ratios, &key, s.p50_ns, u.p50_ns);
-        }
-        targets.push((
-            format!(
-                "iceoryx2-spin p50 / uds p50, {} ({} B)",
-                if p == Payload::State {
-                    "state sample"
-                } else {
-                    "640×480 frame"
-                },
-                p.bytes()
-            ),
-            key,
-            limit,
-        ));
-    }
-    let bare = find(measured, "bare-loop", 0);
-    if let (Some(c), Some(b)) = (find(measured, "periodic-cycle", 0), bare) {
-        put(&mut ratios, "cycle_p99_over_bare_p99", c.p99_ns, b.p99_ns);
-    }
-    targets.push((
-        "PeriodicCycle p99 wake-up / bare loop p99".into(),
-        "cycle_p99_over_bare_p99".into(),
-        1.5,
-    ));
-    let mut s2a_rows = 0;
-    for m in measured {
-        match m.stack_role {
-            Some(StackRole::SensorToActuator { strategy }) => {
-                s2a_rows += 1;
-                let rt = Transport::for_strategy(strategy).name();
-                let key = format!("{}_p50_over_roundtrip_p50", snake(&m.row.name));
-                if let Some(r) = find(measured, rt, Payload::State.bytes()) {
-                    put(&mut ratios, &key, m.row.p50_ns, r.p50_ns);
-                } else {
-                    notes.push(format!(
-                        "{}: no {rt} state round trip in this run to compare with",
-                        m.row.name
-                    ));
-                }
-                targets.push((
-                    format!("{} p50 / {rt} state round trip p50", m.row.name),
-                    key,
-                    1.5,
-                ));
-            }
-            Some(StackRole::WakeUp) => {
-                let key = format!("{}_p99_over_bare_p99", snake(&m.row.name));
-                if let Some(b) = bare {
-                    put(&mut ratios, &key, m.row.p99_ns, b.p99_ns);
-                }
-                targets.push((format!("{} p99 / bare loop p99", m.row.name), key, 1.5));
-            }
-            Some(StackRole::Info) | None => {}
-        }
-    }
-    if s2a_rows == 0 {
-        targets.push((
-            "stack sensor-to-actuator p50 / round trip of its wait strategy (case 3 not run)"
-                .into(),
-            "stack_s2a_p50_over_roundtrip_p50".into(),
-            1.5,
-        ));
-    }
-    let targets = targets
-        .into_iter()
-        .map(|(what, ratio, limit)| {
-            let value = ratios.get(&ratio).copied();
-            TargetCheck {
-                what,
-                ratio,
-                value,
-                limit,
-                met: value.map(|v| v <= limit),
-            }
-        })
-        .collect();
+    let mut comparisons = Comparisons::default();
+    comparisons.transports(measured);
+    comparisons.cycles(measured);
+    comparisons.stack(measured, &mut notes);
+    let (ratios, targets) = comparisons.checked();
     BenchReport {
         machine,
         cases: measured.iter().map(|m| m.row.clone()).collect(),
@@ -310,6 +353,36 @@ pub(super) fn write_all(
             .map_err(io_err(format!("writing {}", path.display())))?;
     }
 
+    plot_rows(
+        measured,
+        |m| {
+            m.row.kind == CaseKind::Roundtrip
+                || matches!(m.stack_role, Some(StackRole::SensorToActuator { .. }))
+        },
+        &dir.join("latency.svg"),
+        "Round-trip latency, one message outstanding",
+    )?;
+    plot_rows(
+        measured,
+        |m| m.row.kind == CaseKind::Cycle || m.stack_role == Some(StackRole::WakeUp),
+        &dir.join("cycle.svg"),
+        "Cycle wake-up latency at 1 kHz",
+    )?;
+
+    let path = dir.join("bench.md");
+    std::fs::write(&path, markdown(report))
+        .map_err(io_err(format!("writing {}", path.display())))?;
+    Ok(())
+}
+
+/// The percentile plot of the rows `wanted` picks, labelled by id (and
+/// payload), into `path`; nothing where it picks none.
+fn plot_rows(
+    measured: &[Measured],
+    wanted: impl Fn(&Measured) -> bool,
+    path: &Path,
+    title: &str,
+) -> Result<(), BenchError> {
     let label = |r: &CaseRow| {
         if r.payload_bytes > 0 {
             format!("{} ({} B)", r.id, r.payload_bytes)
@@ -317,41 +390,16 @@ pub(super) fn write_all(
             r.id.clone()
         }
     };
-    let latency: Vec<(String, &Measured)> = measured
+    let picked: Vec<(String, &Measured)> = measured
         .iter()
-        .filter(|m| {
-            m.row.kind == CaseKind::Roundtrip
-                || matches!(m.stack_role, Some(StackRole::SensorToActuator { .. }))
-        })
+        .filter(|m| wanted(m))
         .map(|m| (label(&m.row), m))
         .collect();
-    if !latency.is_empty() {
+    if !picked.is_empty() {
         let series: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
-            latency.iter().map(|(l, m)| (l.as_str(), &m.hist)).collect();
-        plot_percentiles(
-            &series,
-            &dir.join("latency.svg"),
-            "Round-trip latency, one message outstanding",
-        )?;
+            picked.iter().map(|(l, m)| (l.as_str(), &m.hist)).collect();
+        plot_percentiles(&series, path, title)?;
     }
-    let cycle: Vec<(String, &Measured)> = measured
-        .iter()
-        .filter(|m| m.row.kind == CaseKind::Cycle || m.stack_role == Some(StackRole::WakeUp))
-        .map(|m| (label(&m.row), m))
-        .collect();
-    if !cycle.is_empty() {
-        let series: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
-            cycle.iter().map(|(l, m)| (l.as_str(), &m.hist)).collect();
-        plot_percentiles(
-            &series,
-            &dir.join("cycle.svg"),
-            "Cycle wake-up latency at 1 kHz",
-        )?;
-    }
-
-    let path = dir.join("bench.md");
-    std::fs::write(&path, markdown(report))
-        .map_err(io_err(format!("writing {}", path.display())))?;
     Ok(())
 }
 
@@ -465,9 +513,29 @@ pub fn noise_sentence(report: &BenchReport) -> String {
 
 /// `bench.md`.
 pub fn markdown(report: &BenchReport) -> String {
-    let m = &report.machine;
     let mut out = String::new();
     let _ = writeln!(out, "# Latency and jitter benchmark\n");
+    machine_section(&mut out, &report.machine);
+    case_tables(&mut out, &report.cases);
+    targets_section(&mut out, &report.targets);
+    out.push_str("\n## Noise\n\n");
+    out.push_str(&noise_sentence(report));
+    method_section(&mut out, &report.cases);
+    if !report.notes.is_empty() {
+        out.push_str("\n## Notes\n\n");
+        for n in &report.notes {
+            let _ = writeln!(out, "- {n}");
+        }
+    }
+    out.push_str(
+        "\nFiles: `bench.json`, one `<case>.hgrm` per case (HdrHistogram percentile format, µs), \
+         `latency.svg`, `cycle.svg`.\n",
+    );
+    out
+}
+
+/// The machine, the run's settings and how to reproduce it.
+fn machine_section(out: &mut String, m: &MachineInfo) {
     let _ = writeln!(
         out,
         "{} UTC on `{}`: {} cores ({}), kernel {} (`{}`), SCHED_FIFO {} at priority {}, memory {}; \
@@ -495,48 +563,50 @@ pub fn markdown(report: &BenchReport) -> String {
         m.cycle_s,
         if m.quick { " --quick" } else { "" },
     );
-    let rows = |k: CaseKind| {
-        report
-            .cases
-            .iter()
-            .filter(|c| c.kind == k)
-            .collect::<Vec<_>>()
-    };
-    let rt = rows(CaseKind::Roundtrip);
-    if !rt.is_empty() {
-        out.push_str("## Transport round trips (two processes, one message outstanding)\n\n");
-        table(&mut out, &rt);
-        out.push('\n');
-    }
-    let cy = rows(CaseKind::Cycle);
-    if !cy.is_empty() {
-        out.push_str("## Cycle wake-up latency at 1 kHz\n\n");
-        table(&mut out, &cy);
-        out.push('\n');
-    }
-    let st = rows(CaseKind::Stack);
-    if !st.is_empty() {
-        out.push_str("## The whole stack in real time\n\n");
-        table(&mut out, &st);
-        out.push('\n');
-        if st.iter().any(|r| r.name == "stack-s2a") {
-            out.push_str(
-                "`stack-s2a` (sensor to actuator) runs from the plant stamping state k, just before it publishes \
-                 it, to the plant receiving the command that answers k: one round trip through the state and \
-                 command topics, waited for with the same strategy at both ends, so it compares with case 1's \
-                 state round trip of that strategy. On top of that round trip it includes the controller's \
-                 compute (taking the newest state and estimate, the control law, publishing; the \
-                 `stack-controller-compute` row) and the plant's wait loop (it waits for the command until its \
-                 next deadline); the state also goes to vision and the supervisor, which poll, so neither adds a \
-                 notification. Commands that come after the plant's next deadline have no sample. \
-                 `stack-wake-controller` is the one-way hand-off of the state to the controller (it has no timer, \
-                 so no target); the plant's and vision's wake-ups are timer wake-ups, compared with the bare \
-                 loop.\n\n",
-            );
+}
+
+/// One table per kind of case that ran, the stack's with what its
+/// sensor-to-actuator row covers.
+fn case_tables(out: &mut String, cases: &[CaseRow]) {
+    for (kind, heading) in [
+        (
+            CaseKind::Roundtrip,
+            "## Transport round trips (two processes, one message outstanding)",
+        ),
+        (CaseKind::Cycle, "## Cycle wake-up latency at 1 kHz"),
+        (CaseKind::Stack, "## The whole stack in real time"),
+    ] {
+        let rows: Vec<&CaseRow> = cases.iter().filter(|c| c.kind == kind).collect();
+        if !rows.is_empty() {
+            let _ = writeln!(out, "{heading}\n");
+            table(out, &rows);
+            out.push('\n');
         }
     }
+    if cases
+        .iter()
+        .any(|r| r.kind == CaseKind::Stack && r.name == "stack-s2a")
+    {
+        out.push_str(
+            "`stack-s2a` (sensor to actuator) runs from the plant stamping state k, just before it publishes \
+             it, to the plant receiving the command that answers k: one round trip through the state and \
+             command topics, waited for with the same strategy at both ends, so it compares with case 1's \
+             state round trip of that strategy. On top of that round trip it includes the controller's \
+             compute (taking the newest state and estimate, the control law, publishing; the \
+             `stack-controller-compute` row) and the plant's wait loop (it waits for the command until its \
+             next deadline); the state also goes to vision and the supervisor, which poll, so neither adds a \
+             notification. Commands that come after the plant's next deadline have no sample. \
+             `stack-wake-controller` is the one-way hand-off of the state to the controller (it has no timer, \
+             so no target); the plant's and vision's wake-ups are timer wake-ups, compared with the bare \
+             loop.\n\n",
+        );
+    }
+}
+
+/// The issue's targets, met or missed.
+fn targets_section(out: &mut String, targets: &[TargetCheck]) {
     out.push_str("## Targets of issue 4\n\n| target | measured | limit | result |\n| --- | ---: | ---: | --- |\n");
-    for t in &report.targets {
+    for t in targets {
         let _ = writeln!(
             out,
             "| {} | {} | ≤ {:.3} | {} |",
@@ -550,10 +620,12 @@ pub fn markdown(report: &BenchReport) -> String {
             }
         );
     }
-    out.push_str("\n## Noise\n\n");
-    out.push_str(&noise_sentence(report));
+}
+
+/// How each case ran, and what every case's timer and checks cover.
+fn method_section(out: &mut String, cases: &[CaseRow]) {
     out.push_str("\n\n## How each case ran\n\n");
-    for c in &report.cases {
+    for c in cases {
         let _ = writeln!(out, "- `{}`: {}", c.id, c.detail);
     }
     out.push_str(
@@ -562,17 +634,6 @@ pub fn markdown(report: &BenchReport) -> String {
          extra, untimed one whose whole payload both ends check. CPU time is over the recorded part: the bench's \
          measuring thread and the peer process; \"cores busy\" is their sum over the wall time.\n",
     );
-    if !report.notes.is_empty() {
-        out.push_str("\n## Notes\n\n");
-        for n in &report.notes {
-            let _ = writeln!(out, "- {n}");
-        }
-    }
-    out.push_str(
-        "\nFiles: `bench.json`, one `<case>.hgrm` per case (HdrHistogram percentile format, µs), \
-         `latency.svg`, `cycle.svg`.\n",
-    );
-    out
 }
 
 #[cfg(test)]

@@ -18,11 +18,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use hand_bus::{monotonic_ns, Bus, PlantState, ServiceNames, WaitStrategy};
+use hand_bus::{monotonic_ns, Bus, ServiceNames, WaitStrategy};
 use hdrhistogram::Histogram;
 use indicatif::ProgressBar;
 
-use super::iox::{FrameIn, FrameOut, FramePorts};
+use super::iox::{FrameIn, FrameOut, FramePorts, StateEnd};
 use super::payload::{
     check_body, check_header, check_state, fill_body, kind, make_state, stamp, touch_body,
     word_buffer, BenchFrame, CHECK_EVERY, FRAME_WORDS,
@@ -78,12 +78,7 @@ pub(super) fn run(
     plan: &RoundTripPlan<'_>,
     pb: &ProgressBar,
 ) -> Result<RoundTripResult, BenchError> {
-    let io = |what: &str, e: std::io::Error| BenchError::Io {
-        what: format!("{what} for {}", plan.case),
-        source: e,
-    };
-    let strategy = plan.transport.strategy(plan.spin_ns);
-    let mut args = vec![
+    let args = vec![
         "roundtrip".to_owned(),
         "--transport".to_owned(),
         plan.transport.peer_arg().to_owned(),
@@ -91,129 +86,160 @@ pub(super) fn run(
         plan.payload.label().to_owned(),
     ];
     match (plan.transport, plan.payload) {
-        (Transport::Eventfd, _) => {
-            let ping = eventfd().map_err(|e| io("creating an eventfd", e))?;
-            let pong = eventfd().map_err(|e| io("creating an eventfd", e))?;
-            args.extend([
-                "--fd".to_owned(),
-                ping.as_raw_fd().to_string(),
-                "--fd2".to_owned(),
-                pong.as_raw_fd().to_string(),
-            ]);
-            let peer = Peer::spawn(
-                plan.case,
-                plan.peer_exe,
-                &args,
-                &[ping.as_raw_fd(), pong.as_raw_fd()],
-            )?;
-            let watchdog = Watchdog::start(&pong).map_err(|e| io("duplicating the eventfd", e))?;
-            let mut side = EventfdPing {
-                ping,
-                pong,
-                value: 0,
-                got: 0,
-                progress: watchdog.progress.clone(),
-            };
-            let r = drive(&mut side, peer, plan, pb);
-            watchdog.stop();
-            r.map(|m| result(m, "two eventfds, blocking read/write".into()))
-        }
-        (Transport::Uds, payload) => {
-            let bytes = payload.bytes();
-            let (mine, theirs, kind) =
-                pair_for(bytes).map_err(|e| io("creating a Unix socket pair", e))?;
-            set_recv_timeout(mine.as_raw_fd(), WAIT_SLICE)
-                .map_err(|e| io("setting SO_RCVTIMEO", e))?;
-            args.extend([
-                "--fd".to_owned(),
-                theirs.as_raw_fd().to_string(),
-                "--sock".to_owned(),
-                kind.as_str().to_owned(),
-            ]);
-            let peer = Peer::spawn(plan.case, plan.peer_exe, &args, &[theirs.as_raw_fd()])?;
-            // Only the peer holds its end now: its death is end-of-file here.
-            drop(theirs);
-            let mut side = UdsPing {
-                fd: mine,
-                kind,
-                tx: word_buffer(bytes),
-                rx: word_buffer(bytes),
-            };
-            let detail = match kind {
-                SockKind::Seqpacket => "AF_UNIX SOCK_SEQPACKET socket pair, blocking".to_owned(),
-                SockKind::Stream => format!(
-                    "AF_UNIX SOCK_STREAM socket pair, blocking (a {bytes}-byte datagram exceeds this kernel's limit, net.core.wmem_max)"
-                ),
-            };
-            drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
-        }
-        (_, Payload::State) => {
-            let strategy = strategy.expect("an iceoryx2 transport has a strategy");
-            let ping = ServiceNames::new(&format!("{}-ping", plan.tag))?;
-            let pong = ServiceNames::new(&format!("{}-pong", plan.tag))?;
-            let bus = Bus::open(ping.instance(), "bench")?;
-            let tx = bus.publisher(&ping.plant_state())?;
-            let rx = bus.subscriber(&pong.plant_state())?;
-            args.extend(strategy_args(strategy));
-            args.extend([
-                "--tx".to_owned(),
-                pong.instance().to_owned(),
-                "--rx".to_owned(),
-                ping.instance().to_owned(),
-            ]);
-            let mut peer = Peer::spawn(plan.case, plan.peer_exe, &args, &[])?;
-            if let Err(d) = wait_connected(&mut peer, || {
-                tx.subscriber_count() >= 1 && rx.publisher_count() >= 1
-            }) {
-                return Err(peer.failure(d));
-            }
-            let mut side = IoxStatePing {
-                tx,
-                rx,
-                strategy,
-                out: PlantState::default(),
-                got: PlantState::default(),
-            };
-            let detail = format!(
-                "hand_bus Publisher/Subscriber on plant_state topics (the stack's path and QoS: buffer 64, history 1; publish copies the value into the loan), {}",
-                strategy_text(strategy)
-            );
-            drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
-        }
-        (_, Payload::Frame) => {
-            let strategy = strategy.expect("an iceoryx2 transport has a strategy");
-            let tx = format!("{}/frame/ping", plan.tag);
-            let rx = format!("{}/frame/pong", plan.tag);
-            let ports =
-                FramePorts::open(&format!("{}/bench", plan.tag), &tx, &rx).map_err(|d| {
-                    BenchError::Case {
-                        case: plan.case.to_owned(),
-                        detail: d,
-                    }
-                })?;
-            args.extend(strategy_args(strategy));
-            args.extend(["--tx".to_owned(), rx, "--rx".to_owned(), tx]);
-            let mut peer = Peer::spawn(plan.case, plan.peer_exe, &args, &[])?;
-            if let Err(d) = wait_connected(&mut peer, || ports.connected()) {
-                return Err(peer.failure(d));
-            }
-            let mut side = IoxFramePing {
-                ports,
-                strategy,
-                out: None,
-                got: None,
-            };
-            let detail = format!(
-                "iceoryx2 loan_uninit, written in place, send + notify; {}",
-                strategy_text(strategy)
-            );
-            drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
-        }
+        (Transport::Eventfd, _) => run_eventfd(plan, args, pb),
+        (Transport::Uds, _) => run_uds(plan, args, pb),
+        (_, Payload::State) => run_iox_state(plan, args, pb),
+        (_, Payload::Frame) => run_iox_frame(plan, args, pb),
         (_, Payload::Empty) => Err(BenchError::Options(format!(
             "{} needs a payload (state or frame); only eventfd runs without one",
             plan.transport.name()
         ))),
     }
+}
+
+/// The error of a system call made for `plan`'s case.
+fn io_error(plan: &RoundTripPlan<'_>, what: &str, source: std::io::Error) -> BenchError {
+    BenchError::Io {
+        what: format!("{what} for {}", plan.case),
+        source,
+    }
+}
+
+/// The eventfd floor: two eventfds the peer inherits.
+fn run_eventfd(
+    plan: &RoundTripPlan<'_>,
+    mut args: Vec<String>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let ping = eventfd().map_err(|e| io_error(plan, "creating an eventfd", e))?;
+    let pong = eventfd().map_err(|e| io_error(plan, "creating an eventfd", e))?;
+    args.extend([
+        "--fd".to_owned(),
+        ping.as_raw_fd().to_string(),
+        "--fd2".to_owned(),
+        pong.as_raw_fd().to_string(),
+    ]);
+    let peer = Peer::spawn(
+        plan.case,
+        plan.peer_exe,
+        &args,
+        &[ping.as_raw_fd(), pong.as_raw_fd()],
+    )?;
+    let watchdog =
+        Watchdog::start(&pong).map_err(|e| io_error(plan, "duplicating the eventfd", e))?;
+    let mut side = EventfdPing {
+        ping,
+        pong,
+        value: 0,
+        got: 0,
+        progress: watchdog.progress.clone(),
+    };
+    let r = drive(&mut side, peer, plan, pb);
+    watchdog.stop();
+    r.map(|m| result(m, "two eventfds, blocking read/write".into()))
+}
+
+/// The Unix socket: one end of a pair the peer inherits.
+fn run_uds(
+    plan: &RoundTripPlan<'_>,
+    mut args: Vec<String>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let bytes = plan.payload.bytes();
+    let (mine, theirs, kind) =
+        pair_for(bytes).map_err(|e| io_error(plan, "creating a Unix socket pair", e))?;
+    set_recv_timeout(mine.as_raw_fd(), WAIT_SLICE)
+        .map_err(|e| io_error(plan, "setting SO_RCVTIMEO", e))?;
+    args.extend([
+        "--fd".to_owned(),
+        theirs.as_raw_fd().to_string(),
+        "--sock".to_owned(),
+        kind.as_str().to_owned(),
+    ]);
+    let peer = Peer::spawn(plan.case, plan.peer_exe, &args, &[theirs.as_raw_fd()])?;
+    // Only the peer holds its end now: its death is end-of-file here.
+    drop(theirs);
+    let mut side = UdsPing {
+        fd: mine,
+        kind,
+        tx: word_buffer(bytes),
+        rx: word_buffer(bytes),
+    };
+    let detail = match kind {
+        SockKind::Seqpacket => "AF_UNIX SOCK_SEQPACKET socket pair, blocking".to_owned(),
+        SockKind::Stream => format!(
+            "AF_UNIX SOCK_STREAM socket pair, blocking (a {bytes}-byte datagram exceeds this kernel's limit, net.core.wmem_max)"
+        ),
+    };
+    drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+}
+
+/// The wait strategy of an iceoryx2 case.
+fn iox_strategy(plan: &RoundTripPlan<'_>) -> WaitStrategy {
+    plan.transport
+        .strategy(plan.spin_ns)
+        .expect("an iceoryx2 transport has a strategy")
+}
+
+/// The state sample over `hand_bus`, as the stack sends it.
+fn run_iox_state(
+    plan: &RoundTripPlan<'_>,
+    mut args: Vec<String>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let strategy = iox_strategy(plan);
+    let ping = ServiceNames::new(&format!("{}-ping", plan.tag))?;
+    let pong = ServiceNames::new(&format!("{}-pong", plan.tag))?;
+    let bus = Bus::open(ping.instance(), "bench")?;
+    let tx = bus.publisher(&ping.plant_state())?;
+    let rx = bus.subscriber(&pong.plant_state())?;
+    args.extend(strategy_args(strategy));
+    args.extend([
+        "--tx".to_owned(),
+        pong.instance().to_owned(),
+        "--rx".to_owned(),
+        ping.instance().to_owned(),
+    ]);
+    let peer = spawn_connected(plan, &args, || {
+        tx.subscriber_count() >= 1 && rx.publisher_count() >= 1
+    })?;
+    let mut side = StateEnd::new(tx, rx, strategy);
+    let detail = format!(
+        "hand_bus Publisher/Subscriber on plant_state topics (the stack's path and QoS: buffer 64, history 1; publish copies the value into the loan), {}",
+        strategy_text(strategy)
+    );
+    drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+}
+
+/// The frame over iceoryx2 directly, written in the loan.
+fn run_iox_frame(
+    plan: &RoundTripPlan<'_>,
+    mut args: Vec<String>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let strategy = iox_strategy(plan);
+    let tx = format!("{}/frame/ping", plan.tag);
+    let rx = format!("{}/frame/pong", plan.tag);
+    let ports = FramePorts::open(&format!("{}/bench", plan.tag), &tx, &rx).map_err(|d| {
+        BenchError::Case {
+            case: plan.case.to_owned(),
+            detail: d,
+        }
+    })?;
+    args.extend(strategy_args(strategy));
+    args.extend(["--tx".to_owned(), rx, "--rx".to_owned(), tx]);
+    let peer = spawn_connected(plan, &args, || ports.connected())?;
+    let mut side = IoxFramePing {
+        ports,
+        strategy,
+        out: None,
+        got: None,
+    };
+    let detail = format!(
+        "iceoryx2 loan_uninit, written in place, send + notify; {}",
+        strategy_text(strategy)
+    );
+    drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
 }
 
 fn result(
@@ -256,19 +282,26 @@ fn strategy_text(strategy: WaitStrategy) -> String {
     }
 }
 
-/// Waits until `connected()` (the peer's ports exist), up to 10 s.
-fn wait_connected(peer: &mut Peer, connected: impl Fn() -> bool) -> Result<(), String> {
+/// Starts the peer of an iceoryx2 case and waits until `connected()` (its
+/// ports exist), up to 10 s.
+fn spawn_connected(
+    plan: &RoundTripPlan<'_>,
+    args: &[String],
+    connected: impl Fn() -> bool,
+) -> Result<Peer, BenchError> {
+    let mut peer = Peer::spawn(plan.case, plan.peer_exe, args, &[])?;
     let deadline = monotonic_ns() + REPLY_TIMEOUT.as_nanos() as u64;
     while !connected() {
         if let Some(status) = peer.exited() {
-            return Err(format!("the peer exited ({status}) before connecting"));
+            return Err(peer.failure(format!("the peer exited ({status}) before connecting")));
         }
         if monotonic_ns() > deadline {
-            return Err("the peer did not connect to the iceoryx2 services within 10 s".into());
+            return Err(peer
+                .failure("the peer did not connect to the iceoryx2 services within 10 s".into()));
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    Ok(())
+    Ok(peer)
 }
 
 /// The message loop shared by every transport; see the module docs.
@@ -345,15 +378,7 @@ unsafe fn write_body(ptr: *mut u64, words: usize, seq: u64, k: u64) {
     }
 }
 
-struct IoxStatePing {
-    tx: hand_bus::Publisher<PlantState>,
-    rx: hand_bus::Subscriber<PlantState>,
-    strategy: WaitStrategy,
-    out: PlantState,
-    got: PlantState,
-}
-
-impl PingSide for IoxStatePing {
+impl PingSide for StateEnd {
     fn prepare(&mut self, seq: u64, kind: u64) -> Result<(), String> {
         self.out = make_state(seq, kind);
         Ok(())
@@ -361,21 +386,14 @@ impl PingSide for IoxStatePing {
 
     #[inline]
     fn exchange(&mut self) -> Result<(), String> {
-        let delivered = self.tx.publish(self.out).map_err(|e| e.to_string())?;
-        if delivered == 0 {
+        if self.send()? == 0 {
             return Err("the peer's subscriber is gone".into());
         }
-        for _ in 0..WAIT_SLICES {
-            if let Some(s) = self
-                .rx
-                .wait_receive(self.strategy, WAIT_SLICE)
-                .map_err(|e| e.to_string())?
-            {
-                self.got = s;
-                return Ok(());
-            }
+        if self.wait_receive(WAIT_SLICE, WAIT_SLICES)? {
+            Ok(())
+        } else {
+            Err("no echo within 10 s".into())
         }
-        Err("no echo within 10 s".into())
     }
 
     fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String> {
@@ -409,18 +427,14 @@ impl PingSide for IoxFramePing {
     fn exchange(&mut self) -> Result<(), String> {
         let out = self.out.take().ok_or("no frame prepared")?;
         self.ports.send(out)?;
-        for _ in 0..WAIT_SLICES {
-            if self
-                .ports
-                .wait(self.strategy, WAIT_SLICE.as_nanos() as u64)?
-            {
-                if let Some(s) = self.ports.receive()? {
-                    self.got = Some(s);
-                    return Ok(());
-                }
-            }
+        self.got = self
+            .ports
+            .wait_receive(self.strategy, WAIT_SLICE, WAIT_SLICES)?;
+        if self.got.is_some() {
+            Ok(())
+        } else {
+            Err("no echo within 10 s".into())
         }
-        Err("no echo within 10 s".into())
     }
 
     fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String> {

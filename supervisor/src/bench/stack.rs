@@ -40,13 +40,14 @@
 //! runs, not a proof: the bench reports what it measured. A spinning strategy gets no such layout: a
 //! spinner under `SCHED_FIFO` on a shared core starves its peer.
 
+use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use hand_bus::WaitStrategy;
 use hdrhistogram::Histogram;
 
 use super::{BenchError, StackContext, StackRole, StackRow, StackRunner, STATE_BYTES};
-use crate::run::{run, RunOptions};
+use crate::run::{run, RunOptions, RunOutcome};
 use hand_stack::child::wait_strategy;
 use hand_stack::config::Mode;
 use hand_stack::config::StackConfig;
@@ -112,21 +113,19 @@ fn strategy_text(s: WaitStrategy) -> String {
     }
 }
 
+/// A failure of case 3.
+fn failure(detail: String) -> BenchError {
+    BenchError::Case {
+        case: "stack".into(),
+        detail,
+    }
+}
+
 impl StackRunner for RealtimeStack {
     fn run(&mut self, ctx: &StackContext<'_>) -> Result<Vec<StackRow>, BenchError> {
-        let case = |detail: String| BenchError::Case {
-            case: "stack".into(),
-            detail,
-        };
         let cfg = self.effective_config(ctx.duration_s, ctx.priority);
         cfg.validate()
             .map_err(|e| BenchError::Options(format!("the stack's configuration: {e}")))?;
-        let strategy = wait_strategy(Mode::Realtime, &cfg);
-        let rt = &cfg.realtime;
-        let prio = |p: Option<u8>, cpu: Option<u16>| {
-            let p = p.map_or("normal".to_owned(), |p| format!("FIFO {p}"));
-            cpu.map_or(p.clone(), |c| format!("{p} on CPU {c}"))
-        };
         let out = ctx.out.join("stack");
         let opts = RunOptions {
             config: cfg.clone(),
@@ -138,120 +137,144 @@ impl StackRunner for RealtimeStack {
         let outcome = ctx
             .progress
             .suspend(|| run(&opts))
-            .map_err(|e| case(format!("supervisor::run refused or failed: {e}")))?;
+            .map_err(|e| failure(format!("supervisor::run refused or failed: {e}")))?;
         ctx.progress.inc(self.progress_units(ctx.duration_s));
-        if let Some(f) = &outcome.failure {
-            return Err(case(format!(
-                "the stack's {} {} at {:.3} s (report in {}): {}",
-                f.process,
-                f.what,
-                f.at_s,
-                out.display(),
-                f.stderr_tail.join(" | ")
-            )));
-        }
-        if let Some(e) = &outcome.stopped {
-            return Err(case(format!(
-                "the stack's plant stopped: {e} (report in {})",
-                out.display()
-            )));
-        }
-        if let Some(sig) = outcome.interrupted {
-            return Err(case(format!(
-                "the stack's run was interrupted by signal {sig}"
-            )));
-        }
-        let hist = |name: &str| -> Result<Histogram<u64>, BenchError> {
-            match outcome.histogram(name) {
-                Some(h) if !h.is_empty() => Ok(h.clone()),
-                _ => Err(case(format!(
-                    "the run recorded no {name} histogram (report in {})",
-                    out.display()
-                ))),
-            }
-        };
-        let cpu = |p: &str| outcome.cpu_s(p).unwrap_or(0.0);
-        let wall_s = cfg.duration_s();
-        let s2a = hist("sensor_to_actuator")?;
-        let plant_wake = hist("plant_wakeup")?;
-        // Plant cycles whose command came after the next deadline have no
-        // sensor-to-actuator sample.
-        let late = plant_wake.len().saturating_sub(s2a.len());
-        let common = format!(
-            "{} s in real time, wait strategy {}, plant {} / controller {} / vision {}, memory {}; report in {}",
-            cfg.duration_s(),
-            strategy_text(strategy),
-            prio(rt.plant_priority, rt.plant_cpu),
-            prio(rt.controller_priority, rt.controller_cpu),
-            prio(rt.vision_priority, rt.vision_cpu),
-            if rt.lock_memory { "locked" } else { "not locked" },
-            out.display(),
-        );
-        Ok(vec![
-            StackRow {
-                name: "stack-s2a".into(),
-                role: StackRole::SensorToActuator { strategy },
-                payload_bytes: STATE_BYTES,
-                hist: s2a,
-                cpu_s: cpu("plant") + cpu("controller"),
-                wall_s,
-                detail: format!(
-                    "sensor to actuator: the plant stamps state k and publishes it; the controller wakes ({s}), \
-                     takes the newest state and estimate, computes and publishes the command answering k; the plant, \
-                     waiting ({s}) until its next deadline, receives it. One round trip through the state and command \
-                     topics like case 1's state round trip, plus the controller's compute (stack-controller-compute) \
-                     and the delivery to the other subscribers (vision, supervisor: they poll, so no extra \
-                     notification); commands that came after the next deadline are not in it ({late} of them). CPU: plant + \
-                     controller. {common}",
-                    s = strategy_text(strategy),
-                ),
-            },
-            StackRow {
-                name: "stack-wake-plant".into(),
-                role: StackRole::WakeUp,
-                payload_bytes: 0,
-                hist: plant_wake,
-                cpu_s: cpu("plant"),
-                wall_s,
-                detail: format!(
-                    "plant's PeriodicCycle (CatchUp) wake-up latency, the stack's clock; {common}"
-                ),
-            },
-            StackRow {
-                name: "stack-wake-vision".into(),
-                role: StackRole::WakeUp,
-                payload_bytes: 0,
-                hist: hist("vision_wakeup")?,
-                cpu_s: cpu("vision"),
-                wall_s,
-                detail: format!(
-                    "vision's PeriodicCycle (Skip) wake-up latency, half a period after the plant; {common}"
-                ),
-            },
-            StackRow {
-                name: "stack-wake-controller".into(),
-                role: StackRole::Info,
-                payload_bytes: STATE_BYTES,
-                hist: hist("controller_wakeup")?,
-                cpu_s: cpu("controller"),
-                wall_s,
-                detail: format!(
-                    "controller: state stamped → controller running, a one-way hand-off (it has no timer; no \
-                     target); {common}"
-                ),
-            },
-            StackRow {
-                name: "stack-controller-compute".into(),
-                role: StackRole::Info,
-                payload_bytes: 0,
-                hist: hist("controller_compute")?,
-                cpu_s: cpu("controller"),
-                wall_s,
-                detail: format!(
-                    "controller: wake → command published (receive the newest state, drain the estimates, the \
-                     control law, publish and notify the plant); part of stack-s2a; {common}"
-                ),
-            },
-        ])
+        check_outcome(&outcome, &out)?;
+        rows(&outcome, &cfg, &out)
     }
+}
+
+/// The run's failure, if it had one: a process that failed, the plant
+/// stopping, a signal.
+fn check_outcome(outcome: &RunOutcome, out: &Path) -> Result<(), BenchError> {
+    if let Some(f) = &outcome.failure {
+        return Err(failure(format!(
+            "the stack's {} {} at {:.3} s (report in {}): {}",
+            f.process,
+            f.what,
+            f.at_s,
+            out.display(),
+            f.stderr_tail.join(" | ")
+        )));
+    }
+    if let Some(e) = &outcome.stopped {
+        return Err(failure(format!(
+            "the stack's plant stopped: {e} (report in {})",
+            out.display()
+        )));
+    }
+    if let Some(sig) = outcome.interrupted {
+        return Err(failure(format!(
+            "the stack's run was interrupted by signal {sig}"
+        )));
+    }
+    Ok(())
+}
+
+/// How the stack ran, for every row's detail: length, wait strategy,
+/// scheduling, the report's directory.
+fn layout_text(cfg: &StackConfig, strategy: WaitStrategy, out: &Path) -> String {
+    let rt = &cfg.realtime;
+    let prio = |p: Option<u8>, cpu: Option<u16>| {
+        let p = p.map_or("normal".to_owned(), |p| format!("FIFO {p}"));
+        cpu.map_or(p.clone(), |c| format!("{p} on CPU {c}"))
+    };
+    format!(
+        "{} s in real time, wait strategy {}, plant {} / controller {} / vision {}, memory {}; report in {}",
+        cfg.duration_s(),
+        strategy_text(strategy),
+        prio(rt.plant_priority, rt.plant_cpu),
+        prio(rt.controller_priority, rt.controller_cpu),
+        prio(rt.vision_priority, rt.vision_cpu),
+        if rt.lock_memory { "locked" } else { "not locked" },
+        out.display(),
+    )
+}
+
+/// The report rows of a finished run (see the module documentation).
+fn rows(outcome: &RunOutcome, cfg: &StackConfig, out: &Path) -> Result<Vec<StackRow>, BenchError> {
+    let strategy = wait_strategy(Mode::Realtime, cfg);
+    let hist = |name: &str| -> Result<Histogram<u64>, BenchError> {
+        match outcome.histogram(name) {
+            Some(h) if !h.is_empty() => Ok(h.clone()),
+            _ => Err(failure(format!(
+                "the run recorded no {name} histogram (report in {})",
+                out.display()
+            ))),
+        }
+    };
+    let cpu = |p: &str| outcome.cpu_s(p).unwrap_or(0.0);
+    let wall_s = cfg.duration_s();
+    let s2a = hist("sensor_to_actuator")?;
+    let plant_wake = hist("plant_wakeup")?;
+    // Plant cycles whose command came after the next deadline have no
+    // sensor-to-actuator sample.
+    let late = plant_wake.len().saturating_sub(s2a.len());
+    let common = layout_text(cfg, strategy, out);
+    Ok(vec![
+        StackRow {
+            name: "stack-s2a".into(),
+            role: StackRole::SensorToActuator { strategy },
+            payload_bytes: STATE_BYTES,
+            hist: s2a,
+            cpu_s: cpu("plant") + cpu("controller"),
+            wall_s,
+            detail: format!(
+                "sensor to actuator: the plant stamps state k and publishes it; the controller wakes ({s}), \
+                 takes the newest state and estimate, computes and publishes the command answering k; the plant, \
+                 waiting ({s}) until its next deadline, receives it. One round trip through the state and command \
+                 topics like case 1's state round trip, plus the controller's compute (stack-controller-compute) \
+                 and the delivery to the other subscribers (vision, supervisor: they poll, so no extra \
+                 notification); commands that came after the next deadline are not in it ({late} of them). CPU: plant + \
+                 controller. {common}",
+                s = strategy_text(strategy),
+            ),
+        },
+        StackRow {
+            name: "stack-wake-plant".into(),
+            role: StackRole::WakeUp,
+            payload_bytes: 0,
+            hist: plant_wake,
+            cpu_s: cpu("plant"),
+            wall_s,
+            detail: format!(
+                "plant's PeriodicCycle (CatchUp) wake-up latency, the stack's clock; {common}"
+            ),
+        },
+        StackRow {
+            name: "stack-wake-vision".into(),
+            role: StackRole::WakeUp,
+            payload_bytes: 0,
+            hist: hist("vision_wakeup")?,
+            cpu_s: cpu("vision"),
+            wall_s,
+            detail: format!(
+                "vision's PeriodicCycle (Skip) wake-up latency, half a period after the plant; {common}"
+            ),
+        },
+        StackRow {
+            name: "stack-wake-controller".into(),
+            role: StackRole::Info,
+            payload_bytes: STATE_BYTES,
+            hist: hist("controller_wakeup")?,
+            cpu_s: cpu("controller"),
+            wall_s,
+            detail: format!(
+                "controller: state stamped → controller running, a one-way hand-off (it has no timer; no \
+                 target); {common}"
+            ),
+        },
+        StackRow {
+            name: "stack-controller-compute".into(),
+            role: StackRole::Info,
+            payload_bytes: 0,
+            hist: hist("controller_compute")?,
+            cpu_s: cpu("controller"),
+            wall_s,
+            detail: format!(
+                "controller: wake → command published (receive the newest state, drain the estimates, the \
+                 control law, publish and notify the plant); part of stack-s2a; {common}"
+            ),
+        },
+    ])
 }
