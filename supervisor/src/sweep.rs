@@ -496,9 +496,88 @@ pub fn run_sweep(opts: &SweepOptions, runner: &dyn PointRunner) -> Result<SweepR
     let duration_s = opts.effective_duration_s();
     let jobs = opts.effective_jobs();
     let (controllers, delays) = check_options(opts, duration_s, jobs)?;
+    let plans = controller_plans(opts, &controllers, duration_s)?;
 
+    let dir = opts.out.clone();
+    std::fs::create_dir_all(dir.join("points")).map_err(|e| {
+        std::io::Error::new(
+            e.kind(),
+            format!(
+                "cannot create {}: {e}; choose another --out",
+                dir.join("points").display()
+            ),
+        )
+    })?;
+    let specs = PointSpecs {
+        opts,
+        duration_s,
+        dir: &dir,
+        counter: AtomicUsize::new(0),
+    };
+
+    // Every configuration is checked before anything runs.
+    let mut sweep_specs = Vec::new();
+    for plan in &plans {
+        for &d in &delays {
+            sweep_specs.push(specs.spec(plan, d)?);
+        }
+    }
+    let bar = progress_bar(opts.progress, sweep_specs.len());
+    let mut points = run_pool(&sweep_specs, runner, jobs, &bar)?;
+    let mut runs = points.len();
+    points.sort_by(|a, b| {
+        let rank = |c: &str| controllers.iter().position(|k| k.as_str() == c);
+        rank(&a.controller)
+            .cmp(&rank(&b.controller))
+            .then(a.delay_ms.total_cmp(&b.delay_ms))
+    });
+    write_text(&dir.join("sweep.csv"), &sweep_csv(&points))?;
+
+    let critical = if opts.find_critical {
+        let search = CriticalSearch {
+            plans: &plans,
+            specs: &specs,
+            runner,
+            jobs,
+            bar: &bar,
+        };
+        let (critical, probes_run) = search.run(&points)?;
+        runs += probes_run;
+        write_critical_json(&dir, opts, duration_s, &critical)?;
+        critical
+    } else {
+        Vec::new()
+    };
+    bar.finish_and_clear();
+
+    // The bisection's probes are points of the same curves, and the only
+    // unstable ones when the sweep's delays are all below the boundary.
+    let mut plotted = points.clone();
+    plotted.extend(critical.iter().flat_map(|c| c.probes.iter().cloned()));
+    plot::plot_sweep(&plotted, &dir.join("sweep.svg"))?;
+
+    let report = SweepReport {
+        dir,
+        points,
+        predictions: plans.iter().map(|p| p.prediction.clone()).collect(),
+        critical,
+        duration_s,
+        runs,
+        wall_s: wall.elapsed().as_secs_f64(),
+    };
+    write_sweep_json(&report, opts, jobs, &plans)?;
+    Ok(report)
+}
+
+/// Each controller's prediction and stability criteria, or why the runs
+/// are too short to judge its stability.
+fn controller_plans(
+    opts: &SweepOptions,
+    controllers: &[ControllerKind],
+    duration_s: f64,
+) -> Result<Vec<ControllerPlan>, SweepError> {
     let mut plans = Vec::new();
-    for &kind in &controllers {
+    for &kind in controllers {
         let mut cfg = opts.base.clone();
         if let Some(j) = opts.jitter_ms {
             cfg.vision.jitter_ms = Some(j);
@@ -532,32 +611,36 @@ pub fn run_sweep(opts: &SweepOptions, runner: &dyn PointRunner) -> Result<SweepR
             criteria,
         });
     }
+    Ok(plans)
+}
 
-    let dir = opts.out.clone();
-    std::fs::create_dir_all(dir.join("points")).map_err(|e| {
-        std::io::Error::new(
-            e.kind(),
-            format!(
-                "cannot create {}: {e}; choose another --out",
-                dir.join("points").display()
-            ),
-        )
-    })?;
+/// Makes the runs of a sweep, each with its own instance name and
+/// directory under `dir/points/`.
+struct PointSpecs<'a> {
+    opts: &'a SweepOptions,
+    duration_s: f64,
+    dir: &'a Path,
+    /// Numbers the instances, in the order the runs are made.
+    counter: AtomicUsize,
+}
 
-    let counter = AtomicUsize::new(0);
-    let make_spec = |plan: &ControllerPlan, delay_ms: f64| -> Result<PointSpec, SweepError> {
+impl PointSpecs<'_> {
+    /// The run of `plan`'s controller at `delay_ms`, its configuration
+    /// validated.
+    fn spec(&self, plan: &ControllerPlan, delay_ms: f64) -> Result<PointSpec, SweepError> {
+        let opts = self.opts;
         let name = point_name(plan.kind, delay_ms);
         let instance = format!(
             "sweep-{}-{}",
             std::process::id(),
-            counter.fetch_add(1, Ordering::Relaxed)
+            self.counter.fetch_add(1, Ordering::Relaxed)
         );
         let cfg = point_config(
             &opts.base,
             plan.kind,
             delay_ms,
             opts.jitter_ms,
-            duration_s,
+            self.duration_s,
             &opts.step,
             &instance,
         );
@@ -568,42 +651,32 @@ pub fn run_sweep(opts: &SweepOptions, runner: &dyn PointRunner) -> Result<SweepR
         Ok(PointSpec {
             kind: plan.kind,
             delay_ms,
-            dir: dir.join("points").join(&name),
+            dir: self.dir.join("points").join(&name),
             name,
             instance,
             cfg,
             criteria: plan.criteria,
         })
-    };
-
-    // Every configuration is checked before anything runs.
-    let mut specs = Vec::new();
-    for plan in &plans {
-        for &d in &delays {
-            specs.push(make_spec(plan, d)?);
-        }
     }
-    let bar = progress_bar(opts.progress, specs.len());
-    let mut points = run_pool(&specs, runner, jobs, &bar)?;
-    let mut runs = points.len();
-    points.sort_by(|a, b| {
-        let rank = |c: &str| controllers.iter().position(|k| k.as_str() == c);
-        rank(&a.controller)
-            .cmp(&rank(&b.controller))
-            .then(a.delay_ms.total_cmp(&b.delay_ms))
-    });
+}
 
-    std::fs::write(dir.join("sweep.csv"), sweep_csv(&points)).map_err(|e| {
-        std::io::Error::new(
-            e.kind(),
-            format!("cannot write {}: {e}", dir.join("sweep.csv").display()),
-        )
-    })?;
+/// The bisection of every controller's critical delay, run in rounds
+/// that share the jobs between the searches still going.
+struct CriticalSearch<'a> {
+    plans: &'a [ControllerPlan],
+    specs: &'a PointSpecs<'a>,
+    runner: &'a dyn PointRunner,
+    jobs: usize,
+    bar: &'a ProgressBar,
+}
 
-    let mut critical = Vec::new();
-    if opts.find_critical {
-        let resolution_ms = opts.base.plant.control_period_ms;
-        let mut searches: Vec<(Bisection, Vec<PointMetrics>)> = plans
+impl CriticalSearch<'_> {
+    /// Bisects from the sweep's `points`; the reports, and the runs the
+    /// probes took.
+    fn run(&self, points: &[PointMetrics]) -> Result<(Vec<CriticalReport>, usize), SweepError> {
+        let resolution_ms = self.specs.opts.base.plant.control_period_ms;
+        let mut searches: Vec<(Bisection, Vec<PointMetrics>)> = self
+            .plans
             .iter()
             .map(|plan| {
                 let mut b = Bisection::new(CRITICAL_TOLERANCE, resolution_ms, MAX_DELAY_MS);
@@ -613,95 +686,119 @@ pub fn run_sweep(opts: &SweepOptions, runner: &dyn PointRunner) -> Result<SweepR
                 (b, Vec::new())
             })
             .collect();
-        bar.set_message("bisecting the critical delays");
-        loop {
-            let active: Vec<usize> = (0..searches.len())
-                .filter(|&i| !searches[i].0.is_done())
-                .collect();
-            if active.is_empty() {
-                break;
-            }
-            let per_search = (jobs / active.len()).max(1);
-            let mut round = Vec::new();
-            for &i in &active {
-                for d in searches[i].0.next_probes(per_search) {
-                    round.push((i, make_spec(&plans[i], d)?));
-                }
-            }
-            bar.inc_length(round.len() as u64);
-            let round_specs: Vec<PointSpec> = round.iter().map(|(_, s)| s.clone()).collect();
-            let results = run_pool(&round_specs, runner, jobs, &bar)?;
-            runs += results.len();
-            for ((i, _), r) in round.iter().zip(results) {
-                searches[*i].0.record(r.delay_ms, r.stable);
-                searches[*i].1.push(r);
-            }
+        self.bar.set_message("bisecting the critical delays");
+        let mut runs = 0;
+        while let Some(round_runs) = self.round(&mut searches)? {
+            runs += round_runs;
         }
-        for (plan, (search, mut probes)) in plans.iter().zip(searches) {
-            probes.sort_by(|a, b| a.delay_ms.total_cmp(&b.delay_ms));
-            let outcome = search.outcome();
-            let predicted = plan.prediction.critical_latency_ms;
-            critical.push(CriticalReport {
-                controller: plan.kind.as_str().to_string(),
-                measured_critical_delay_ms: outcome.critical_delay_ms,
-                predicted_critical_delay_ms: predicted,
-                ratio_measured_to_predicted: outcome.critical_delay_ms.map(|m| m / predicted),
-                reused_sweep_points: outcome.results.len() - outcome.runs,
-                search: outcome,
-                prediction: plan.prediction.clone(),
-                probes,
-            });
-        }
-        write_json(
-            &dir.join("critical.json"),
-            &serde_json::json!({
-                "tolerance": CRITICAL_TOLERANCE,
-                "delay_resolution_ms": resolution_ms,
-                "duration_s": duration_s,
-                "stability_definition": STABILITY_DEFINITION,
-                "note": "delays are vision latency settings; with a camera slower than the loop \
-                         (or jitter) the loop's mean delay is larger by camera_extra_delay_ms, \
-                         which the prediction subtracts",
-                "controllers": critical,
-            }),
-        )?;
+        let reports = self
+            .plans
+            .iter()
+            .zip(searches)
+            .map(|(plan, (search, probes))| critical_report(plan, &search, probes))
+            .collect();
+        Ok((reports, runs))
     }
-    bar.finish_and_clear();
 
-    // The bisection's probes are points of the same curves, and the only
-    // unstable ones when the sweep's delays are all below the boundary.
-    let mut plotted = points.clone();
-    plotted.extend(critical.iter().flat_map(|c| c.probes.iter().cloned()));
-    plot::plot_sweep(&plotted, &dir.join("sweep.svg"))?;
+    /// Runs the next probes of every search not done; how many, or `None`
+    /// when all are done.
+    fn round(
+        &self,
+        searches: &mut [(Bisection, Vec<PointMetrics>)],
+    ) -> Result<Option<usize>, SweepError> {
+        let active: Vec<usize> = (0..searches.len())
+            .filter(|&i| !searches[i].0.is_done())
+            .collect();
+        if active.is_empty() {
+            return Ok(None);
+        }
+        let per_search = (self.jobs / active.len()).max(1);
+        let mut round = Vec::new();
+        for &i in &active {
+            for d in searches[i].0.next_probes(per_search) {
+                round.push((i, self.specs.spec(&self.plans[i], d)?));
+            }
+        }
+        self.bar.inc_length(round.len() as u64);
+        let round_specs: Vec<PointSpec> = round.iter().map(|(_, s)| s.clone()).collect();
+        let results = run_pool(&round_specs, self.runner, self.jobs, self.bar)?;
+        let runs = results.len();
+        for ((i, _), r) in round.iter().zip(results) {
+            searches[*i].0.record(r.delay_ms, r.stable);
+            searches[*i].1.push(r);
+        }
+        Ok(Some(runs))
+    }
+}
 
-    let wall_s = wall.elapsed().as_secs_f64();
-    let predictions: Vec<LoopPrediction> = plans.iter().map(|p| p.prediction.clone()).collect();
+/// One controller's entry of `critical.json`: the search's outcome beside
+/// the prediction, with its probes by delay.
+fn critical_report(
+    plan: &ControllerPlan,
+    search: &Bisection,
+    mut probes: Vec<PointMetrics>,
+) -> CriticalReport {
+    probes.sort_by(|a, b| a.delay_ms.total_cmp(&b.delay_ms));
+    let outcome = search.outcome();
+    let predicted = plan.prediction.critical_latency_ms;
+    CriticalReport {
+        controller: plan.kind.as_str().to_string(),
+        measured_critical_delay_ms: outcome.critical_delay_ms,
+        predicted_critical_delay_ms: predicted,
+        ratio_measured_to_predicted: outcome.critical_delay_ms.map(|m| m / predicted),
+        reused_sweep_points: outcome.results.len() - outcome.runs,
+        search: outcome,
+        prediction: plan.prediction.clone(),
+        probes,
+    }
+}
+
+/// `critical.json`.
+fn write_critical_json(
+    dir: &Path,
+    opts: &SweepOptions,
+    duration_s: f64,
+    critical: &[CriticalReport],
+) -> std::io::Result<()> {
     write_json(
-        &dir.join("sweep.json"),
+        &dir.join("critical.json"),
         &serde_json::json!({
+            "tolerance": CRITICAL_TOLERANCE,
+            "delay_resolution_ms": opts.base.plant.control_period_ms,
             "duration_s": duration_s,
+            "stability_definition": STABILITY_DEFINITION,
+            "note": "delays are vision latency settings; with a camera slower than the loop \
+                     (or jitter) the loop's mean delay is larger by camera_extra_delay_ms, \
+                     which the prediction subtracts",
+            "controllers": critical,
+        }),
+    )
+}
+
+/// `sweep.json`.
+fn write_sweep_json(
+    report: &SweepReport,
+    opts: &SweepOptions,
+    jobs: usize,
+    plans: &[ControllerPlan],
+) -> std::io::Result<()> {
+    write_json(
+        &report.dir.join("sweep.json"),
+        &serde_json::json!({
+            "duration_s": report.duration_s,
             "step": opts.step,
             "jobs": jobs,
-            "runs": runs,
-            "wall_s": wall_s,
+            "runs": report.runs,
+            "wall_s": report.wall_s,
             "stability_definition": STABILITY_DEFINITION,
             "criteria": plans.iter().map(|p| serde_json::json!({
                 "controller": p.kind.as_str(),
                 "criteria": p.criteria,
             })).collect::<Vec<_>>(),
-            "predictions": predictions,
-            "points": points,
+            "predictions": report.predictions,
+            "points": report.points,
         }),
-    )?;
-    Ok(SweepReport {
-        dir,
-        points,
-        predictions,
-        critical,
-        duration_s,
-        runs,
-        wall_s,
-    })
+    )
 }
 
 /// The controllers (deduplicated, in order) and delays (deduplicated,
@@ -870,6 +967,11 @@ fn evaluate(spec: &PointSpec, runner: &dyn PointRunner) -> Result<PointMetrics, 
 fn write_json(path: &Path, value: &serde_json::Value) -> std::io::Result<()> {
     let mut text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
     text.push('\n');
+    write_text(path, &text)
+}
+
+/// Writes `text` to `path`, saying which file could not be written.
+fn write_text(path: &Path, text: &str) -> std::io::Result<()> {
     std::fs::write(path, text)
         .map_err(|e| std::io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display())))
 }
