@@ -1,8 +1,10 @@
-//! The delay study: its files, its stability classifier, its bisection,
-//! and the real loop's verdicts on both sides of the critical delay.
+//! The delay study: its files, its search for the critical delay, and the
+//! real loop's verdicts on both sides of it. (The stability classifier and
+//! the bisection are tested beside their code, in `sweep::metrics` and
+//! `sweep::critical`.)
 //!
-//! Real runs use `quick` (30 s simulated each); everything else runs on
-//! synthetic series or a synthetic runner, so the file takes seconds.
+//! Real runs use `quick` (30 s simulated each); everything else runs on a
+//! synthetic runner, so the file takes seconds.
 
 use stack_tests::*;
 use std::path::Path;
@@ -10,8 +12,6 @@ use std::sync::Mutex;
 
 use hand_stack::config::{ControllerKind, StackConfig};
 use supervisor::report::{RunDir, Summary, TimeseriesRow, TimeseriesWriter};
-use supervisor::sweep::critical::{bisect_with, Bisection};
-use supervisor::sweep::metrics::{classify, StabilityCriteria, StepInput, TraceSample};
 use supervisor::sweep::{
     run_sweep, InProcessRunner, PointError, PointResult, PointRunner, SweepError, SweepOptions,
     SWEEP_CSV_HEADER,
@@ -130,167 +130,6 @@ fn stp_is_stable_at_100_ms_and_not_at_3_s() {
     let p = &report.predictions[0];
     assert!((p.static_gain + 5.34).abs() < 0.05, "{p:?}");
     assert!((p.critical_latency_ms - 1471.0).abs() < 15.0, "{p:?}");
-}
-
-// ---- the classifier on synthetic series ----
-
-const END_S: f64 = 60.0;
-
-fn criteria() -> StabilityCriteria {
-    StabilityCriteria::for_step(StepInput::default(), END_S, 0.01, 8.8, 0.0)
-}
-
-/// e(t) after a 3° step at 1 s, sampled every 10 ms to the end.
-fn trace(e: impl Fn(f64) -> f64) -> Vec<TraceSample> {
-    (0..(END_S * 100.0) as usize)
-        .map(|k| {
-            let t = k as f64 * 0.01;
-            TraceSample {
-                t_s: t,
-                error_deg: if t < 1.0 { 0.0 } else { e(t - 1.0) },
-                min_d_n_mm: 1.0,
-            }
-        })
-        .collect()
-}
-
-/// −3 e^{σt} cos(2πt/P): the free response of a loop near its boundary.
-fn oscillation(sigma: f64, period_s: f64) -> impl Fn(f64) -> f64 {
-    move |t| -3.0 * (sigma * t).exp() * (std::f64::consts::TAU * t / period_s).cos()
-}
-
-#[test]
-fn a_decaying_oscillation_is_stable() {
-    let v = classify(&trace(oscillation(-0.05, 6.0)), false, &criteria());
-    assert!(v.stable, "{v:?}");
-    assert!(v.decay_rate_per_s.unwrap() < -0.04, "{v:?}");
-}
-
-/// 1 % below the boundary the envelope falls by only 8 % per window; a
-/// window-to-window test with a margin would call this unstable.
-#[test]
-fn a_slowly_decaying_oscillation_is_stable() {
-    for period in [5.0, 6.0, 7.3] {
-        let v = classify(&trace(oscillation(-0.009, period)), false, &criteria());
-        assert!(v.stable, "period {period}: {v:?}");
-    }
-}
-
-#[test]
-fn a_growing_oscillation_is_not_stable() {
-    for sigma in [0.003, 0.02] {
-        let v = classify(&trace(oscillation(sigma, 6.0)), false, &criteria());
-        assert!(!v.stable && v.grasp_held && v.bounded, "σ {sigma}: {v:?}");
-        assert!(!v.decays, "σ {sigma}: {v:?}");
-    }
-    // Fast growth leaves the bound.
-    let v = classify(&trace(oscillation(0.2, 6.0)), false, &criteria());
-    assert!(!v.stable && !v.bounded, "{v:?}");
-}
-
-/// A limit cycle after an initial drop: the first windows fall, the
-/// envelope does not.
-#[test]
-fn a_limit_cycle_is_not_stable() {
-    let e = |t: f64| {
-        let transient = 2.0 * (-t).exp();
-        -(1.0 + transient) * (std::f64::consts::TAU * t / 6.0).cos()
-    };
-    let v = classify(&trace(e), false, &criteria());
-    assert!(!v.stable && !v.decays, "{v:?}");
-}
-
-#[test]
-fn a_first_order_response_settles_and_is_stable() {
-    let v = classify(&trace(|t| -3.0 * (-t).exp()), false, &criteria());
-    assert!(v.stable, "{v:?}");
-    assert_eq!(v.decay_rate_per_s, None, "settled below the floor: {v:?}");
-}
-
-#[test]
-fn a_lost_grasp_is_not_stable() {
-    // Decaying, but a fingertip lets go at 20 s and the run stops there.
-    let mut tr: Vec<TraceSample> = trace(oscillation(-0.05, 6.0))
-        .into_iter()
-        .filter(|s| s.t_s <= 20.0)
-        .collect();
-    tr.last_mut().unwrap().min_d_n_mm = -0.01;
-    let v = classify(&tr, true, &criteria());
-    assert!(!v.stable && !v.grasp_held, "{v:?}");
-    assert!(v.reason.contains("grasp was lost"), "{}", v.reason);
-    // The same run reported complete but with d_n ≤ 0 in one sample.
-    let mut tr = trace(oscillation(-0.05, 6.0));
-    tr[3000].min_d_n_mm = 0.0;
-    let v = classify(&tr, false, &criteria());
-    assert!(!v.stable && !v.grasp_held, "{v:?}");
-    // And a run that stops early without saying why is not stable either.
-    let tr: Vec<TraceSample> = trace(|t| -3.0 * (-t).exp())
-        .into_iter()
-        .filter(|s| s.t_s < 40.0)
-        .collect();
-    assert!(!classify(&tr, false, &criteria()).stable);
-}
-
-#[test]
-fn a_non_finite_error_is_not_stable() {
-    let mut tr = trace(oscillation(-0.05, 6.0));
-    tr[2000].error_deg = f64::NAN;
-    let v = classify(&tr, false, &criteria());
-    assert!(!v.stable && !v.bounded, "{v:?}");
-}
-
-#[test]
-fn rising_again_from_the_floor_is_not_stable() {
-    // Settles, then something starts to grow late in the run.
-    let e = |t: f64| -3.0 * (-t).exp() + if t > 45.0 { 0.01 * (t - 45.0) } else { 0.0 };
-    let v = classify(&trace(e), false, &criteria());
-    assert!(!v.stable, "{v:?}");
-}
-
-// ---- the bisection on a synthetic monotone predicate ----
-
-#[test]
-fn bisection_finds_a_threshold_within_two_percent() {
-    for threshold in [37.3, 812.0, 1234.5, 6543.2] {
-        for per_round in [1, 3] {
-            let mut calls = 0;
-            let out = bisect_with(Bisection::new(0.02, 1.0, 10_000.0), per_round, |d| {
-                calls += 1;
-                Ok::<_, ()>(d < threshold)
-            })
-            .unwrap();
-            let c = out.critical_delay_ms.unwrap();
-            let [lo, hi] = out.bracket_ms.map(Option::unwrap);
-            assert!(lo < threshold && threshold <= hi, "{threshold}: {out:?}");
-            assert!(
-                c >= threshold && c <= threshold * 1.02 + 1.0,
-                "{threshold}: {out:?}"
-            );
-            assert!(out.converged && !out.non_monotone, "{out:?}");
-            assert_eq!(out.runs, calls);
-            assert!(calls <= 20, "{threshold}/{per_round}: {calls} runs");
-        }
-    }
-}
-
-#[test]
-fn bisection_starts_from_known_points_and_reports_non_monotone_ones() {
-    let mut b = Bisection::new(0.02, 1.0, 10_000.0);
-    b.seed(0.0, true);
-    b.seed(1000.0, true);
-    b.seed(2000.0, false);
-    let out = bisect_with(b, 1, |d| Ok::<_, ()>(d < 1500.0)).unwrap();
-    assert!(out.runs <= 6, "{out:?}");
-    assert!(
-        (1500.0..=1530.0).contains(&out.critical_delay_ms.unwrap()),
-        "{out:?}"
-    );
-
-    let mut b = Bisection::new(0.02, 1.0, 10_000.0);
-    b.seed(0.0, true);
-    b.seed(500.0, false);
-    b.seed(900.0, true);
-    assert!(b.outcome().non_monotone);
 }
 
 // ---- the pipeline on a synthetic runner ----

@@ -337,4 +337,48 @@ mod tests {
         assert_eq!(out.critical_delay_ms, Some(0.0));
         assert_eq!(out.runs, 1);
     }
+
+    #[test]
+    fn bisection_finds_a_threshold_within_two_percent() {
+        for threshold in [37.3, 812.0, 1234.5, 6543.2] {
+            for per_round in [1, 3] {
+                let mut calls = 0;
+                let out = bisect_with(Bisection::new(0.02, 1.0, 10_000.0), per_round, |d| {
+                    calls += 1;
+                    Ok::<_, ()>(d < threshold)
+                })
+                .unwrap();
+                let c = out.critical_delay_ms.unwrap();
+                let [lo, hi] = out.bracket_ms.map(Option::unwrap);
+                assert!(lo < threshold && threshold <= hi, "{threshold}: {out:?}");
+                assert!(
+                    c >= threshold && c <= threshold * 1.02 + 1.0,
+                    "{threshold}: {out:?}"
+                );
+                assert!(out.converged && !out.non_monotone, "{out:?}");
+                assert_eq!(out.runs, calls);
+                assert!(calls <= 20, "{threshold}/{per_round}: {calls} runs");
+            }
+        }
+    }
+
+    #[test]
+    fn bisection_starts_from_known_points_and_reports_non_monotone_ones() {
+        let mut b = Bisection::new(0.02, 1.0, 10_000.0);
+        b.seed(0.0, true);
+        b.seed(1000.0, true);
+        b.seed(2000.0, false);
+        let out = bisect_with(b, 1, |d| Ok::<_, ()>(d < 1500.0)).unwrap();
+        assert!(out.runs <= 6, "{out:?}");
+        assert!(
+            (1500.0..=1530.0).contains(&out.critical_delay_ms.unwrap()),
+            "{out:?}"
+        );
+
+        let mut b = Bisection::new(0.02, 1.0, 10_000.0);
+        b.seed(0.0, true);
+        b.seed(500.0, false);
+        b.seed(900.0, true);
+        assert!(b.outcome().non_monotone);
+    }
 }

@@ -508,4 +508,110 @@ mod tests {
             .unwrap_err()
             .contains("theta_o_desired_deg"));
     }
+
+    // ---- the classifier on synthetic series ----
+
+    const END_S: f64 = 60.0;
+
+    fn criteria() -> StabilityCriteria {
+        StabilityCriteria::for_step(step(), END_S, 0.01, 8.8, 0.0)
+    }
+
+    /// e(t) after a 3° step at 1 s, sampled every 10 ms to the end.
+    fn trace(e: impl Fn(f64) -> f64) -> Vec<TraceSample> {
+        series(|t| if t < 1.0 { 0.0 } else { e(t - 1.0) }, END_S)
+    }
+
+    /// −3 e^{σt} cos(2πt/P): the free response of a loop near its boundary.
+    fn oscillation(sigma: f64, period_s: f64) -> impl Fn(f64) -> f64 {
+        move |t| -3.0 * (sigma * t).exp() * (std::f64::consts::TAU * t / period_s).cos()
+    }
+
+    #[test]
+    fn a_decaying_oscillation_is_stable() {
+        let v = classify(&trace(oscillation(-0.05, 6.0)), false, &criteria());
+        assert!(v.stable, "{v:?}");
+        assert!(v.decay_rate_per_s.unwrap() < -0.04, "{v:?}");
+    }
+
+    /// 1 % below the boundary the envelope falls by only 8 % per window; a
+    /// window-to-window test with a margin would call this unstable.
+    #[test]
+    fn a_slowly_decaying_oscillation_is_stable() {
+        for period in [5.0, 6.0, 7.3] {
+            let v = classify(&trace(oscillation(-0.009, period)), false, &criteria());
+            assert!(v.stable, "period {period}: {v:?}");
+        }
+    }
+
+    #[test]
+    fn a_growing_oscillation_is_not_stable() {
+        for sigma in [0.003, 0.02] {
+            let v = classify(&trace(oscillation(sigma, 6.0)), false, &criteria());
+            assert!(!v.stable && v.grasp_held && v.bounded, "σ {sigma}: {v:?}");
+            assert!(!v.decays, "σ {sigma}: {v:?}");
+        }
+        // Fast growth leaves the bound.
+        let v = classify(&trace(oscillation(0.2, 6.0)), false, &criteria());
+        assert!(!v.stable && !v.bounded, "{v:?}");
+    }
+
+    /// A limit cycle after an initial drop: the first windows fall, the
+    /// envelope does not.
+    #[test]
+    fn a_limit_cycle_is_not_stable() {
+        let e = |t: f64| {
+            let transient = 2.0 * (-t).exp();
+            -(1.0 + transient) * (std::f64::consts::TAU * t / 6.0).cos()
+        };
+        let v = classify(&trace(e), false, &criteria());
+        assert!(!v.stable && !v.decays, "{v:?}");
+    }
+
+    #[test]
+    fn a_first_order_response_settles_and_is_stable() {
+        let v = classify(&trace(|t| -3.0 * (-t).exp()), false, &criteria());
+        assert!(v.stable, "{v:?}");
+        assert_eq!(v.decay_rate_per_s, None, "settled below the floor: {v:?}");
+    }
+
+    #[test]
+    fn a_lost_grasp_is_not_stable() {
+        // Decaying, but a fingertip lets go at 20 s and the run stops there.
+        let mut tr: Vec<TraceSample> = trace(oscillation(-0.05, 6.0))
+            .into_iter()
+            .filter(|s| s.t_s <= 20.0)
+            .collect();
+        tr.last_mut().unwrap().min_d_n_mm = -0.01;
+        let v = classify(&tr, true, &criteria());
+        assert!(!v.stable && !v.grasp_held, "{v:?}");
+        assert!(v.reason.contains("grasp was lost"), "{}", v.reason);
+        // The same run reported complete but with d_n ≤ 0 in one sample.
+        let mut tr = trace(oscillation(-0.05, 6.0));
+        tr[3000].min_d_n_mm = 0.0;
+        let v = classify(&tr, false, &criteria());
+        assert!(!v.stable && !v.grasp_held, "{v:?}");
+        // And a run that stops early without saying why is not stable either.
+        let tr: Vec<TraceSample> = trace(|t| -3.0 * (-t).exp())
+            .into_iter()
+            .filter(|s| s.t_s < 40.0)
+            .collect();
+        assert!(!classify(&tr, false, &criteria()).stable);
+    }
+
+    #[test]
+    fn a_non_finite_error_is_not_stable() {
+        let mut tr = trace(oscillation(-0.05, 6.0));
+        tr[2000].error_deg = f64::NAN;
+        let v = classify(&tr, false, &criteria());
+        assert!(!v.stable && !v.bounded, "{v:?}");
+    }
+
+    #[test]
+    fn rising_again_from_the_floor_is_not_stable() {
+        // Settles, then something starts to grow late in the run.
+        let e = |t: f64| -3.0 * (-t).exp() + if t > 45.0 { 0.01 * (t - 45.0) } else { 0.0 };
+        let v = classify(&trace(e), false, &criteria());
+        assert!(!v.stable, "{v:?}");
+    }
 }
