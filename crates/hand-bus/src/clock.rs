@@ -53,6 +53,40 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// Whose CPU time [`cpu_time_ns`] reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CpuScope {
+    /// Every thread of this process.
+    Process,
+    /// The children of this process that have exited and been waited for.
+    Children,
+    /// The calling thread only.
+    Thread,
+}
+
+/// CPU time (user + system) of `scope` so far, ns; 0 if the kernel does
+/// not say.
+pub fn cpu_time_ns(scope: CpuScope) -> u64 {
+    let who = match scope {
+        CpuScope::Process => libc::RUSAGE_SELF,
+        CpuScope::Children => libc::RUSAGE_CHILDREN,
+        CpuScope::Thread => libc::RUSAGE_THREAD,
+    };
+    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
+    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
+    // SAFETY: `ru` is a valid, writable rusage.
+    if unsafe { libc::getrusage(who, &mut ru) } != 0 {
+        return 0;
+    }
+    let ns = |t: libc::timeval| t.tv_sec as u64 * NS_PER_SEC + t.tv_usec as u64 * 1_000;
+    ns(ru.ru_utime) + ns(ru.ru_stime)
+}
+
+/// [`cpu_time_ns`] in seconds.
+pub fn cpu_time_s(scope: CpuScope) -> f64 {
+    cpu_time_ns(scope) as f64 * 1e-9
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -76,5 +110,21 @@ mod tests {
         assert!(monotonic_ns() >= deadline);
         // A deadline in the past returns at once (does not hang).
         sleep_until_ns(1);
+    }
+
+    #[test]
+    fn cpu_time_never_goes_back() {
+        for scope in [CpuScope::Process, CpuScope::Thread] {
+            let before = cpu_time_ns(scope);
+            let mut x = 0u64;
+            for i in 0..1_000_000u64 {
+                x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(i));
+            }
+            let after = cpu_time_ns(scope);
+            assert!(
+                after >= before && after > 0,
+                "{scope:?}: {before} -> {after}"
+            );
+        }
     }
 }

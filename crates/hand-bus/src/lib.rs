@@ -10,7 +10,8 @@
 //!   event beside each topic, so a receiver can block ([`WaitStrategy`]);
 //!   [`cleanup_stale_resources`] removes what dead processes left.
 //! - [`monotonic_ns`], [`PeriodicCycle`]: the clock and the absolute-deadline
-//!   cycle with wake-up latency, overruns and skipping.
+//!   cycle with wake-up latency, overruns and skipping; [`cpu_time_ns`]: CPU
+//!   time of the process, its children or a thread.
 //! - [`apply_rt`]: `SCHED_FIFO`, `mlockall`, CPU affinity, best effort.
 //! - [`TelemetryPublisher`]: one record per cycle for the supervisor.
 //!
@@ -54,7 +55,7 @@ mod transport;
 #[cfg(test)]
 mod shm_tests;
 
-pub use clock::{monotonic_ns, sleep_until_ns, NS_PER_SEC};
+pub use clock::{cpu_time_ns, cpu_time_s, monotonic_ns, sleep_until_ns, CpuScope, NS_PER_SEC};
 pub use cycle::{
     advance_deadline, is_overrun, wake_latency_ns, CycleEnd, CycleStart, MissedCycles,
     PeriodicCycle,

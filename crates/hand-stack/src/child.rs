@@ -33,7 +33,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use hand_bus::{BusError, Publisher, Subscriber, WaitStrategy};
+use hand_bus::{cpu_time_ns, BusError, CpuScope, Publisher, Subscriber, WaitStrategy};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{self, Mode, StackConfig};
@@ -172,18 +172,6 @@ static START_NS: AtomicU64 = AtomicU64::new(u64::MAX);
 /// The process's CPU time at the start of the run, ns; `u64::MAX` before.
 static START_CPU_NS: AtomicU64 = AtomicU64::new(u64::MAX);
 
-/// CPU time (user + system) of this process so far, ns.
-fn process_cpu_ns() -> u64 {
-    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
-    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
-    // SAFETY: `ru` is a valid, writable rusage.
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
-        return 0;
-    }
-    let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1_000;
-    ns(ru.ru_utime) + ns(ru.ru_stime)
-}
-
 /// Reads the supervisor's lines from stdin in a thread of its own: the
 /// `start` line, then nothing until EOF, which means the supervisor is
 /// gone and the child must stop (a SIGKILLed supervisor cannot send
@@ -218,7 +206,7 @@ pub fn wait_for_start() -> Option<u64> {
     loop {
         let t0 = START_NS.load(Ordering::Acquire);
         if t0 != u64::MAX {
-            START_CPU_NS.store(process_cpu_ns(), Ordering::Relaxed);
+            START_CPU_NS.store(cpu_time_ns(CpuScope::Process), Ordering::Relaxed);
             return Some(t0);
         }
         if stop_requested() {
@@ -290,7 +278,8 @@ pub fn child_main(
         Ok(mut done) => {
             let cpu0 = START_CPU_NS.load(Ordering::Relaxed);
             if cpu0 != u64::MAX {
-                done.cpu_s = Some(process_cpu_ns().saturating_sub(cpu0) as f64 * 1e-9);
+                done.cpu_s =
+                    Some(cpu_time_ns(CpuScope::Process).saturating_sub(cpu0) as f64 * 1e-9);
             }
             print_line(DONE_PREFIX, &done);
             std::process::ExitCode::SUCCESS

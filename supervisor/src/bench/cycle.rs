@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use hand_bus::{cpu_time_s, CpuScope};
 use hdrhistogram::Histogram;
 use indicatif::ProgressBar;
 
@@ -218,13 +219,13 @@ pub(super) fn run_cyclictest(period_ns: u64, loops: u64, priority: u8, max_us: u
         "-q".to_owned(),
     ];
     let command = format!("{} {}", exe.display(), args.join(" "));
-    let before = children_cpu_s();
+    let before = cpu_time_s(CpuScope::Children);
     let out = Command::new(&exe).args(&args).stdin(Stdio::null()).output();
     let out = match out {
         Ok(o) => o,
         Err(e) => return Cyclictest::Missing(format!("`{command}` could not start: {e}")),
     };
-    let cpu_s = children_cpu_s() - before;
+    let cpu_s = cpu_time_s(CpuScope::Children) - before;
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {
         let err = String::from_utf8_lossy(&out.stderr);
@@ -243,17 +244,6 @@ pub(super) fn run_cyclictest(period_ns: u64, loops: u64, priority: u8, max_us: u
         Ok(_) => Cyclictest::Missing(format!("`{command}` printed no histogram")),
         Err(e) => Cyclictest::Missing(format!("`{command}`: {e}")),
     }
-}
-
-fn children_cpu_s() -> f64 {
-    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
-    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
-    // SAFETY: as above.
-    if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru) } != 0 {
-        return 0.0;
-    }
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
 /// Parses the histogram `cyclictest -h` prints: one `<µs> <count>` line per

@@ -14,6 +14,8 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use hand_bus::{cpu_time_s, CpuScope};
+
 use super::BenchError;
 
 /// Name of the peer binary.
@@ -52,24 +54,12 @@ pub fn find_peer(explicit: Option<&Path>) -> Result<PathBuf, BenchError> {
 
 /// CPU time (user + system) of the calling thread, s.
 pub fn thread_cpu_s() -> f64 {
-    rusage_s(libc::RUSAGE_THREAD)
+    cpu_time_s(CpuScope::Thread)
 }
 
 /// CPU time (user + system) of the whole process, s.
 pub fn process_cpu_s() -> f64 {
-    rusage_s(libc::RUSAGE_SELF)
-}
-
-fn rusage_s(who: libc::c_int) -> f64 {
-    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
-    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
-    // SAFETY: `ru` is a valid, writable rusage.
-    let rc = unsafe { libc::getrusage(who, &mut ru) };
-    if rc != 0 {
-        return 0.0;
-    }
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    tv(ru.ru_utime) + tv(ru.ru_stime)
+    cpu_time_s(CpuScope::Process)
 }
 
 /// A running peer. Dropping it kills it if it still runs (it is our own
