@@ -4,35 +4,30 @@
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
+
+use crate::process::{sibling_binary, BinaryNotFound, OwnedChild};
 
 /// The `drive-emu` binary: beside the supervisor's executable, or in
 /// `$HAND_STACK_BIN_DIR`.
 pub fn emulator_binary() -> Result<PathBuf, String> {
-    let dir = match std::env::var_os(crate::run::BIN_DIR_ENV) {
-        Some(d) => PathBuf::from(d),
-        None => std::env::current_exe()
-            .map_err(|e| format!("cannot find the supervisor's own executable: {e}"))?
-            .parent()
-            .map(std::path::Path::to_path_buf)
-            .unwrap_or_default(),
-    };
-    let path = dir.join("drive-emu");
-    if !path.is_file() {
-        return Err(format!(
+    sibling_binary("drive-emu").map_err(|e| match e {
+        BinaryNotFound::NoOwnPath(e) => {
+            format!("cannot find the supervisor's own executable: {e}")
+        }
+        BinaryNotFound::Missing { path, .. } => format!(
             "the drive emulator {} is missing; build it with `cargo build --workspace --bins` \
              (it is a binary of the hand-io package, which `cargo build -p supervisor` does not build)",
             path.display()
-        ));
-    }
-    Ok(path)
+        ),
+    })
 }
 
 /// A `drive-emu` process on a free loopback port, stopped (SIGTERM, then
 /// reaped) when dropped.
 pub struct DriveEmulator {
-    child: Child,
+    child: OwnedChild,
     addr: SocketAddr,
 }
 
@@ -43,20 +38,22 @@ impl DriveEmulator {
     /// process's stderr, each line prefixed `drive-emu:`.
     pub fn start(duration: Duration, extra: &[String]) -> Result<Self, String> {
         let bin = emulator_binary()?;
-        let mut child = Command::new(&bin)
-            .args(["--listen", "127.0.0.1:0", "--duration-s"])
-            .arg(format!(
-                "{:.3}",
-                duration.as_secs_f64().clamp(1.0, 86_400.0)
-            ))
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .map_err(|e| format!("cannot start {}: {e}", bin.display()))?;
+        let mut child = OwnedChild::spawn(
+            Command::new(&bin)
+                .args(["--listen", "127.0.0.1:0", "--duration-s"])
+                .arg(format!(
+                    "{:.3}",
+                    duration.as_secs_f64().clamp(1.0, 86_400.0)
+                ))
+                .args(extra)
+                .stdin(Stdio::null())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::inherit()),
+            libc::SIGTERM,
+        )
+        .map_err(|e| format!("cannot start {}: {e}", bin.display()))?;
         let mut line = String::new();
-        let read = BufReader::new(child.stdout.take().expect("piped")).read_line(&mut line);
+        let read = BufReader::new(child.take_stdout().expect("piped")).read_line(&mut line);
         let addr = read
             .ok()
             .and_then(|_| line.trim().strip_prefix("drive-emu: listening on "))
@@ -64,8 +61,7 @@ impl DriveEmulator {
         match addr {
             Some(addr) => Ok(DriveEmulator { child, addr }),
             None => {
-                let _ = child.kill();
-                let status = child.wait().map(|s| s.to_string()).unwrap_or_default();
+                let status = child.kill().map(|s| s.to_string()).unwrap_or_default();
                 Err(format!(
                     "the drive emulator did not start ({status}; its message is above); \
                      first line {line:?}"
@@ -81,14 +77,6 @@ impl DriveEmulator {
 
     /// Its pid.
     pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-}
-
-impl Drop for DriveEmulator {
-    fn drop(&mut self) {
-        // SAFETY: signalling our own, not yet reaped child by its pid.
-        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
-        let _ = self.child.wait();
+        self.child.pid()
     }
 }

@@ -3,7 +3,7 @@
 //! The request goes on `<instance>/supervisor/control` as a
 //! [`ControlRequest`]; the stack's vision process applies it from its next
 //! captured frame (or refuses it, keeping its old timing) and answers on
-//! `<instance>/vision/control_reply` (see [`crate::procs::vision`]). This
+//! `<instance>/vision/control_reply` (see the `vision-sim` binary). This
 //! side only sends, waits for the answer to its own request, and says what
 //! happened. The range check is the stack's: the same function
 //! ([`hand_stack::camera::check_timing`]) judges scheduled and live changes, so

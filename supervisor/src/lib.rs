@@ -9,6 +9,7 @@ pub mod hardware;
 pub mod histogram;
 pub mod inject;
 pub mod plot;
+pub mod process;
 pub mod report;
 pub mod run;
 pub mod simulate;

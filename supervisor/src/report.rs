@@ -1,5 +1,6 @@
 //! The files of a run: `timeseries.csv`, `summary.json`, the effective
-//! `stack.toml`, and where they go.
+//! `stack.toml`, and where they go; the rows and summary sections that
+//! `simulate` and `run` both write.
 //!
 //! Rows are SI inside ([`TimeseriesRow`]); the files are in degrees and
 //! millimetres, which is what a person reads and what the paper plots.
@@ -11,9 +12,12 @@ use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use camera_model::Estimate;
 use control_laws::Trajectory;
+use hand_model::{InitialGrasp, Observation};
 use serde::{Deserialize, Serialize};
 
+use hand_stack::closed_loop::Command;
 use hand_stack::config::StackConfig;
 
 /// The columns of `timeseries.csv`, in order.
@@ -64,6 +68,38 @@ pub struct TimeseriesRow {
     /// Age of the vision estimate the controller used (time since its
     /// exposure), ms; NaN before the first frame arrives.
     pub estimate_age_ms: f64,
+}
+
+/// One row of the timeseries from what the three parts saw and did in one
+/// sample. `simulate` and the multi-process stack build their rows with
+/// this same function, from the samples they computed or received.
+pub fn timeseries_row(
+    t_ns: u64,
+    obs: &Observation,
+    estimate: Option<&Estimate>,
+    cmd: &Command,
+    vision_delay_ms: f64,
+) -> TimeseriesRow {
+    TimeseriesRow {
+        t_s: t_ns as f64 * 1e-9,
+        theta_o: obs.object[2],
+        theta_o_desired: cmd.theta_o_desired,
+        theta_o_measured: estimate.map_or(f64::NAN, |e| e.theta_rad),
+        theta_11: obs.index_joints[0],
+        theta_11_desired: cmd.theta11_desired,
+        theta_21: obs.thumb_joints[0],
+        theta_21_desired: cmd.theta21_desired,
+        u_11: cmd.torques.index[0],
+        u_21: cmd.torques.thumb[0],
+        u_12: cmd.torques.index[1],
+        u_22: cmd.torques.thumb[1],
+        d_n1: obs.d_n[0],
+        d_n2: obs.d_n[1],
+        d_t1: obs.d_t[0],
+        d_t2: obs.d_t[1],
+        vision_delay_ms,
+        estimate_age_ms: estimate.map_or(f64::NAN, |e| e.age_ns(t_ns) as f64 * 1e-6),
+    }
 }
 
 /// Streams rows to `timeseries.csv` through a `BufWriter`; nothing is held
@@ -229,6 +265,21 @@ impl Summary {
         std::fs::write(path, self.to_json_string())
             .map_err(|e| io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display())))
     }
+}
+
+/// The `initial_grasp` section of `summary.json`: the equilibrium the run
+/// started from, and the fingertips' deformation in its first row (`null`
+/// without rows).
+pub fn initial_grasp_section(
+    grasp: &InitialGrasp,
+    first_row: Option<&TimeseriesRow>,
+) -> serde_json::Value {
+    serde_json::json!({
+        "theta11_desired_deg": grasp.theta11_desired.to_degrees(),
+        "theta21_desired_deg": grasp.theta21_desired.to_degrees(),
+        "holding_torque_nm": grasp.holding_torque,
+        "d_n_mm": first_row.map(|r| [r.d_n1 * 1e3, r.d_n2 * 1e3]),
+    })
 }
 
 /// Builds a [`Summary`] one row at a time, so the closed loop need not keep

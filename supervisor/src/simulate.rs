@@ -2,11 +2,12 @@
 //! process, in simulated time, as fast as the machine allows.
 
 use crate::plot::{plot_fig3, PlotError};
-use crate::report::{RunDir, Summary, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
-use camera_model::Estimate;
-use hand_model::{GraspError, ModelError, Observation};
+use crate::report::{
+    initial_grasp_section, timeseries_row, RunDir, Summary, SummaryBuilder, TimeseriesWriter,
+};
+use hand_model::{GraspError, ModelError};
 use hand_stack::camera::{report_sections, Camera};
-use hand_stack::closed_loop::{Command, ControllerSim, JointReading, PlantSim, StartPoint};
+use hand_stack::closed_loop::{ControllerSim, JointReading, PlantSim, StartPoint};
 use hand_stack::config::StackConfig;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,38 +35,6 @@ pub struct SimulateReport {
     pub dir: PathBuf,
     /// Why the run stopped early, if it did (the report is still written).
     pub stopped: Option<ModelError>,
-}
-
-/// One row of the timeseries from what the three parts saw and did in one
-/// sample. The multi-process stack builds its rows with this same function
-/// from the samples it receives.
-pub fn timeseries_row(
-    t_ns: u64,
-    obs: &Observation,
-    estimate: Option<&Estimate>,
-    cmd: &Command,
-    vision_delay_ms: f64,
-) -> TimeseriesRow {
-    TimeseriesRow {
-        t_s: t_ns as f64 * 1e-9,
-        theta_o: obs.object[2],
-        theta_o_desired: cmd.theta_o_desired,
-        theta_o_measured: estimate.map_or(f64::NAN, |e| e.theta_rad),
-        theta_11: obs.index_joints[0],
-        theta_11_desired: cmd.theta11_desired,
-        theta_21: obs.thumb_joints[0],
-        theta_21_desired: cmd.theta21_desired,
-        u_11: cmd.torques.index[0],
-        u_21: cmd.torques.thumb[0],
-        u_12: cmd.torques.index[1],
-        u_22: cmd.torques.thumb[1],
-        d_n1: obs.d_n[0],
-        d_n2: obs.d_n[1],
-        d_t1: obs.d_t[0],
-        d_t2: obs.d_t[1],
-        vision_delay_ms,
-        estimate_age_ms: estimate.map_or(f64::NAN, |e| e.age_ns(t_ns) as f64 * 1e-6),
-    }
 }
 
 /// Runs the closed loop of `cfg` and writes the run's files into `out`:
@@ -125,12 +94,7 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
     summary
         .insert_section(
             "initial_grasp",
-            serde_json::json!({
-                "theta11_desired_deg": start.grasp.theta11_desired.to_degrees(),
-                "theta21_desired_deg": start.grasp.theta21_desired.to_degrees(),
-                "holding_torque_nm": start.grasp.holding_torque,
-                "d_n_mm": rows.first().map(|r| [r.d_n1 * 1e3, r.d_n2 * 1e3]),
-            }),
+            initial_grasp_section(&start.grasp, rows.first()),
         )
         .map_err(std::io::Error::other)?;
     for (name, value) in report_sections(camera.injections(), camera.estimator_report().as_ref()) {

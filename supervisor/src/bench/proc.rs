@@ -10,13 +10,14 @@ use std::io::Read;
 use std::os::fd::RawFd;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus, Stdio};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use hand_bus::{cpu_time_s, CpuScope};
 
 use super::BenchError;
+use crate::process::OwnedChild;
 
 /// Name of the peer binary.
 pub const PEER_BIN: &str = "bench-peer";
@@ -67,7 +68,7 @@ pub fn process_cpu_s() -> f64 {
 /// spinning peer behind.
 pub struct Peer {
     case: String,
-    child: Option<Child>,
+    child: OwnedChild,
     stdout: Option<JoinHandle<String>>,
     stderr: Option<JoinHandle<String>>,
 }
@@ -138,18 +139,19 @@ impl Peer {
                 Ok(())
             });
         }
-        let mut child = cmd.spawn().map_err(|e| BenchError::Case {
-            case: case.to_owned(),
-            detail: format!(
-                "cannot start {} ({e}); build it with `cargo build -p supervisor --bins`",
-                exe.display()
-            ),
-        })?;
-        let stdout = drain(child.stdout.take());
-        let stderr = drain(child.stderr.take());
+        let mut child =
+            OwnedChild::spawn(&mut cmd, libc::SIGKILL).map_err(|e| BenchError::Case {
+                case: case.to_owned(),
+                detail: format!(
+                    "cannot start {} ({e}); build it with `cargo build -p supervisor --bins`",
+                    exe.display()
+                ),
+            })?;
+        let stdout = drain(child.take_stdout());
+        let stderr = drain(child.take_stderr());
         Ok(Peer {
             case: case.to_owned(),
-            child: Some(child),
+            child,
             stdout,
             stderr,
         })
@@ -157,9 +159,7 @@ impl Peer {
 
     /// `Some(status)` when the peer has exited.
     pub fn exited(&mut self) -> Option<ExitStatus> {
-        self.child
-            .as_mut()
-            .and_then(|c| c.try_wait().ok().flatten())
+        self.child.try_wait().ok().flatten()
     }
 
     /// An error describing why the case failed with `detail`, with the
@@ -167,7 +167,7 @@ impl Peer {
     /// still runs).
     pub fn failure(mut self, detail: String) -> BenchError {
         let status = self.exited();
-        self.kill();
+        let _ = self.child.kill();
         let stderr = self
             .stderr
             .take()
@@ -188,15 +188,6 @@ impl Peer {
         }
     }
 
-    fn kill(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            if c.try_wait().ok().flatten().is_none() {
-                let _ = c.kill();
-            }
-            let _ = c.wait();
-        }
-    }
-
     /// Waits up to `timeout` for the peer to exit, then parses its output;
     /// an error if it fails, hangs or reports no `cpu_s`.
     pub fn finish(mut self, timeout: Duration) -> Result<PeerOutput, BenchError> {
@@ -213,7 +204,6 @@ impl Peer {
             }
             std::thread::sleep(Duration::from_millis(2));
         };
-        self.child = None;
         let stdout = self
             .stdout
             .take()
@@ -248,11 +238,5 @@ impl Peer {
             cpu_s,
             stderr,
         })
-    }
-}
-
-impl Drop for Peer {
-    fn drop(&mut self) {
-        self.kill();
     }
 }

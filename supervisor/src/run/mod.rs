@@ -1,0 +1,163 @@
+//! `supervisor run`: the stack as four processes over iceoryx2.
+//!
+//! The supervisor
+//!
+//! 1. refuses what cannot run before starting anything (configuration,
+//!    instance name, missing process binaries: [`RunError::Refused`], exit
+//!    code 2), cleans the iceoryx2 resources of dead processes, writes the
+//!    effective configuration into the run directory, and opens its own
+//!    ports (it subscribes to state, estimate, command and the three
+//!    telemetry topics);
+//! 2. starts `plant`, `vision-sim` and `controller` from the directory of
+//!    its own executable, each in a process group of its own, and waits for
+//!    their `READY` lines (each child says it only once all its peers'
+//!    ports are connected) and for a publisher on each of its own
+//!    subscriptions; then writes `start <t0>` to every child's stdin
+//!    (protocol: [`hand_stack::child`]);
+//! 3. records: a timeseries row per plant sample (built with
+//!    [`timeseries_row`](crate::report::timeseries_row), as `supervisor
+//!    simulate` does), the HDR histograms of the telemetry, the plant's
+//!    safety counters; shows live progress on a terminal; watches the
+//!    children (exit, or no telemetry for
+//!    `supervisor.heartbeat_timeout_ms`);
+//! 4. stops the children in order — controller, vision, plant — each with
+//!    SIGTERM (and SIGCONT, so a stopped process can act on it), then
+//!    SIGKILL after [`STOP_GRACE`]. In real time the plant is stopped last,
+//!    after it has gone to its safe output (it is the process that holds
+//!    the hand), and that transition is recorded;
+//! 5. writes the report: the files of `simulate` (timeseries.csv,
+//!    summary.json, fig3.svg, config.toml), `histograms/NAME.hgrm` and
+//!    `histograms/latency.svg`, and in summary.json the sections `run`,
+//!    `processes`, `latency`, `watchdog`.
+//!
+//! The submodules follow these steps: `children` (the processes: start,
+//! their lines, their exits, the stop in order), `ports` and `recorder`
+//! (what is recorded, and how samples become rows), `phases` (set-up,
+//! start, recording, stop), `report` (the files, a function per section).
+//!
+//! # Lockstep
+//!
+//! The plant is the clock master. Rows are written in sample order from
+//! state k, the estimate answering k and the command answering k; after
+//! writing, the supervisor publishes the number of rows written on its
+//! telemetry topic, and the plant never runs more than
+//! [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW) samples ahead
+//! of it, so no sample is ever overwritten in a buffer. The run ends when
+//! every row is written (or the plant reports a lost grasp); the children
+//! exit by themselves on the plant's `STOPPING` state.
+//!
+//! # Real time
+//!
+//! The row of sample k uses state k, the command answering k and the
+//! estimate that command used (looked up by its `estimate_seq`), times on
+//! the run's axis (`t0` = 0). A sample whose command never came (the
+//! controller skipped it) has no row; `run.rows_missing` counts them.
+//! Telemetry of the cycles after the run's end is not recorded.
+
+use std::path::PathBuf;
+
+use hand_bus::{cleanup_stale_resources, monotonic_ns, Bus, BusError};
+use hand_stack::closed_loop::StartPoint;
+use hand_stack::config::{Mode, StackConfig};
+use hand_stack::signals;
+
+use crate::report::{RunDir, TimeseriesWriter};
+
+mod children;
+mod phases;
+mod ports;
+mod progress;
+mod recorder;
+mod report;
+
+pub use crate::process::BIN_DIR_ENV;
+pub use children::{ChildFailure, CHILD_BINARIES, STOP_GRACE};
+pub use phases::{END_GRACE_NS, SAFE_OUTPUT_MARGIN, SETUP_TIMEOUT, START_LEAD_NS};
+pub use report::RunOutcome;
+
+use children::{find_child_binaries, Children};
+use ports::Ports;
+use recorder::Recorder;
+
+/// Why `supervisor run` could not run or could not report.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Refused before anything started (exit code 2).
+    #[error("{0}")]
+    Refused(String),
+    /// The supervisor's own iceoryx2 set-up failed; nothing was started.
+    #[error("{0}")]
+    Bus(#[from] BusError),
+    /// No initial grasp for this configuration; nothing was started.
+    #[error("{0}")]
+    Grasp(#[from] hand_model::GraspError),
+    /// Writing the report failed.
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// What `supervisor run` is asked to do.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The validated configuration (with `--instance` and `--duration`
+    /// applied).
+    pub config: StackConfig,
+    /// The run directory.
+    pub out: PathBuf,
+    /// Real time or lockstep.
+    pub mode: Mode,
+}
+
+/// Runs the stack; see the module documentation. Refusals come back as
+/// [`RunError::Refused`] before anything has started; once the children
+/// run, every outcome (a child's death included) writes the report and
+/// comes back as a [`RunOutcome`].
+pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
+    let cfg = &opts.config;
+    let mode = opts.mode;
+    cfg.check_mode(mode)
+        .map_err(|e| RunError::Refused(e.to_string()))?;
+    let binaries = find_child_binaries().map_err(RunError::Refused)?;
+    signals::install_stop_handlers();
+    clean_up_after_dead_processes()?;
+    let start = StartPoint::new(cfg)?;
+    let instance = cfg.instance();
+    let bus = Bus::open(instance, "supervisor")?;
+    let ports = Ports::open(&bus, cfg)?;
+
+    let dir = RunDir::create(&opts.out)?;
+    dir.write_config(cfg)?;
+    let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
+    let mut rec = Recorder::new(cfg, mode, writer);
+
+    let setup_began = monotonic_ns();
+    let (mut children, failed_start) =
+        Children::start(&binaries, &dir.config_toml(), instance, mode);
+    children.announce(instance, mode);
+    let (end, last_rows) = phases::run_phases(
+        cfg,
+        &ports,
+        &mut rec,
+        &mut children,
+        failed_start,
+        setup_began,
+    );
+    let outcome = report::write_report(cfg, &start, &dir, rec, &children, end)?;
+    last_rows?;
+    Ok(outcome)
+}
+
+/// Removes the iceoryx2 resources that dead processes left, saying so.
+fn clean_up_after_dead_processes() -> Result<(), BusError> {
+    let cleanup = cleanup_stale_resources()?;
+    if cleanup.removed_dead_nodes > 0 {
+        eprintln!(
+            "supervisor: removed the iceoryx2 resources of {} dead process(es)",
+            cleanup.removed_dead_nodes
+        );
+    }
+    for w in &cleanup.warnings {
+        eprintln!("supervisor: warning: {w}");
+    }
+    Ok(())
+}

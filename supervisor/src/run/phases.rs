@@ -1,0 +1,269 @@
+//! The phases of a run once its files and ports are open and its children
+//! started: set-up (every child `READY`, every port connected), the start,
+//! the recording, the stop in order.
+
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+use hand_bus::{monotonic_ns, BusError};
+use hand_stack::config::{Mode, StackConfig};
+use hand_stack::signals;
+
+use super::children::{ChildFailure, Children};
+use super::ports::Ports;
+use super::progress::Progress;
+use super::recorder::Recorder;
+
+/// Time the children have, from their start, to say `READY`.
+pub const SETUP_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// How far ahead of "now" the real-time start `t0` is set, so that every
+/// child has read its `start` line before the first deadline.
+pub const START_LEAD_NS: u64 = 30_000_000;
+
+/// Real time: how long after the run's last sample the supervisor waits
+/// for the stragglers (last commands and telemetry) before stopping.
+pub const END_GRACE_NS: u64 = 200_000_000;
+
+/// Real time: how long the plant may take, after the controller stopped,
+/// to go to its safe output before it is stopped anyway: its watchdog plus
+/// this margin.
+pub const SAFE_OUTPUT_MARGIN: Duration = Duration::from_millis(300);
+
+/// How the run ended.
+pub(super) struct RunEnd {
+    /// The first child failure, if any.
+    pub(super) failure: Option<ChildFailure>,
+    /// The signal that interrupted the run, if one did.
+    pub(super) interrupted: Option<i32>,
+    /// Wall-clock time of the recording (of the set-up, if the run never
+    /// started), s.
+    pub(super) wall_s: f64,
+}
+
+/// Why a phase ended before its time.
+enum Halt {
+    Failed(ChildFailure),
+    Interrupted(i32),
+}
+
+/// Takes the children through set-up, start, recording and stop.
+/// `failed_start`: the child that could not be started, if one could not
+/// (the others are then only stopped); `setup_began_ns`: when the first was
+/// started.
+///
+/// Returns how the run ended, and apart from it the result of writing the
+/// last rows: a row that cannot be written (a full disk) must not cost the
+/// rest of the report.
+pub(super) fn run_phases(
+    cfg: &StackConfig,
+    ports: &Ports,
+    rec: &mut Recorder,
+    children: &mut Children,
+    failed_start: Option<ChildFailure>,
+    setup_began_ns: u64,
+) -> (RunEnd, std::io::Result<u64>) {
+    let mut wall = Instant::now();
+    let mut t0 = 0;
+    let halt = match failed_start {
+        Some(f) => Some(Halt::Failed(f)),
+        None => wait_until_ready(ports, children, setup_began_ns),
+    };
+    let halt = match halt {
+        Some(h) => Some(h),
+        None => {
+            t0 = start(rec, children);
+            wall = Instant::now();
+            record(cfg, ports, rec, children, t0)
+        }
+    };
+    let wall_s = wall.elapsed().as_secs_f64();
+    let last_rows = stop(cfg, ports, rec, children);
+    let (failure, interrupted) = match halt {
+        None => (None, None),
+        Some(Halt::Failed(f)) => (Some(f), None),
+        Some(Halt::Interrupted(sig)) => (None, Some(sig)),
+    };
+    // A child that crashed while being stopped is still a failure.
+    let failure = failure.or_else(|| children.crashed(t0));
+    let end = RunEnd {
+        failure,
+        interrupted,
+        wall_s,
+    };
+    (end, last_rows)
+}
+
+/// Takes every sample that arrived into the recorder; a child whose
+/// telemetry arrived is alive.
+fn take_samples(
+    ports: &Ports,
+    rec: &mut Recorder,
+    children: &mut Children,
+) -> Result<(), BusError> {
+    let now = monotonic_ns();
+    let heard = ports.drain_telemetry(rec)?;
+    children.heard_from(heard, now);
+    ports.drain_samples(rec)
+}
+
+/// Set-up: waits until every child has said `READY` and every port of ours
+/// is connected.
+fn wait_until_ready(ports: &Ports, children: &mut Children, began_ns: u64) -> Option<Halt> {
+    let deadline = Instant::now() + SETUP_TIMEOUT;
+    loop {
+        children.handle_events();
+        if let Some(f) = children.first_exit(began_ns) {
+            return Some(Halt::Failed(f));
+        }
+        if signals::stop_requested() {
+            return Some(Halt::Interrupted(signals::last_signal()));
+        }
+        if children.all_ready() && ports.all_connected() {
+            return None;
+        }
+        if Instant::now() >= deadline {
+            let slow = children.not_ready();
+            return Some(Halt::Failed(ChildFailure {
+                process: slow.first().copied().unwrap_or("supervisor").into(),
+                what: format!(
+                    "did not become ready within {} s ({} not ready)",
+                    SETUP_TIMEOUT.as_secs(),
+                    slow.join(", ")
+                ),
+                exit_code: None,
+                signal: None,
+                at_s: 0.0,
+                stderr_tail: Vec::new(),
+            }));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// Sets the run's start `t0`, sends it to every child, and returns it.
+fn start(rec: &mut Recorder, children: &mut Children) -> u64 {
+    let (t0, epoch_ns) = match rec.mode {
+        Mode::Realtime => {
+            let t0 = monotonic_ns() + START_LEAD_NS;
+            (t0, t0)
+        }
+        Mode::Lockstep => (monotonic_ns(), 0),
+    };
+    rec.epoch_ns = epoch_ns;
+    children.send_start(t0);
+    println!("supervisor: run started");
+    let _ = std::io::stdout().flush();
+    t0
+}
+
+/// The run phase: from `t0` until every row is written, the time is up, a
+/// child fails, or a signal arrives.
+fn record(
+    cfg: &StackConfig,
+    ports: &Ports,
+    rec: &mut Recorder,
+    children: &mut Children,
+    t0: u64,
+) -> Option<Halt> {
+    let mode = rec.mode;
+    let end_ns = t0 + rec.samples * rec.period_ns;
+    let mut progress = Progress::new();
+    let mut acked = 0;
+    let halt = loop {
+        if let Err(e) = take_samples(ports, rec, children) {
+            eprintln!("supervisor: {e}");
+        }
+        if let Err(e) = rec.write_rows() {
+            eprintln!("supervisor: writing the timeseries failed: {e}");
+        }
+        if mode == Mode::Lockstep && rec.next_row > acked {
+            acked = rec.next_row;
+            if let Err(e) = ports.acknowledge(acked) {
+                eprintln!("supervisor: {e}");
+            }
+        }
+        children.handle_events();
+
+        if rec.complete() || (mode == Mode::Realtime && monotonic_ns() >= end_ns + END_GRACE_NS) {
+            break None;
+        }
+        if signals::stop_requested() {
+            break Some(Halt::Interrupted(signals::last_signal()));
+        }
+        if let Some(i) = children.exited() {
+            // Take what it published before it went, then judge.
+            let _ = take_samples(ports, rec, children);
+            let _ = rec.write_rows();
+            children.handle_events();
+            // Lockstep: every child exits by itself after the plant's last
+            // state; a lost grasp also ends the run (not a child failure).
+            let run_over = rec.next_row >= rec.samples
+                || rec.grasp_lost_seq.is_some()
+                || rec.drives_stopped_seq.is_some();
+            break children.exit_failure(i, t0, run_over).map(Halt::Failed);
+        }
+        let now = monotonic_ns();
+        if let Some(f) = silent_child(cfg, children, now, t0) {
+            break Some(Halt::Failed(f));
+        }
+        let shown_s = match mode {
+            Mode::Realtime => now.saturating_sub(t0) as f64 * 1e-9,
+            Mode::Lockstep => rec.seconds_at(rec.next_row),
+        };
+        progress.show(
+            shown_s,
+            cfg.duration_s(),
+            rec.rows.last(),
+            [0, 1, 2].map(|i| rec.procs[i].deadline_misses),
+        );
+        std::thread::sleep(match mode {
+            Mode::Lockstep => Duration::from_micros(500),
+            Mode::Realtime => Duration::from_millis(2),
+        });
+    };
+    progress.clear();
+    halt
+}
+
+/// The first child without telemetry for `supervisor.heartbeat_timeout_ms`
+/// at `now`, as a failure.
+fn silent_child(cfg: &StackConfig, children: &Children, now: u64, t0: u64) -> Option<ChildFailure> {
+    let c = children.silent(now, cfg.heartbeat_timeout_ns())?;
+    Some(ChildFailure {
+        process: c.name().into(),
+        what: format!(
+            "stopped publishing (no telemetry for {} ms, supervisor.heartbeat_timeout_ms)",
+            cfg.supervisor.heartbeat_timeout_ms
+        ),
+        exit_code: None,
+        signal: None,
+        at_s: (now as f64 - t0 as f64) * 1e-9,
+        stderr_tail: c.stderr_tail(),
+    })
+}
+
+/// Stops the children in order, still recording (the plant's last
+/// states), then writes the rows that are complete.
+fn stop(
+    cfg: &StackConfig,
+    ports: &Ports,
+    rec: &mut Recorder,
+    children: &mut Children,
+) -> std::io::Result<u64> {
+    // In real time the plant holds the hand: once the controller is gone it
+    // must reach its safe output, and that is recorded.
+    let plant_patience = (rec.mode == Mode::Realtime)
+        .then(|| Duration::from_nanos(cfg.watchdog_ns()) + SAFE_OUTPUT_MARGIN);
+    children.stop_in_order(plant_patience, |children| {
+        let _ = take_samples(ports, rec, children);
+        rec.at_safe_output()
+    });
+    let _ = take_samples(ports, rec, children);
+    let rows = rec.write_rows();
+    if let Err(e) = &rows {
+        eprintln!("supervisor: the last rows could not be written: {e}");
+    }
+    children.handle_events();
+    rows
+}

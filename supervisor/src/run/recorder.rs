@@ -1,0 +1,397 @@
+//! The recorder: the plant's states, the estimates and the commands
+//! matched into timeseries rows, the telemetry into histograms and
+//! counters, the plant's safety into the watchdog record.
+
+use std::collections::VecDeque;
+use std::fs::File;
+
+use hand_bus::{CycleTelemetry, PlantState, TorqueCommand, VisionEstimate, NOT_MEASURED};
+use hand_stack::config::{Mode, StackConfig};
+use hand_stack::convert::{command_of, estimate_of, observation_of};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+use super::children::{CONTROLLER, PLANT, VISION};
+use crate::histogram::LatencyRecorder;
+use crate::report::{timeseries_row, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
+
+/// Samples kept for matching, per kind: far more than a command can lag
+/// behind its state.
+const RING_SIZE: usize = 1024;
+
+/// A ring of the last samples by a key (their seq), for matching a command
+/// with its state and estimate.
+struct Ring<T: Copy> {
+    slots: Vec<Option<(u64, T)>>,
+    newest: Option<u64>,
+}
+
+impl<T: Copy> Ring<T> {
+    fn new(size: usize) -> Self {
+        Self {
+            slots: vec![None; size],
+            newest: None,
+        }
+    }
+
+    fn insert(&mut self, key: u64, value: T) {
+        let n = self.slots.len() as u64;
+        self.slots[(key % n) as usize] = Some((key, value));
+        self.newest = Some(self.newest.map_or(key, |k| k.max(key)));
+    }
+
+    fn get(&self, key: u64) -> Option<&T> {
+        let n = self.slots.len() as u64;
+        match &self.slots[(key % n) as usize] {
+            Some((k, v)) if *k == key => Some(v),
+            _ => None,
+        }
+    }
+
+    /// Whether a sample with `key` has been or will never be seen (a newer
+    /// one already arrived), as opposed to "not yet".
+    fn passed(&self, key: u64) -> bool {
+        self.newest.is_some_and(|n| n >= key)
+    }
+}
+
+/// What a child's telemetry said about its cycles during the run.
+#[derive(Default)]
+pub(super) struct ProcessStats {
+    last_cycle: Option<u64>,
+    /// Cycles whose record never came.
+    pub(super) sequence_gaps: u64,
+    /// The largest overrun count it reported.
+    pub(super) deadline_misses: u64,
+    /// Records taken.
+    pub(super) records: u64,
+}
+
+/// The latency histograms of the run, in ns.
+pub(super) struct Histograms {
+    wakeup: [LatencyRecorder; 3],
+    compute: [LatencyRecorder; 3],
+    sensor_to_actuator: LatencyRecorder,
+    estimate_age: LatencyRecorder,
+    /// Plant cycles whose command did not arrive before the next deadline.
+    pub(super) commands_late: u64,
+}
+
+impl Histograms {
+    fn new() -> Self {
+        Self {
+            wakeup: Default::default(),
+            compute: Default::default(),
+            sensor_to_actuator: LatencyRecorder::new(),
+            estimate_age: LatencyRecorder::new(),
+            commands_late: 0,
+        }
+    }
+
+    /// Every histogram by the name of its `histograms/NAME.hgrm`.
+    pub(super) fn named(&self) -> Vec<(&'static str, &Histogram<u64>)> {
+        vec![
+            ("plant_wakeup", self.wakeup[PLANT].histogram()),
+            ("vision_wakeup", self.wakeup[VISION].histogram()),
+            ("controller_wakeup", self.wakeup[CONTROLLER].histogram()),
+            ("plant_compute", self.compute[PLANT].histogram()),
+            ("vision_compute", self.compute[VISION].histogram()),
+            ("controller_compute", self.compute[CONTROLLER].histogram()),
+            ("sensor_to_actuator", self.sensor_to_actuator.histogram()),
+            ("estimate_age", self.estimate_age.histogram()),
+        ]
+    }
+}
+
+/// What the plant's states said about its safety.
+#[derive(Default, Serialize)]
+pub(super) struct WatchdogRecord {
+    /// Watchdog trips counted by the plant up to the run's last sample.
+    trips_during_run: u64,
+    /// Watchdog trips counted by the plant up to its last state.
+    trips_total: u64,
+    /// Commands refused, as the plant's states count them.
+    refused_commands: u64,
+    /// The state whose step used the last fresh command (the first state
+    /// with the final `applied_command_seq`).
+    last_command_applied_at_state: Option<u64>,
+    /// The first state after it flagged `WATCHDOG_SAFE_OUTPUT`.
+    safe_output_at_state: Option<u64>,
+    /// The difference: cycles from the last command to the safe output.
+    cycles_to_safe_output: Option<u64>,
+    /// What the watchdog promises: watchdog_ms / control period + 1 cycles.
+    cycles_to_safe_output_limit: u64,
+    /// States flagged `WATCHDOG_SAFE_OUTPUT` during the run.
+    safe_output_states_during_run: u64,
+    /// States flagged `COMMAND_REFUSED`.
+    refused_flag_states: u64,
+}
+
+impl WatchdogRecord {
+    /// Fills in what follows from the whole run: the cycles from the last
+    /// command to the safe output.
+    pub(super) fn close(&mut self) {
+        if let (Some(last), Some(safe)) = (
+            self.last_command_applied_at_state,
+            self.safe_output_at_state,
+        ) {
+            self.cycles_to_safe_output = Some(safe.saturating_sub(last));
+        }
+    }
+}
+
+/// Everything the run records, as the samples arrive.
+pub(super) struct Recorder {
+    pub(super) mode: Mode,
+    pub(super) period_ns: u64,
+    /// Samples of the whole run.
+    pub(super) samples: u64,
+    /// Real time: `t0`; lockstep: 0 (times are simulated).
+    pub(super) epoch_ns: u64,
+    default_delay_ms: f64,
+    states: Ring<PlantState>,
+    estimates: Ring<VisionEstimate>,
+    pending: VecDeque<TorqueCommand>,
+    /// The sample of the next row to write: every row before it is written.
+    pub(super) next_row: u64,
+    pub(super) writer: TimeseriesWriter<File>,
+    pub(super) summary: SummaryBuilder,
+    pub(super) rows: Vec<TimeseriesRow>,
+    pub(super) hist: Histograms,
+    /// By child index.
+    pub(super) procs: [ProcessStats; 3],
+    pub(super) watchdog: WatchdogRecord,
+    last_applied: u64,
+    /// The first state flagged `GRASP_LOST`.
+    pub(super) grasp_lost_seq: Option<u64>,
+    /// Backend canopen: the first state saying every drive is in quick stop.
+    pub(super) drives_stopped_seq: Option<u64>,
+    last_state_seq: Option<u64>,
+    /// Plant states that never arrived.
+    pub(super) state_gaps: u64,
+}
+
+impl Recorder {
+    /// A recorder for `cfg` in `mode`, writing its rows with `writer`.
+    pub(super) fn new(cfg: &StackConfig, mode: Mode, writer: TimeseriesWriter<File>) -> Self {
+        let period_ns = cfg.control_period_ns();
+        let samples = cfg.total_samples();
+        Self {
+            mode,
+            period_ns,
+            samples,
+            epoch_ns: 0,
+            default_delay_ms: cfg.camera().latency_ns as f64 * 1e-6,
+            states: Ring::new(RING_SIZE),
+            estimates: Ring::new(RING_SIZE),
+            pending: VecDeque::new(),
+            next_row: 0,
+            writer,
+            summary: SummaryBuilder::new(
+                cfg.controller_kind().as_str(),
+                &cfg.trajectory(),
+                cfg.duration_s(),
+            ),
+            // Reserve for up to ten minutes; longer runs grow as they go.
+            rows: Vec::with_capacity(samples.min(600_000) as usize),
+            hist: Histograms::new(),
+            procs: Default::default(),
+            watchdog: WatchdogRecord {
+                cycles_to_safe_output_limit: cfg.watchdog_ns() / period_ns + 1,
+                ..Default::default()
+            },
+            last_applied: NOT_MEASURED,
+            grasp_lost_seq: None,
+            drives_stopped_seq: None,
+            last_state_seq: None,
+            state_gaps: 0,
+        }
+    }
+
+    /// The time of sample `seq` since the run's start, s.
+    pub(super) fn seconds_at(&self, seq: u64) -> f64 {
+        seq as f64 * self.period_ns as f64 * 1e-9
+    }
+
+    /// Whether the run is over by what the plant said: every row written,
+    /// the grasp lost (and every row before it written), or every drive
+    /// stopped (nothing more to control).
+    pub(super) fn complete(&self) -> bool {
+        self.next_row >= self.samples
+            || self
+                .grasp_lost_seq
+                .is_some_and(|s| self.next_row >= s.min(self.samples))
+            || self.drives_stopped_seq.is_some()
+    }
+
+    /// Whether the plant has reported its safe output after the last
+    /// command it applied.
+    pub(super) fn at_safe_output(&self) -> bool {
+        self.watchdog.safe_output_at_state.is_some()
+    }
+
+    /// Takes a command; its row is written once its state (and estimate)
+    /// are in.
+    pub(super) fn take_command(&mut self, c: TorqueCommand) {
+        self.pending.push_back(c);
+    }
+
+    /// Takes a plant state: its safety counters, and the state for its row.
+    pub(super) fn take_state(&mut self, s: PlantState) {
+        if let Some(last) = self.last_state_seq {
+            self.state_gaps += s.seq.saturating_sub(last + 1);
+        }
+        self.last_state_seq = Some(s.seq);
+        let w = &mut self.watchdog;
+        w.trips_total = w.trips_total.max(s.watchdog_trips);
+        w.refused_commands = w.refused_commands.max(s.refused_commands);
+        if s.has_flag(PlantState::COMMAND_REFUSED) {
+            w.refused_flag_states += 1;
+        }
+        if s.seq < self.samples {
+            w.trips_during_run = w.trips_during_run.max(s.watchdog_trips);
+            if s.has_flag(PlantState::WATCHDOG_SAFE_OUTPUT) {
+                w.safe_output_states_during_run += 1;
+            }
+        }
+        if s.applied_command_seq != NOT_MEASURED && s.applied_command_seq != self.last_applied {
+            self.last_applied = s.applied_command_seq;
+            w.last_command_applied_at_state = Some(s.seq);
+            w.safe_output_at_state = None;
+        }
+        if s.has_flag(PlantState::WATCHDOG_SAFE_OUTPUT) && w.safe_output_at_state.is_none() {
+            w.safe_output_at_state = Some(s.seq);
+        }
+        if s.has_flag(PlantState::GRASP_LOST) {
+            self.grasp_lost_seq.get_or_insert(s.seq);
+        }
+        if s.flags & hand_io::flags::QUICK_STOP != 0 {
+            self.drives_stopped_seq.get_or_insert(s.seq);
+        }
+        if !s.has_flag(PlantState::STOPPING) {
+            self.states.insert(s.seq, s);
+        }
+    }
+
+    /// Takes a vision estimate for the row that uses it.
+    pub(super) fn take_estimate(&mut self, e: VisionEstimate) {
+        // Lockstep: one estimate per state, found by the state it answers
+        // (it may be invalid and still carry the delay in force). Real
+        // time: the command names the estimate it used by its seq.
+        let key = match self.mode {
+            Mode::Lockstep => e.answers_state_seq,
+            Mode::Realtime => e.seq,
+        };
+        self.estimates.insert(key, e);
+    }
+
+    /// Writes the rows whose three samples are all in; returns how many.
+    pub(super) fn write_rows(&mut self) -> std::io::Result<u64> {
+        let mut written = 0;
+        while let Some(c) = self.pending.front().copied() {
+            let k = c.answers_state_seq;
+            if k < self.next_row || k >= self.samples {
+                self.pending.pop_front(); // a duplicate, a foreign one, or after the run
+                continue;
+            }
+            let Some(state) = self.states.get(k).copied() else {
+                if self.states.passed(k) {
+                    self.pending.pop_front(); // its state was lost
+                    continue;
+                }
+                break; // not yet
+            };
+            let est_key = match self.mode {
+                Mode::Lockstep => Some(k),
+                Mode::Realtime => (c.estimate_seq != NOT_MEASURED).then_some(c.estimate_seq),
+            };
+            let estimate = match est_key {
+                None => None,
+                Some(key) => match self.estimates.get(key).copied() {
+                    Some(e) => Some(e),
+                    None if self.estimates.passed(key) => None,
+                    None => break, // not yet
+                },
+            };
+            self.pending.pop_front();
+            let obs = observation_of(&state);
+            let est = estimate.and_then(|e| estimate_of(&e, self.epoch_ns));
+            let delay_ms = estimate.map_or(self.default_delay_ms, |e| e.delay_ms);
+            let mut row = timeseries_row(
+                state.sim_time_ns,
+                &obs,
+                est.as_ref(),
+                &command_of(&c),
+                delay_ms,
+            );
+            // In real time the controller uses the estimate later than the
+            // sample time: its own measure of the age at use is the one the
+            // column means. (In lockstep the two are the same number.)
+            if self.mode == Mode::Realtime && c.estimate_age_ns != NOT_MEASURED {
+                row.estimate_age_ms = c.estimate_age_ns as f64 * 1e-6;
+            }
+            self.writer.write_row(k, &row)?;
+            self.summary.push(&row);
+            self.rows.push(row);
+            self.next_row = k + 1;
+            written += 1;
+        }
+        Ok(written)
+    }
+
+    /// Takes child `index`'s record of one cycle, if the cycle belongs to
+    /// the run: its counters and latencies.
+    pub(super) fn take_telemetry(&mut self, index: usize, r: &CycleTelemetry) {
+        let in_run = match (self.mode, index) {
+            (Mode::Realtime, VISION) => {
+                r.deadline_ns < self.epoch_ns + self.samples * self.period_ns
+            }
+            _ => r.cycle < self.samples,
+        };
+        if !in_run {
+            return;
+        }
+        let p = &mut self.procs[index];
+        if let Some(last) = p.last_cycle {
+            p.sequence_gaps += r.cycle.saturating_sub(last + 1);
+        }
+        p.last_cycle = Some(r.cycle);
+        p.deadline_misses = p.deadline_misses.max(r.overruns);
+        p.records += 1;
+        if self.mode == Mode::Realtime {
+            self.hist.wakeup[index].record_signed(r.wake_ns as i64 - r.deadline_ns as i64);
+        }
+        self.hist.compute[index].record(r.compute_ns);
+        if index == PLANT {
+            if r.latency_ns == NOT_MEASURED {
+                self.hist.commands_late += 1;
+            } else {
+                self.hist.sensor_to_actuator.record(r.latency_ns);
+            }
+        }
+        if index == CONTROLLER && r.estimate_age_ns != NOT_MEASURED {
+            self.hist.estimate_age.record(r.estimate_age_ns);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ring_finds_by_key_and_tells_lost_from_not_yet() {
+        let mut r: Ring<u32> = Ring::new(4);
+        assert!(!r.passed(0));
+        r.insert(0, 10);
+        r.insert(1, 11);
+        assert_eq!(r.get(1), Some(&11));
+        assert_eq!(r.get(2), None);
+        assert!(!r.passed(2), "2 may still come");
+        r.insert(5, 15); // overwrites the slot of 1
+        assert_eq!(r.get(1), None);
+        assert!(r.passed(1), "1 was overwritten: it will never be found");
+        assert_eq!(r.get(5), Some(&15));
+        assert_eq!(r.get(0), Some(&10));
+    }
+}

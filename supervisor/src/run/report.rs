@@ -1,0 +1,382 @@
+//! The report of a run: the files of `simulate` (timeseries.csv,
+//! summary.json, fig3.svg; config.toml is written before the start),
+//! `histograms/NAME.hgrm` and `histograms/latency.svg`, and in summary.json
+//! a section for each of vision, the initial grasp, the camera, the drives,
+//! the latencies, the processes, the watchdog and the run.
+
+use std::io;
+use std::path::{Path, PathBuf};
+
+use hand_stack::child::{DoneReport, ReadyReport, RtStatus};
+use hand_stack::closed_loop::{StartPoint, TORQUE_LIMIT_NM};
+use hand_stack::config::{Mode, StackConfig};
+use hand_stack::signals;
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use super::children::{exit_text, ChildFailure, Children, PLANT, VISION};
+use super::phases::RunEnd;
+use super::recorder::{ProcessStats, Recorder};
+use crate::histogram::{write_hgrm, HistStats};
+use crate::plot::{plot_fig3, plot_percentiles};
+use crate::report::{initial_grasp_section, RunDir, Summary};
+
+/// What a finished run produced.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    /// The run's numbers, as written to `summary.json`.
+    pub summary: Summary,
+    /// The run's directory.
+    pub dir: PathBuf,
+    /// The first child failure, if any.
+    pub failure: Option<ChildFailure>,
+    /// The plant's physics stopped (lost grasp), with its message.
+    pub stopped: Option<String>,
+    /// The run was interrupted by this signal.
+    pub interrupted: Option<i32>,
+    /// Every histogram of `histograms/NAME.hgrm` by name, in ns, empty ones
+    /// included (lockstep has no wake-ups): for callers that want them in
+    /// memory, such as `supervisor bench`.
+    pub histograms: Vec<(String, Histogram<u64>)>,
+    /// Each child's CPU time (user + system) from the run's start to the
+    /// end of its loop, s, by process name; `None` where it did not say.
+    pub process_cpu_s: Vec<(String, Option<f64>)>,
+}
+
+impl RunOutcome {
+    /// The histogram `name` (e.g. `sensor_to_actuator`, `plant_wakeup`).
+    pub fn histogram(&self, name: &str) -> Option<&Histogram<u64>> {
+        self.histograms
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, h)| h)
+    }
+
+    /// The CPU time of child `process` (`plant`, `vision`, `controller`).
+    pub fn cpu_s(&self, process: &str) -> Option<f64> {
+        self.process_cpu_s
+            .iter()
+            .find(|(n, _)| n == process)
+            .and_then(|(_, c)| *c)
+    }
+
+    /// The supervisor's exit code: 0 for a complete run, 128 + signal for
+    /// an interrupted one, 1 for a failed one.
+    pub fn exit_code(&self) -> u8 {
+        if self.failure.is_some() || self.stopped.is_some() {
+            1
+        } else if let Some(sig) = self.interrupted {
+            (128 + sig).clamp(0, 255) as u8
+        } else {
+            0
+        }
+    }
+}
+
+/// The rows of the run, for its `run` section.
+struct RowCounts {
+    expected: u64,
+    written: u64,
+    next_row: u64,
+    plant_state_gaps: u64,
+}
+
+/// Writes the report of the run `cfg` started from `start` into `dir`, from
+/// what `rec` recorded and the `children` said, and says how it ended.
+pub(super) fn write_report(
+    cfg: &StackConfig,
+    start: &StartPoint,
+    dir: &RunDir,
+    rec: Recorder,
+    children: &Children,
+    end: RunEnd,
+) -> io::Result<RunOutcome> {
+    let mode = rec.mode;
+    let lost_at_s = rec.grasp_lost_seq.map(|seq| rec.seconds_at(seq));
+    let drives_stopped_at_s = rec.drives_stopped_seq.map(|seq| rec.seconds_at(seq));
+    let Recorder {
+        writer,
+        mut summary,
+        rows,
+        hist,
+        procs,
+        mut watchdog,
+        next_row,
+        grasp_lost_seq,
+        samples,
+        state_gaps,
+        ..
+    } = rec;
+    writer.finish()?;
+    watchdog.close();
+    let plant_done = children.done(PLANT);
+    let stopped = stop_reason(plant_done, drives_stopped_at_s);
+    if let Some(t) = lost_at_s {
+        summary.grasp_lost(t);
+    }
+    let mut summary = summary.finish(end.wall_s);
+    if let Some(v) = children.done(VISION).and_then(|d| d.vision) {
+        insert(&mut summary, "vision", v)?;
+    }
+    insert(
+        &mut summary,
+        "initial_grasp",
+        initial_grasp_section(&start.grasp, rows.first()),
+    )?;
+    for (name, value) in camera_sections(children) {
+        insert(&mut summary, name, value)?;
+    }
+    if let Some(e) = &stopped {
+        insert(&mut summary, "stopped", json!(e))?;
+    }
+    if let Some(c) = plant_done.and_then(|d| d.canopen.as_ref()) {
+        let mut v = serde_json::to_value(c).map_err(io::Error::other)?;
+        v["drives_stopped_at_s"] = json!(drives_stopped_at_s);
+        insert(&mut summary, "canopen", v)?;
+    }
+    let named = hist.named();
+    write_histograms(&dir.dir.join("histograms"), mode, &named)?;
+    insert(&mut summary, "latency", latency_section(&named)?)?;
+    insert(
+        &mut summary,
+        "latency_notes",
+        latency_notes(mode, hist.commands_late),
+    )?;
+    insert(
+        &mut summary,
+        "processes",
+        processes_section(children, &procs),
+    )?;
+    insert(&mut summary, "watchdog", &watchdog)?;
+    let counts = RowCounts {
+        expected: grasp_lost_seq.map_or(samples, |s| s.min(samples)),
+        written: summary.samples,
+        next_row,
+        plant_state_gaps: state_gaps,
+    };
+    insert(
+        &mut summary,
+        "run",
+        run_section(cfg, mode, &counts, children, &end),
+    )?;
+    summary.write_json(&dir.summary_json())?;
+    if rows.is_empty() {
+        eprintln!("supervisor: no sample was recorded; fig3.svg is not drawn");
+    } else if let Err(e) = plot_fig3(&rows, &dir.fig3_svg()) {
+        eprintln!("supervisor: fig3.svg was not drawn: {e}");
+    }
+    Ok(RunOutcome {
+        summary,
+        dir: dir.dir.clone(),
+        failure: end.failure,
+        stopped,
+        interrupted: end.interrupted,
+        histograms: named
+            .iter()
+            .map(|(n, h)| ((*n).to_owned(), (*h).clone()))
+            .collect(),
+        process_cpu_s: children
+            .iter()
+            .map(|c| (c.name().to_owned(), c.done.as_ref().and_then(|d| d.cpu_s)))
+            .collect(),
+    })
+}
+
+/// Adds section `name` to the summary.
+fn insert(summary: &mut Summary, name: &str, value: impl Serialize) -> io::Result<()> {
+    summary
+        .insert_section(name, value)
+        .map_err(io::Error::other)
+}
+
+/// Why the plant stopped before the run's end, if it did: its lost grasp,
+/// or every drive in quick stop (at `drives_stopped_at_s`).
+fn stop_reason(
+    plant_done: Option<&DoneReport>,
+    drives_stopped_at_s: Option<f64>,
+) -> Option<String> {
+    plant_done.and_then(|d| d.grasp_lost.clone()).or_else(|| {
+        let reason = plant_done
+            .and_then(|d| d.canopen.as_ref())
+            .and_then(|c| c.stop_reason.as_deref());
+        drives_stopped_at_s.map(|t| {
+            format!(
+                "every drive was stopped (quick stop) at {t:.3} s: {}",
+                reason.unwrap_or("the plant did not report why")
+            )
+        })
+    })
+}
+
+/// The camera's changes and image path, as `simulate` reports them.
+fn camera_sections(children: &Children) -> Vec<(&'static str, Value)> {
+    let vision_done = children.done(VISION);
+    hand_stack::camera::report_sections(
+        vision_done.map_or(&[][..], |d| &d.injections[..]),
+        vision_done.and_then(|d| d.estimator.as_ref()),
+    )
+}
+
+/// Writes `dir/NAME.hgrm` for every histogram with samples, and their
+/// percentile plot `dir/latency.svg`.
+fn write_histograms(dir: &Path, mode: Mode, named: &[(&str, &Histogram<u64>)]) -> io::Result<()> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| io::Error::new(e.kind(), format!("cannot create {}: {e}", dir.display())))?;
+    // A previous run into the same directory may have left histograms
+    // this run does not write (lockstep has no wake-up latencies).
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            if e.path().extension().is_some_and(|x| x == "hgrm") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    let non_empty: Vec<(&str, &Histogram<u64>)> = named
+        .iter()
+        .filter(|(_, h)| !h.is_empty())
+        .map(|(n, h)| (*n, *h))
+        .collect();
+    for (name, h) in &non_empty {
+        let path = dir.join(format!("{name}.hgrm"));
+        let file = std::fs::File::create(&path).map_err(|e| {
+            io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display()))
+        })?;
+        write_hgrm(h, io::BufWriter::new(file), 1000.0)?;
+    }
+    if !non_empty.is_empty() {
+        let title = format!("hand stack, {} mode: latency by percentile", mode.as_str());
+        if let Err(e) = plot_percentiles(&non_empty, &dir.join("latency.svg"), &title) {
+            eprintln!("supervisor: the percentile plot was not drawn: {e}");
+        }
+    }
+    Ok(())
+}
+
+/// The `latency` section: every histogram's statistics, by name.
+fn latency_section(named: &[(&str, &Histogram<u64>)]) -> io::Result<Value> {
+    let mut latency = serde_json::Map::new();
+    for (name, h) in named {
+        latency.insert(
+            (*name).into(),
+            serde_json::to_value(HistStats::from_histogram(h)).map_err(io::Error::other)?,
+        );
+    }
+    Ok(Value::Object(latency))
+}
+
+/// The `latency_notes` section: what each histogram measures in `mode`.
+fn latency_notes(mode: Mode, plant_commands_late: u64) -> Value {
+    json!({
+        "unit": "ns",
+        "sensor_to_actuator": match mode {
+            Mode::Realtime => "plant: state k stamped -> the command answering k received",
+            Mode::Lockstep => "plant: state k published -> the command answering k received (the round trip of three hand-offs, wall clock)",
+        },
+        "estimate_age": match mode {
+            Mode::Realtime => "controller: command computed -> exposure of the estimate it used (CLOCK_MONOTONIC)",
+            Mode::Lockstep => "controller: sample time -> exposure of the estimate it used (simulated time)",
+        },
+        "wakeup": "real time only: wake-up time minus deadline (controller: minus the state's sample time)",
+        "plant_commands_late": plant_commands_late,
+    })
+}
+
+/// The real-time set-up a child reported in its `READY` line (nothing
+/// granted without one).
+fn rt_status(ready: Option<&ReadyReport>) -> RtStatus {
+    ready.map(|r| r.rt.clone()).unwrap_or_default()
+}
+
+/// The `processes` section: each child's exit, real-time set-up, and
+/// counters from its telemetry (`procs`, by child index) and its `DONE`
+/// line.
+fn processes_section(children: &Children, procs: &[ProcessStats; 3]) -> Value {
+    let mut processes = serde_json::Map::new();
+    for (c, p) in children.iter().zip(procs) {
+        let rt = rt_status(c.ready.as_ref());
+        let done = c.done.as_ref();
+        let d = done.cloned().unwrap_or_default();
+        processes.insert(
+            c.name().into(),
+            json!({
+                "pid": c.pid(),
+                "exit": exit_text(c.status().as_ref()),
+                "fifo_requested": rt.fifo_requested,
+                "fifo_granted": rt.fifo_granted,
+                "memory_locked": rt.memory_locked,
+                "affinity_set": rt.affinity_set,
+                "rt_warnings": rt.warnings,
+                "telemetry_records": p.records,
+                "deadline_misses": p.deadline_misses.max(d.deadline_misses),
+                "sequence_gaps": p.sequence_gaps,
+                "cycles": d.cycles,
+                "heap_allocations_in_cycles": done.map(|d| d.heap_allocations_in_cycles),
+                "watchdog_trips": d.watchdog_trips,
+                "safe_output_cycles": d.safe_output_cycles,
+                "refused_commands": d.refused_commands,
+                "inputs_skipped": d.sequence_gaps,
+                "reported_done": done.is_some(),
+                "cpu_s": d.cpu_s,
+            }),
+        );
+    }
+    Value::Object(processes)
+}
+
+/// The `run` section: how the run went as a whole.
+fn run_section(
+    cfg: &StackConfig,
+    mode: Mode,
+    rows: &RowCounts,
+    children: &Children,
+    end: &RunEnd,
+) -> Value {
+    let all_granted = children
+        .iter()
+        .all(|c| rt_status(c.ready.as_ref()).fifo_granted);
+    json!({
+        "mode": mode.as_str(),
+        "instance": cfg.instance(),
+        "samples_expected": rows.expected,
+        "rows_written": rows.written,
+        "rows_missing": rows.expected.saturating_sub(rows.written),
+        "next_row": rows.next_row,
+        "plant_state_gaps": rows.plant_state_gaps,
+        "realtime_scheduling_granted": all_granted && children.len() == 3,
+        "interrupted": end.interrupted.map(signals::signal_name),
+        "failure": end.failure,
+        "torque_limit_nm": TORQUE_LIMIT_NM,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exit_code_says_how_the_run_ended() {
+        let outcome = |failure: bool, stopped: bool, interrupted: Option<i32>| RunOutcome {
+            summary: Summary::from_rows(&[], "stp", &control_laws::Trajectory::default(), 1.0, 1.0),
+            dir: PathBuf::new(),
+            failure: failure.then(|| ChildFailure {
+                process: "controller".into(),
+                what: "exited".into(),
+                exit_code: Some(1),
+                signal: None,
+                at_s: 0.5,
+                stderr_tail: vec![],
+            }),
+            stopped: stopped.then(|| "grasp lost".into()),
+            interrupted,
+            histograms: Vec::new(),
+            process_cpu_s: Vec::new(),
+        };
+        assert_eq!(outcome(false, false, None).exit_code(), 0);
+        assert_eq!(outcome(true, false, None).exit_code(), 1);
+        assert_eq!(outcome(false, true, None).exit_code(), 1);
+        assert_eq!(outcome(false, false, Some(libc::SIGINT)).exit_code(), 130);
+        assert_eq!(outcome(false, false, Some(libc::SIGTERM)).exit_code(), 143);
+        assert_eq!(outcome(true, false, Some(libc::SIGINT)).exit_code(), 1);
+    }
+}
