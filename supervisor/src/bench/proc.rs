@@ -10,11 +10,14 @@ use std::io::Read;
 use std::os::fd::RawFd;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus, Stdio};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use hand_bus::{cpu_time_s, CpuScope};
+
 use super::BenchError;
+use crate::process::OwnedChild;
 
 /// Name of the peer binary.
 pub const PEER_BIN: &str = "bench-peer";
@@ -52,24 +55,12 @@ pub fn find_peer(explicit: Option<&Path>) -> Result<PathBuf, BenchError> {
 
 /// CPU time (user + system) of the calling thread, s.
 pub fn thread_cpu_s() -> f64 {
-    rusage_s(libc::RUSAGE_THREAD)
+    cpu_time_s(CpuScope::Thread)
 }
 
 /// CPU time (user + system) of the whole process, s.
 pub fn process_cpu_s() -> f64 {
-    rusage_s(libc::RUSAGE_SELF)
-}
-
-fn rusage_s(who: libc::c_int) -> f64 {
-    // SAFETY: an all-zero rusage is valid; getrusage only writes it.
-    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
-    // SAFETY: `ru` is a valid, writable rusage.
-    let rc = unsafe { libc::getrusage(who, &mut ru) };
-    if rc != 0 {
-        return 0.0;
-    }
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    tv(ru.ru_utime) + tv(ru.ru_stime)
+    cpu_time_s(CpuScope::Process)
 }
 
 /// A running peer. Dropping it kills it if it still runs (it is our own
@@ -77,7 +68,7 @@ fn rusage_s(who: libc::c_int) -> f64 {
 /// spinning peer behind.
 pub struct Peer {
     case: String,
-    child: Option<Child>,
+    child: OwnedChild,
     stdout: Option<JoinHandle<String>>,
     stderr: Option<JoinHandle<String>>,
 }
@@ -148,18 +139,19 @@ impl Peer {
                 Ok(())
             });
         }
-        let mut child = cmd.spawn().map_err(|e| BenchError::Case {
-            case: case.to_owned(),
-            detail: format!(
-                "cannot start {} ({e}); build it with `cargo build -p supervisor --bins`",
-                exe.display()
-            ),
-        })?;
-        let stdout = drain(child.stdout.take());
-        let stderr = drain(child.stderr.take());
+        let mut child =
+            OwnedChild::spawn(&mut cmd, libc::SIGKILL).map_err(|e| BenchError::Case {
+                case: case.to_owned(),
+                detail: format!(
+                    "cannot start {} ({e}); build it with `cargo build -p supervisor --bins`",
+                    exe.display()
+                ),
+            })?;
+        let stdout = drain(child.take_stdout());
+        let stderr = drain(child.take_stderr());
         Ok(Peer {
             case: case.to_owned(),
-            child: Some(child),
+            child,
             stdout,
             stderr,
         })
@@ -167,9 +159,7 @@ impl Peer {
 
     /// `Some(status)` when the peer has exited.
     pub fn exited(&mut self) -> Option<ExitStatus> {
-        self.child
-            .as_mut()
-            .and_then(|c| c.try_wait().ok().flatten())
+        self.child.try_wait().ok().flatten()
     }
 
     /// An error describing why the case failed with `detail`, with the
@@ -177,7 +167,7 @@ impl Peer {
     /// still runs).
     pub fn failure(mut self, detail: String) -> BenchError {
         let status = self.exited();
-        self.kill();
+        let _ = self.child.kill();
         let stderr = self
             .stderr
             .take()
@@ -198,15 +188,6 @@ impl Peer {
         }
     }
 
-    fn kill(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            if c.try_wait().ok().flatten().is_none() {
-                let _ = c.kill();
-            }
-            let _ = c.wait();
-        }
-    }
-
     /// Waits up to `timeout` for the peer to exit, then parses its output;
     /// an error if it fails, hangs or reports no `cpu_s`.
     pub fn finish(mut self, timeout: Duration) -> Result<PeerOutput, BenchError> {
@@ -223,7 +204,6 @@ impl Peer {
             }
             std::thread::sleep(Duration::from_millis(2));
         };
-        self.child = None;
         let stdout = self
             .stdout
             .take()
@@ -258,11 +238,5 @@ impl Peer {
             cpu_s,
             stderr,
         })
-    }
-}
-
-impl Drop for Peer {
-    fn drop(&mut self) {
-        self.kill();
     }
 }
