@@ -39,6 +39,11 @@ use std::fmt;
 /// How the jitter added to the latency is distributed. `jitter_ns` of
 /// [`CameraConfig`] is the scale of each.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "lowercase")
+)]
 pub enum JitterDistribution {
     /// Uniform over the integers [0, jitter_ns]: bounded, the simplest model
     /// of a frame grabber that waits for a free slot.
