@@ -37,7 +37,7 @@
 //!    `hand_io::flags`) OR-ed into the stack's; the object pose NaN (no
 //!    drive knows it); and on `plant/ground_truth` the same state with the
 //!    emulator's object pose where it offers one (see
-//!    `hand_stack::canopen`);
+//!    `hand_stack::config::canopen`);
 //! 5. waits until the next deadline for the command answering k, and
 //!    records the sensor-to-actuator latency, as the simulated plant does.
 //!
@@ -65,7 +65,7 @@ use hand_io::{flags, CanopenPlant, JointReadings};
 use hand_model::JointTorques;
 
 use hand_stack::alloc::AllocWindow;
-use hand_stack::canopen::CanopenDone;
+use hand_stack::child::CanopenDone;
 use hand_stack::child::{
     apply_realtime, prepare_wait, print_line, start_received, stop_requested, wait_connected,
     wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,

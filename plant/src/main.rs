@@ -10,8 +10,8 @@ mod sim;
 
 use clap::Parser;
 use hand_stack::alloc::CountingAllocator;
-use hand_stack::canopen::PlantBackend;
 use hand_stack::child::{child_main, ChildArgs};
+use hand_stack::config::PlantBackend;
 
 /// Counts allocations, so the `DONE` report can show that the cycles
 /// allocate nothing after start-up.

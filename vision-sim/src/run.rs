@@ -79,7 +79,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     let ports = Ports {
         // The camera looks at the world: with the drives' backend that is
         // the plant's ground truth (the emulated hand's object), not what
-        // the drives measure (`hand_stack::canopen`).
+        // the drives measure (`hand_stack::config::canopen`).
         states: bus.subscriber(&match cfg.plant.backend {
             hand_stack::config::PlantBackend::Sim => names.plant_state(),
             hand_stack::config::PlantBackend::Canopen => names.plant_ground_truth(),

@@ -31,7 +31,10 @@ use camera_model::{
 use hand_bus::{monotonic_ns, ControlReply};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{DelayChange, EstimatorKind, StackConfig, MAX_JITTER_MS, MAX_LATENCY_MS};
+use crate::config::{
+    self, ms_to_ns, DelayChange, EstimatorKind, StackConfig, TimingField, TimingOutOfRange,
+    MAX_LATENCY_MS,
+};
 
 /// A timing refused by [`check_timing`]: the field, its value and what is
 /// accepted, and the [`ControlReply`] error code that says so on the bus.
@@ -45,24 +48,53 @@ pub struct TimingRefusal {
     pub value: f64,
 }
 
+/// The reply's error code that refuses `field`.
+fn code_of(field: TimingField) -> u32 {
+    match field {
+        TimingField::Latency => ControlReply::ERR_DELAY,
+        TimingField::Jitter => ControlReply::ERR_JITTER,
+        TimingField::DropProbability => ControlReply::ERR_DROP_PROBABILITY,
+    }
+}
+
+/// The field a reply's error code refuses (the latency for an unknown one).
+fn field_of(code: u32) -> TimingField {
+    match code {
+        ControlReply::ERR_JITTER => TimingField::Jitter,
+        ControlReply::ERR_DROP_PROBABILITY => TimingField::DropProbability,
+        _ => TimingField::Latency,
+    }
+}
+
 impl TimingRefusal {
     /// The refusal of `code` for the request's values, as the stack's
     /// reply reports it (the reply carries the code, not the text).
     pub fn of_code(code: u32, delay_ms: f64, jitter_ms: f64, drop_probability: f64) -> Self {
-        let (field, value) = match code {
-            ControlReply::ERR_JITTER => ("jitter_ms", jitter_ms),
-            ControlReply::ERR_DROP_PROBABILITY => ("drop_probability", drop_probability),
-            _ => ("delay_ms", delay_ms),
+        let field = field_of(code);
+        let value = match field {
+            TimingField::Latency => delay_ms,
+            TimingField::Jitter => jitter_ms,
+            TimingField::DropProbability => drop_probability,
         };
-        Self { code, field, value }
+        Self {
+            code,
+            field: field.change_name(),
+            value,
+        }
     }
 
     /// What the field accepts, with its unit.
     pub fn accepted(&self) -> String {
-        match self.code {
-            ControlReply::ERR_JITTER => format!("0 to {MAX_JITTER_MS} (ms)"),
-            ControlReply::ERR_DROP_PROBABILITY => "0 to 1".into(),
-            _ => format!("0 to {MAX_LATENCY_MS} (ms)"),
+        field_of(self.code).accepted()
+    }
+}
+
+impl From<TimingOutOfRange> for TimingRefusal {
+    fn from(e: TimingOutOfRange) -> Self {
+        Self {
+            code: code_of(e.field),
+            field: e.field.change_name(),
+            value: e.value,
         }
     }
 }
@@ -79,29 +111,15 @@ impl std::fmt::Display for TimingRefusal {
     }
 }
 
-/// The range check of every timing change, configured, scheduled or live:
-/// the same ranges as `vision.latency_ms`, `vision.jitter_ms` and
-/// `vision.drop_probability`.
+/// The range check of a live timing change: the configuration's
+/// [`config::check_timing`], which also judges `[vision]` and every
+/// scheduled change, with the refusal as the bus reply reports it.
 pub fn check_timing(
     delay_ms: f64,
     jitter_ms: f64,
     drop_probability: f64,
 ) -> Result<(), TimingRefusal> {
-    let code = if !(delay_ms.is_finite() && (0.0..=MAX_LATENCY_MS).contains(&delay_ms)) {
-        ControlReply::ERR_DELAY
-    } else if !(jitter_ms.is_finite() && (0.0..=MAX_JITTER_MS).contains(&jitter_ms)) {
-        ControlReply::ERR_JITTER
-    } else if !(drop_probability.is_finite() && (0.0..=1.0).contains(&drop_probability)) {
-        ControlReply::ERR_DROP_PROBABILITY
-    } else {
-        return Ok(());
-    };
-    Err(TimingRefusal::of_code(
-        code,
-        delay_ms,
-        jitter_ms,
-        drop_probability,
-    ))
+    config::check_timing(delay_ms, jitter_ms, drop_probability).map_err(TimingRefusal::from)
 }
 
 /// Where a timing change came from.
@@ -272,10 +290,6 @@ impl std::fmt::Debug for Camera {
             .field("next_change", &self.next_change)
             .finish_non_exhaustive()
     }
-}
-
-fn ms_to_ns(ms: f64) -> u64 {
-    (ms * 1e6).round() as u64
 }
 
 impl Camera {
@@ -536,6 +550,25 @@ mod tests {
         cam.set_timing(0, 40.0, 1.0, 0.5, InjectionSource::Live, Some(5))
             .unwrap();
         assert_eq!(cam.timing(), (40.0, 1.0, 0.5));
+    }
+
+    #[test]
+    fn a_refusal_reads_the_same_from_the_check_and_from_the_reply_code() {
+        for (args, code) in [
+            ((MAX_LATENCY_MS + 1.0, 0.0, 0.0), ControlReply::ERR_DELAY),
+            ((0.0, -1.0, 0.0), ControlReply::ERR_JITTER),
+            ((0.0, 0.0, f64::NAN), ControlReply::ERR_DROP_PROBABILITY),
+        ] {
+            let e = check_timing(args.0, args.1, args.2).unwrap_err();
+            assert_eq!(e.code, code);
+            let from_reply = TimingRefusal::of_code(code, args.0, args.1, args.2);
+            assert_eq!(from_reply.to_string(), e.to_string());
+        }
+        assert_eq!(
+            check_timing(0.0, 10_000.5, 0.0).unwrap_err().to_string(),
+            "jitter_ms = 10000.5 is out of range; accepted: 0 to 10000 (ms)"
+        );
+        check_timing(MAX_LATENCY_MS, 0.0, 1.0).unwrap();
     }
 
     #[test]

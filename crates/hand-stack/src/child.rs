@@ -79,7 +79,7 @@ pub struct ChildArgs {
     /// `supervisor run --backend canopen` does; every process of a stack
     /// must be given the same).
     #[arg(long, value_enum)]
-    pub backend: Option<crate::canopen::PlantBackend>,
+    pub backend: Option<config::PlantBackend>,
 }
 
 /// What a child obtained of the real-time set-up, as reported in its
@@ -159,7 +159,52 @@ pub struct DoneReport {
     /// Plant, backend `canopen`: the drives (start-up, stop reason,
     /// cycle rate).
     #[serde(default)]
-    pub canopen: Option<crate::canopen::CanopenDone>,
+    pub canopen: Option<CanopenDone>,
+}
+
+/// What the plant process reports of the drives in its `DONE` line, and
+/// the supervisor in `summary.json` (`canopen`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CanopenDone {
+    /// The bus, as configured.
+    pub bus: String,
+    /// Node ids of motors 1..8.
+    pub nodes: Vec<u8>,
+    /// Drives in Operation enabled when start-up finished (8 when it
+    /// succeeded).
+    pub enabled_at_start: usize,
+    /// Each drive's rated torque (0x6076), mN·m.
+    pub rated_torque_mnm: Vec<u32>,
+    /// The configured cycle's share of the bus (worst-case stuffing).
+    pub bus_load: f64,
+    /// The highest cycle rate the bus would carry, Hz.
+    pub max_rate_hz: f64,
+    /// SYNCs sent from the run's start to the end of the loop.
+    pub syncs_in_run: u64,
+    /// SYNCs sent in all (start-up and holding before the run included).
+    pub syncs_total: u64,
+    /// Cycles achieved per second of the run (plant cycles over wall time;
+    /// a stop adds an extra SYNC, so `syncs_in_run` can be larger).
+    pub cycle_rate_hz: f64,
+    /// Cycles whose command needed more tension than a wire carries.
+    pub tension_saturated_cycles: u64,
+    /// Complete ground-truth sets from the emulator (0: real drives, or
+    /// an emulator started with `--no-ground-truth`).
+    pub ground_truth_sets: u64,
+    /// Why every drive was stopped, if it was.
+    pub stop_reason: Option<String>,
+    /// The drive concerned, if one.
+    pub stop_node: Option<u8>,
+    /// Cycle (state seq) at which the stop was first reported.
+    pub stopped_at_state: Option<u64>,
+    /// The `hand_io::flags` bits seen in any cycle of the run, OR-ed.
+    pub flags_seen: u32,
+    /// Every emergency message received, as text.
+    pub emergencies: Vec<String>,
+    /// Each drive's CiA 402 state at the end of the loop.
+    pub drive_states_at_end: Vec<String>,
+    /// The orderly shutdown (disable, NMT stop) failed with this.
+    pub shutdown_error: Option<String>,
 }
 
 /// Set by SIGTERM/SIGINT or by the end of stdin: the loop must end.

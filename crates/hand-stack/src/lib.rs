@@ -3,7 +3,7 @@
 //! - [`config`]: the one configuration file, `stack.toml`, in the units
 //!   people write, its checks (every refusal names the field, the value
 //!   and what would be accepted) and its conversion into the SI types of
-//!   the model, the controllers and the camera; [`canopen`] is its
+//!   the model, the controllers and the camera; [`config::canopen`] is its
 //!   hardware section.
 //! - [`closed_loop`] and [`camera`]: the closed loop's parts built from one
 //!   configuration, used alike by the one-process simulation and by the
@@ -15,7 +15,6 @@
 
 pub mod alloc;
 pub mod camera;
-pub mod canopen;
 pub mod child;
 pub mod closed_loop;
 pub mod config;

@@ -1,6 +1,6 @@
 //! The hardware backend's configuration (`[plant] backend = "canopen"`,
-//! `[plant.canopen]`, `[plant.canopen.tendon]`), its translation into
-//! `hand_io`'s [`CanopenConfig`], and the plant's report of the drives.
+//! `[plant.canopen]`, `[plant.canopen.tendon]`), its checks and its
+//! translation into `hand_io`'s [`CanopenConfig`].
 //!
 //! # Why the control period is the CAN cycle
 //!
@@ -9,9 +9,10 @@
 //! it. The controller integrates with the control period as its time step,
 //! so the two must be one number; `plant.canopen.cycle_period_ms` is it, and
 //! `plant.control_period_ms` must equal it (`supervisor run --backend
-//! canopen` sets it). 8 drives on one 1 Mbit/s bus carry at most about
-//! 430 Hz ([`hand_io::canopen::master::BusLoad`]), which is why the default
-//! is 4 ms (250 Hz) and not the simulation's 1 ms.
+//! canopen` sets it; [`PlantConfig::validate`](super::PlantConfig::validate)
+//! checks it). 8 drives on one 1 Mbit/s bus carry at most about 430 Hz
+//! ([`hand_io::canopen::master::BusLoad`]), which is why the default is
+//! 4 ms (250 Hz) and not the simulation's 1 ms.
 //!
 //! # What the hardware cannot know
 //!
@@ -35,7 +36,7 @@ use hand_io::tendon::{TendonConfig, TendonMap, JOINTS, MOTORS, PAIRS};
 use hand_model::DEG;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, StackConfig};
+use crate::config::check::{int_range, range_each, ranges, ConfigError, RangeRow};
 
 /// What stands behind `plant/state`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -237,43 +238,17 @@ impl TendonTable {
     }
 }
 
-fn invalid(field: &str, value: impl ToString, problem: &str, accepted: &str) -> ConfigError {
-    ConfigError::Invalid {
-        field: format!("plant.canopen.{field}"),
-        value: value.to_string(),
-        problem: problem.into(),
-        accepted: accepted.into(),
-    }
-}
-
-fn within(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
-    if !v.is_finite() {
-        return Err(invalid(
-            field,
-            v,
-            "is not a finite number",
-            &format!("{lo} to {hi} ({unit})"),
-        ));
-    }
-    if v < lo || v > hi {
-        return Err(invalid(
-            field,
-            v,
-            "is out of range",
-            &format!("{lo} to {hi} ({unit})"),
-        ));
-    }
-    Ok(())
-}
-
+/// Milliseconds as a duration. Saturating, never panicking: the table is
+/// translated before its timeouts are range-checked (the bus-load check
+/// needs the translation), so an infinite timeout must reach that check.
 fn ms(x: f64) -> Duration {
-    Duration::from_secs_f64(x.max(0.0) * 1e-3)
+    Duration::try_from_secs_f64(x.max(0.0) * 1e-3).unwrap_or(Duration::MAX)
 }
 
 impl CanopenTable {
     fn socket_addr(&self, field: &str, text: &str) -> Result<SocketAddr, ConfigError> {
         text.parse().map_err(|_| {
-            invalid(
+            ConfigError::invalid(
                 field,
                 format!("{text:?}"),
                 "is not a UDP address",
@@ -286,8 +261,8 @@ impl CanopenTable {
     pub fn bus(&self) -> Result<Bus, ConfigError> {
         Ok(match self.transport {
             CanTransportKind::Cannelloni => Bus::Cannelloni {
-                local: self.socket_addr("local_udp", &self.local_udp)?,
-                remote: self.socket_addr("remote_udp", &self.remote_udp)?,
+                local: self.socket_addr("plant.canopen.local_udp", &self.local_udp)?,
+                remote: self.socket_addr("plant.canopen.remote_udp", &self.remote_udp)?,
             },
             CanTransportKind::Socketcan => Bus::SocketCan {
                 interface: self.interface.clone(),
@@ -332,201 +307,131 @@ impl CanopenTable {
     }
 }
 
-/// Checks `[plant] backend` against the rest and `[plant.canopen]` (also
-/// when the backend is `sim`, so that a file is refused for what it says,
-/// whichever backend it selects).
-pub fn validate(cfg: &StackConfig) -> Result<(), ConfigError> {
-    let t = &cfg.plant.canopen;
-    within("cycle_period_ms", t.cycle_period_ms, 0.1, 1000.0, "ms")?;
-    within(
-        "max_bus_load",
-        t.max_bus_load,
-        0.01,
-        1.0,
-        "fraction of the bit rate",
-    )?;
-    if !(10..=1000).contains(&t.bitrate_kbit_per_s) {
-        return Err(invalid(
-            "bitrate_kbit_per_s",
-            t.bitrate_kbit_per_s,
-            "is out of range",
-            "10 to 1000 (kbit/s, classic CAN)",
-        ));
+impl CanopenTable {
+    /// Checks `[plant.canopen]` and its tendon table: each number in its
+    /// range, the cycle within what the bus carries, the geometry, and
+    /// what the master itself checks (node ids, heartbeats, 0x6007).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        #[rustfmt::skip]
+        let bus: &[RangeRow] = &[
+            ("plant.canopen.cycle_period_ms", self.cycle_period_ms, 0.1, 1000.0, "ms"),
+            ("plant.canopen.max_bus_load", self.max_bus_load, 0.01, 1.0, "fraction of the bit rate"),
+        ];
+        ranges(bus)?;
+        int_range(
+            "plant.canopen.bitrate_kbit_per_s",
+            self.bitrate_kbit_per_s.into(),
+            10,
+            1000,
+            "kbit/s, classic CAN",
+        )?;
+        let c = self.to_config([0.0; JOINTS], [0.0; JOINTS])?;
+        self.validate_bus_load(&c)?;
+        #[rustfmt::skip]
+        let timing: &[RangeRow] = &[
+            ("plant.canopen.encoder_increments_per_rev", self.encoder_increments_per_rev,
+                1.0, 1e9, "increments"),
+            ("plant.canopen.tpdo_timeout_ms", self.tpdo_timeout_ms,
+                0.05, self.cycle_period_ms, "ms, at most the cycle period"),
+            ("plant.canopen.sdo_timeout_ms", self.sdo_timeout_ms, 1.0, 600_000.0, "ms"),
+            ("plant.canopen.state_timeout_ms", self.state_timeout_ms, 1.0, 600_000.0, "ms"),
+            ("plant.canopen.boot_timeout_ms", self.boot_timeout_ms, 1.0, 600_000.0, "ms"),
+        ];
+        ranges(timing)?;
+        self.tendon.validate()?;
+        c.validate().map_err(|e| {
+            let msg = e.to_string();
+            let msg = msg.trim_start_matches("CANopen configuration: ");
+            ConfigError::invalid(
+                "plant.canopen.node_ids / heartbeats / abort_connection_option",
+                "(see the problem)",
+                format!("is refused: {msg}"),
+                "distinct node ids 1..=127 (the master's differs), heartbeat timeouts longer than the periods, abort_connection_option 0..=3",
+            )
+        })
     }
-    let c = t.to_config([0.0; JOINTS], [0.0; JOINTS])?;
-    // The bus-load rule, on the field that decides it.
-    let load = c.bus_load();
-    if load.load > c.max_bus_load {
-        return Err(invalid(
-            "cycle_period_ms",
-            t.cycle_period_ms,
-            &format!(
+
+    /// The bus-load rule, reported on the field that decides it.
+    fn validate_bus_load(&self, c: &CanopenConfig) -> Result<(), ConfigError> {
+        let load = c.bus_load();
+        if load.load <= c.max_bus_load {
+            return Ok(());
+        }
+        Err(ConfigError::invalid(
+            "plant.canopen.cycle_period_ms",
+            self.cycle_period_ms,
+            format!(
                 "is too short for the bus: a {:.0} Hz cycle of 8 drives needs {:.0}% of the {} kbit/s bus (limit plant.canopen.max_bus_load = {:.0}%)",
-                1e3 / t.cycle_period_ms,
+                1e3 / self.cycle_period_ms,
                 100.0 * load.load,
-                t.bitrate_kbit_per_s,
+                self.bitrate_kbit_per_s,
                 100.0 * c.max_bus_load
             ),
-            &format!(
+            format!(
                 "at least {:.2} ms (the highest rate that fits is {:.0} Hz), or put the drives on two buses",
                 1e3 / load.max_rate_hz.max(1e-9),
                 load.max_rate_hz
             ),
-        ));
+        ))
     }
-    within(
-        "encoder_increments_per_rev",
-        t.encoder_increments_per_rev,
-        1.0,
-        1e9,
-        "increments",
-    )?;
-    within(
-        "tpdo_timeout_ms",
-        t.tpdo_timeout_ms,
-        0.05,
-        t.cycle_period_ms,
-        "ms, at most the cycle period",
-    )?;
-    for (f, v) in [
-        ("sdo_timeout_ms", t.sdo_timeout_ms),
-        ("state_timeout_ms", t.state_timeout_ms),
-        ("boot_timeout_ms", t.boot_timeout_ms),
-    ] {
-        within(f, v, 1.0, 600_000.0, "ms")?;
-    }
-    let tt = &t.tendon;
-    for (f, v) in [
-        ("tendon.bias_tension_n", tt.bias_tension_n),
-        ("tendon.min_tension_n", tt.min_tension_n),
-        ("tendon.max_tension_n", tt.max_tension_n),
-    ] {
-        within(f, v, 0.0, 10_000.0, "N")?;
-    }
-    for (m, &r) in tt.spool_radius_mm.iter().enumerate() {
-        within(
-            &format!("tendon.spool_radius_mm[{m}]"),
-            r,
+}
+
+impl TendonTable {
+    /// Checks `[plant.canopen.tendon]`: the tensions, spools and gears in
+    /// their ranges, the pairs naming existing motors, the homing pose, and
+    /// the geometry as a whole (pairs opposite, signs ±1, ranges ordered:
+    /// hand-io's own checks, reported on the table).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        #[rustfmt::skip]
+        let tensions: &[RangeRow] = &[
+            ("plant.canopen.tendon.bias_tension_n", self.bias_tension_n, 0.0, 10_000.0, "N"),
+            ("plant.canopen.tendon.min_tension_n", self.min_tension_n, 0.0, 10_000.0, "N"),
+            ("plant.canopen.tendon.max_tension_n", self.max_tension_n, 0.0, 10_000.0, "N"),
+        ];
+        ranges(tensions)?;
+        range_each(
+            "plant.canopen.tendon.spool_radius_mm",
+            &self.spool_radius_mm,
             0.1,
             1000.0,
             "mm",
         )?;
-    }
-    for (m, &g) in tt.gear_ratio.iter().enumerate() {
-        within(
-            &format!("tendon.gear_ratio[{m}]"),
-            g,
+        range_each(
+            "plant.canopen.tendon.gear_ratio",
+            &self.gear_ratio,
             0.01,
             100_000.0,
             "motor turns per spool turn",
         )?;
-    }
-    for (p, pair) in tt.pairs.iter().enumerate() {
-        for &m in pair {
-            if !(1..=MOTORS as u8).contains(&m) {
-                return Err(invalid(
-                    &format!("tendon.pairs[{p}]"),
+        for (p, pair) in self.pairs.iter().enumerate() {
+            if pair.iter().any(|m| !(1..=MOTORS as u8).contains(m)) {
+                return Err(ConfigError::invalid(
+                    format!("plant.canopen.tendon.pairs[{p}]"),
                     format!("{pair:?}"),
                     "names a motor that does not exist",
                     "motor numbers 1 to 8, [agonist, antagonist]",
                 ));
             }
         }
-    }
-    if let Some(z) = tt.joint_zero_deg {
-        for (j, &d) in z.iter().enumerate() {
-            within(
-                &format!("tendon.joint_zero_deg[{j}]"),
-                d,
+        if let Some(z) = &self.joint_zero_deg {
+            range_each(
+                "plant.canopen.tendon.joint_zero_deg",
+                z,
                 -180.0,
                 180.0,
                 "degrees",
             )?;
         }
+        TendonMap::new(self.to_config([0.0; JOINTS])).map_err(|e| {
+            ConfigError::invalid(
+                "plant.canopen.tendon",
+                "(the table)",
+                format!("is not a usable geometry: {}", e.0),
+                "opposite rows of moment_arms_mm for each pair, winding_sign ±1, 0 <= min_tension_n <= bias_tension_n <= max_tension_n",
+            )
+        })?;
+        Ok(())
     }
-    // The geometry as a whole (pairs opposite, signs ±1, ranges ordered):
-    // hand-io's own checks, reported on the table.
-    TendonMap::new(tt.to_config([0.0; JOINTS])).map_err(|e| {
-        invalid(
-            "tendon",
-            "(the table)",
-            &format!("is not a usable geometry: {}", e.0),
-            "opposite rows of moment_arms_mm for each pair, winding_sign ±1, 0 <= min_tension_n <= bias_tension_n <= max_tension_n",
-        )
-    })?;
-    // Everything else the master checks (node ids, heartbeats, 0x6007).
-    c.validate().map_err(|e| {
-        let msg = e.to_string();
-        let msg = msg.trim_start_matches("CANopen configuration: ");
-        invalid(
-            "node_ids / heartbeats / abort_connection_option",
-            "(see the problem)",
-            &format!("is refused: {msg}"),
-            "distinct node ids 1..=127 (the master's differs), heartbeat timeouts longer than the periods, abort_connection_option 0..=3",
-        )
-    })?;
-    if cfg.plant.backend == PlantBackend::Canopen
-        && cfg.plant.control_period_ms != t.cycle_period_ms
-    {
-        return Err(ConfigError::Invalid {
-            field: "plant.control_period_ms".into(),
-            value: cfg.plant.control_period_ms.to_string(),
-            problem: format!(
-                "differs from plant.canopen.cycle_period_ms = {} (with backend \"canopen\" a control sample is one SYNC of the drives)",
-                t.cycle_period_ms
-            ),
-            accepted: format!(
-                "{} (equal to plant.canopen.cycle_period_ms; `supervisor run --backend canopen` sets it)",
-                t.cycle_period_ms
-            ),
-        });
-    }
-    Ok(())
-}
-
-/// What the plant process reports of the drives in its `DONE` line, and
-/// the supervisor in `summary.json` (`canopen`).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct CanopenDone {
-    /// The bus, as configured.
-    pub bus: String,
-    /// Node ids of motors 1..8.
-    pub nodes: Vec<u8>,
-    /// Drives in Operation enabled when start-up finished (8 when it
-    /// succeeded).
-    pub enabled_at_start: usize,
-    /// Each drive's rated torque (0x6076), mN·m.
-    pub rated_torque_mnm: Vec<u32>,
-    /// The configured cycle's share of the bus (worst-case stuffing).
-    pub bus_load: f64,
-    /// The highest cycle rate the bus would carry, Hz.
-    pub max_rate_hz: f64,
-    /// SYNCs sent from the run's start to the end of the loop.
-    pub syncs_in_run: u64,
-    /// SYNCs sent in all (start-up and holding before the run included).
-    pub syncs_total: u64,
-    /// Cycles achieved per second of the run (plant cycles over wall time;
-    /// a stop adds an extra SYNC, so `syncs_in_run` can be larger).
-    pub cycle_rate_hz: f64,
-    /// Cycles whose command needed more tension than a wire carries.
-    pub tension_saturated_cycles: u64,
-    /// Complete ground-truth sets from the emulator (0: real drives, or
-    /// an emulator started with `--no-ground-truth`).
-    pub ground_truth_sets: u64,
-    /// Why every drive was stopped, if it was.
-    pub stop_reason: Option<String>,
-    /// The drive concerned, if one.
-    pub stop_node: Option<u8>,
-    /// Cycle (state seq) at which the stop was first reported.
-    pub stopped_at_state: Option<u64>,
-    /// The `hand_io::flags` bits seen in any cycle of the run, OR-ed.
-    pub flags_seen: u32,
-    /// Every emergency message received, as text.
-    pub emergencies: Vec<String>,
-    /// Each drive's CiA 402 state at the end of the loop.
-    pub drive_states_at_end: Vec<String>,
-    /// The orderly shutdown (disable, NMT stop) failed with this.
-    pub shutdown_error: Option<String>,
 }
 
 #[cfg(test)]
@@ -547,30 +452,16 @@ mod tests {
         }
         assert_eq!(c.cycle_period, Duration::from_millis(4));
         c.validate().unwrap();
-        validate(&StackConfig::default()).unwrap();
-    }
-
-    #[test]
-    fn canopen_needs_the_control_period_of_the_can_cycle() {
-        let mut cfg = StackConfig::default();
-        cfg.plant.backend = PlantBackend::Canopen;
-        let e = validate(&cfg).unwrap_err().to_string();
-        assert!(
-            e.contains(
-                "plant.control_period_ms = 1 differs from plant.canopen.cycle_period_ms = 4"
-            ),
-            "{e}"
-        );
-        cfg.select_backend(PlantBackend::Canopen);
-        validate(&cfg).unwrap();
-        cfg.validate().unwrap();
+        t.validate().unwrap();
     }
 
     #[test]
     fn a_cycle_the_bus_cannot_carry_is_refused_with_the_rate_that_fits() {
-        let mut cfg = StackConfig::default();
-        cfg.plant.canopen.cycle_period_ms = 1.0;
-        let e = validate(&cfg).unwrap_err();
+        let t = CanopenTable {
+            cycle_period_ms: 1.0,
+            ..CanopenTable::default()
+        };
+        let e = t.validate().unwrap_err();
         assert_eq!(e.field(), Some("plant.canopen.cycle_period_ms"));
         let e = e.to_string();
         assert!(
@@ -579,40 +470,48 @@ mod tests {
         );
     }
 
+    /// The refusal of the default table with `edit` applied.
+    fn refusal(edit: fn(&mut CanopenTable)) -> ConfigError {
+        let mut t = CanopenTable::default();
+        edit(&mut t);
+        t.validate().unwrap_err()
+    }
+
     #[test]
     fn bad_fields_are_named() {
-        let mut cfg = StackConfig::default();
-        cfg.plant.canopen.remote_udp = "localhost".into();
-        assert_eq!(
-            validate(&cfg).unwrap_err().field(),
-            Some("plant.canopen.remote_udp")
-        );
-        let mut cfg = StackConfig::default();
-        cfg.plant.canopen.node_ids[3] = 2;
-        let e = validate(&cfg).unwrap_err().to_string();
+        let e = refusal(|t| t.remote_udp = "localhost".into());
+        assert_eq!(e.field(), Some("plant.canopen.remote_udp"));
+        let e = refusal(|t| t.node_ids[3] = 2).to_string();
         assert!(e.contains("node 2 is given to two motors"), "{e}");
-        let mut cfg = StackConfig::default();
-        cfg.plant.canopen.tendon.moment_arms_mm[1][0] = 10.0;
+        let e = refusal(|t| t.tendon.moment_arms_mm[1][0] = 10.0);
+        assert_eq!(e.field(), Some("plant.canopen.tendon"));
+        let e = refusal(|t| t.tendon.pairs[0] = [1, 9]);
+        assert_eq!(e.field(), Some("plant.canopen.tendon.pairs[0]"));
+        let e = refusal(|t| t.tpdo_timeout_ms = 10.0);
+        assert_eq!(e.field(), Some("plant.canopen.tpdo_timeout_ms"));
         assert_eq!(
-            validate(&cfg).unwrap_err().field(),
-            Some("plant.canopen.tendon")
+            e.to_string(),
+            "invalid configuration: plant.canopen.tpdo_timeout_ms = 10 is out of range; accepted: 0.05 to 4 (ms, at most the cycle period)"
         );
-        let mut cfg = StackConfig::default();
-        cfg.plant.canopen.tendon.pairs[0] = [1, 9];
         assert_eq!(
-            validate(&cfg).unwrap_err().field(),
-            Some("plant.canopen.tendon.pairs[0]")
+            refusal(|t| t.bitrate_kbit_per_s = 2000).to_string(),
+            "invalid configuration: plant.canopen.bitrate_kbit_per_s = 2000 is out of range; accepted: 10 to 1000 (kbit/s, classic CAN)"
         );
-        let mut cfg = StackConfig::default();
-        cfg.plant.canopen.tpdo_timeout_ms = 10.0;
         assert_eq!(
-            validate(&cfg).unwrap_err().field(),
-            Some("plant.canopen.tpdo_timeout_ms")
+            refusal(|t| t.tendon.gear_ratio[5] = f64::NAN).to_string(),
+            "invalid configuration: plant.canopen.tendon.gear_ratio[5] = NaN is not a finite number; accepted: 0.01 to 100000 (motor turns per spool turn)"
+        );
+        // Translated before its timeouts are checked: an infinite one is
+        // refused, not a panic.
+        assert_eq!(
+            refusal(|t| t.boot_timeout_ms = f64::INFINITY).to_string(),
+            "invalid configuration: plant.canopen.boot_timeout_ms = inf is not a finite number; accepted: 1 to 600000 (ms)"
         );
     }
 
     #[test]
     fn the_table_round_trips_through_toml() {
+        use crate::config::StackConfig;
         let mut cfg = StackConfig::default();
         cfg.select_backend(PlantBackend::Canopen);
         cfg.plant.canopen.tendon.joint_zero_deg = Some([-40.0, 40.0, 70.0, -40.0, 80.0]);

@@ -1,0 +1,97 @@
+//! `[realtime]`: how the processes are scheduled and wait in real-time
+//! mode. Empty means ordinary scheduling, which needs no privileges.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::check::{int_range, ConfigError};
+
+/// How a process waits for its next sample (the file's side of
+/// `hand_bus::WaitStrategy`, which carries `spin_ns` in its
+/// `SpinThenBlock`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitStrategy {
+    /// Sleep in the kernel (clock_nanosleep, event wait): no CPU burnt.
+    #[default]
+    Block,
+    /// Busy-poll: lowest wake-up latency, one core fully used.
+    Spin,
+    /// Busy-poll for up to `spin_ns`, then block for the rest: fast when
+    /// the sample comes soon, cheap when it does not.
+    SpinThenBlock,
+}
+
+/// `[realtime]`: scheduling in real-time mode. Empty means "ordinary
+/// scheduling", which needs no privileges.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority of the plant, 1..=99; none: ordinary scheduling.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plant_priority: Option<u8>,
+    /// SCHED_FIFO priority of the controller, 1..=99.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub controller_priority: Option<u8>,
+    /// SCHED_FIFO priority of vision, 1..=99.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vision_priority: Option<u8>,
+    /// CPU the plant is pinned to; none: not pinned.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plant_cpu: Option<u16>,
+    /// CPU the controller is pinned to.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub controller_cpu: Option<u16>,
+    /// CPU vision is pinned to.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vision_cpu: Option<u16>,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE) so that no page fault lands in a
+    /// cycle.
+    pub lock_memory: bool,
+    /// How the processes wait.
+    pub wait_strategy: WaitStrategy,
+    /// For `spin-then-block`: how long to spin before blocking, ns.
+    pub spin_ns: u64,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            plant_priority: None,
+            controller_priority: None,
+            vision_priority: None,
+            plant_cpu: None,
+            controller_cpu: None,
+            vision_cpu: None,
+            lock_memory: false,
+            wait_strategy: WaitStrategy::Block,
+            spin_ns: 50_000,
+        }
+    }
+}
+
+impl RealtimeConfig {
+    /// Checks the priorities, the CPU indices and the spin time.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (field, p) in [
+            ("realtime.plant_priority", self.plant_priority),
+            ("realtime.controller_priority", self.controller_priority),
+            ("realtime.vision_priority", self.vision_priority),
+        ] {
+            if let Some(p) = p {
+                int_range(field, p.into(), 1, 99, "SCHED_FIFO priority")?;
+            }
+        }
+        for (field, c) in [
+            ("realtime.plant_cpu", self.plant_cpu),
+            ("realtime.controller_cpu", self.controller_cpu),
+            ("realtime.vision_cpu", self.vision_cpu),
+        ] {
+            if let Some(c) = c {
+                // CPU_SETSIZE; whether the CPU exists is checked when the
+                // process pins itself, on the machine that runs it.
+                int_range(field, c.into(), 0, 1023, "CPU index")?;
+            }
+        }
+        int_range("realtime.spin_ns", self.spin_ns, 0, 1_000_000_000, "ns")
+    }
+}
