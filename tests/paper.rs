@@ -232,7 +232,7 @@ fn a_bad_configuration_is_refused_with_the_field_value_and_range() {
 
 #[test]
 fn the_printed_grasp_procedure_matches_the_start_point() {
-    // StartPoint is the initial grasp of PHYSICS.md under the STP set-points.
+    // StartPoint is the initial grasp (docs/model.md#initial-grasp) under the STP set-points.
     let cfg = StackConfig::default();
     let start = StartPoint::new(&cfg).unwrap();
     let g = cfg.stp_gains();

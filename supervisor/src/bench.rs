@@ -1,6 +1,6 @@
 //! `supervisor bench`: latency and jitter of the stack's transport and
 //! cycle, side by side with the baselines a user would otherwise pick,
-//! measured in one run on one machine (issue 4).
+//! measured in one run on one machine.
 //!
 //! Absolute figures on a shared machine move from run to run; what a run
 //! can show is how the cases compare with each other under the same

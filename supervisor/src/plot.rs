@@ -383,7 +383,7 @@ fn write_svg(path: &Path, svg: &str) -> Result<(), PlotError> {
 mod tests {
     use super::*;
     use crate::histogram::new_latency_histogram;
-    use control_laws::{Trajectory, DEG};
+    use control_laws::Trajectory;
 
     fn rows() -> Vec<TimeseriesRow> {
         let tr = Trajectory::default();
@@ -395,10 +395,10 @@ mod tests {
                     t_s: t,
                     theta_o: d * (1.0 - (-t / 0.5).exp()),
                     theta_o_desired: d,
-                    theta_11: -40.0 * DEG + 0.3 * DEG + 0.05 * d,
-                    theta_11_desired: -40.0 * DEG,
-                    theta_21: -40.0 * DEG - 0.2 * DEG + 0.02 * d,
-                    theta_21_desired: -40.0 * DEG,
+                    theta_11: -40.0_f64.to_radians() + 0.3_f64.to_radians() + 0.05 * d,
+                    theta_11_desired: -40.0_f64.to_radians(),
+                    theta_21: -40.0_f64.to_radians() - 0.2_f64.to_radians() + 0.02 * d,
+                    theta_21_desired: -40.0_f64.to_radians(),
                     ..TimeseriesRow::default()
                 }
             })

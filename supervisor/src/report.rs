@@ -514,7 +514,6 @@ impl RunDir {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use control_laws::DEG;
 
     const LEVELS_DEG: [f64; 5] = [0.0, 3.0, 6.0, 2.0, -3.0];
     const TAU: f64 = 0.4;
@@ -532,17 +531,17 @@ mod tests {
                 let start = if seg == 0 { 0.0 } else { steps[seg - 1] };
                 let from = if seg == 0 { 1.0 } else { LEVELS_DEG[seg - 1] };
                 let to = LEVELS_DEG[seg];
-                let theta_o = (to + (from - to) * (-(t - start) / TAU).exp()) * DEG;
+                let theta_o = (to + (from - to) * (-(t - start) / TAU).exp()).to_radians();
                 let e11 = if t < 1.0 { 0.0 } else { 0.5 + 0.1 * (t - 1.0) };
                 TimeseriesRow {
                     t_s: t,
                     theta_o,
                     theta_o_desired: tr.desired(t),
                     theta_o_measured: theta_o,
-                    theta_11: -40.0 * DEG + e11 * DEG,
-                    theta_11_desired: -40.0 * DEG,
-                    theta_21: -40.0 * DEG - 0.25 * DEG,
-                    theta_21_desired: -40.0 * DEG,
+                    theta_11: -40.0_f64.to_radians() + e11.to_radians(),
+                    theta_11_desired: -40.0_f64.to_radians(),
+                    theta_21: -40.0_f64.to_radians() - 0.25_f64.to_radians(),
+                    theta_21_desired: -40.0_f64.to_radians(),
                     d_n1: 1e-3 - 1e-6 * t,
                     d_n2: 2e-3,
                     ..TimeseriesRow::default()
@@ -568,10 +567,10 @@ mod tests {
         let mut w = TimeseriesWriter::new(Vec::new(), 1_000_000).unwrap();
         let row = TimeseriesRow {
             t_s: 1.234,
-            theta_o: 3.0 * DEG,
+            theta_o: 3.0_f64.to_radians(),
             theta_o_desired: 0.1,
             theta_o_measured: -1e-7,
-            theta_11: -40.0 * DEG,
+            theta_11: -40.0_f64.to_radians(),
             theta_11_desired: f64::NAN,
             theta_21: 0.3,
             theta_21_desired: 1.0 / 3.0,
@@ -696,8 +695,11 @@ theta_21_deg,theta_21_desired_deg,u_11_nm,u_21_nm,d_n1_mm,d_n2_mm,d_t1_mm,d_t2_m
         assert_eq!(s.min_d_n_mm, Some((1e-3 - 1e-6 * 21.0) * 1e3));
         assert!(!s.grasp_lost);
         // Joint errors only after the first step: θ₁₁'s is 0 before 1 s.
-        let e11 =
-            |t: f64| ((-40.0 * DEG + (0.5 + 0.1 * (t - 1.0)) * DEG) - (-40.0 * DEG)).to_degrees();
+        let e11 = |t: f64| {
+            ((-40.0_f64.to_radians() + (0.5 + 0.1 * (t - 1.0)).to_radians())
+                - (-40.0_f64.to_radians()))
+            .to_degrees()
+        };
         assert_eq!(s.min_abs_joint_error_11_deg, Some(e11(1.0)));
         assert!((s.max_abs_joint_error_11_deg.unwrap() - 2.5).abs() < 1e-9);
         assert!((s.min_abs_joint_error_21_deg.unwrap() - 0.25).abs() < 1e-12);

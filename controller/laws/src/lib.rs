@@ -8,7 +8,8 @@
 //!
 //! - [`Trajectory`] — the desired object orientation θ_o^d(t).
 //! - [`stp_step`] — the STP controller, Eqs. (8)–(10) with the corrections
-//!   of `PHYSICS.md` (integrator sign, K_I per second, start at θ₁₁^d(0)).
+//!   of `docs/model.md#stp-controller` (integrator sign, K_I per second, start
+//!   at θ₁₁^d(0)).
 //! - [`integral_step`] — the encoderless integral controller, Eq. (12).
 //!
 //! # Missing measurements
@@ -40,11 +41,8 @@ mod trajectory;
 pub use integral::{integral_step, IntegralOutput, IntegralState};
 pub use stp::{stp_step, StpInput, StpOutput, StpState};
 
-/// Degrees to radians.
-pub const DEG: f64 = std::f64::consts::PI / 180.0;
-
 /// Gains of the STP controller, Eqs. (8)–(10) with the corrections of
-/// `PHYSICS.md`.
+/// `docs/model.md#stp-controller`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StpGains {
     /// K_P1, index MP joint stiffness, N·m/rad.
@@ -131,7 +129,13 @@ impl Default for Trajectory {
     /// the start and then every 5 s.
     fn default() -> Self {
         Trajectory::Staircase {
-            levels_rad: vec![0.0, 3.0 * DEG, 6.0 * DEG, 2.0 * DEG, -3.0 * DEG],
+            levels_rad: vec![
+                0.0,
+                3.0_f64.to_radians(),
+                6.0_f64.to_radians(),
+                2.0_f64.to_radians(),
+                -3.0_f64.to_radians(),
+            ],
             first_step_s: 1.0,
             step_period_s: 5.0,
         }

@@ -1,5 +1,5 @@
 //! The serial two-phased (STP) controller, Eqs. (8)–(10) as corrected in
-//! `PHYSICS.md`.
+//! `docs/model.md#stp-controller`.
 //!
 //! Stage one (Eq. 8) integrates the orientation error into the index MP
 //! set-point θ₁₁^d; stage two (Eqs. 9–10) is a PD law per MP joint. The
@@ -12,7 +12,7 @@ use crate::StpGains;
 ///
 /// It holds θ₁₁^d itself rather than ∫e, because the integrator must
 /// start at the equilibrium set-point θ₁₁^d(0) of the initial grasp
-/// (found with the model, `PHYSICS.md` "Initial grasp"); starting it at
+/// (found with the model, `docs/model.md#initial-grasp`); starting it at
 /// zero, as Eq. (8) read literally does, would yank the index by ~40° at
 /// t = 0 and lose the grasp.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -221,7 +221,7 @@ mod tests {
         const TAU: f64 = 0.05; // s
         let theta11_d0 = -0.7;
         let mut st = StpState::new(theta11_d0);
-        let target = 3.0 * crate::DEG;
+        let target = 3.0_f64.to_radians();
         let mut theta_o = 0.0;
         let n = (seconds / DT).round() as usize;
         for _ in 0..n {
@@ -239,12 +239,12 @@ mod tests {
         // 60 s the error is e^-10 of the step.
         let corrected = run_lag_plant(&StpGains::default(), 80.0);
         assert!(
-            corrected.abs() < 1e-4 * 3.0 * crate::DEG,
+            corrected.abs() < 1e-4 * 3.0_f64.to_radians(),
             "corrected error {corrected}"
         );
         let printed = run_lag_plant(&StpGains::as_printed(), 60.0);
         assert!(
-            printed.abs() > 100.0 * 3.0 * crate::DEG,
+            printed.abs() > 100.0 * 3.0_f64.to_radians(),
             "printed error {printed}"
         );
     }

@@ -124,13 +124,18 @@ fn steps_taken(t_s: f64, first_s: f64, period_s: f64, max_steps: usize) -> usize
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::DEG;
 
     #[test]
     fn default_staircase_levels_around_every_edge() {
         let tr = Trajectory::default();
         assert_eq!(tr.step_times_s(), vec![1.0, 6.0, 11.0, 16.0]);
-        let levels = [0.0, 3.0 * DEG, 6.0 * DEG, 2.0 * DEG, -3.0 * DEG];
+        let levels = [
+            0.0,
+            3.0_f64.to_radians(),
+            6.0_f64.to_radians(),
+            2.0_f64.to_radians(),
+            -3.0_f64.to_radians(),
+        ];
         assert_eq!(tr.desired(-1.0), 0.0);
         assert_eq!(tr.desired(0.0), 0.0);
         for (k, &t) in tr.step_times_s().iter().enumerate() {
@@ -141,7 +146,7 @@ mod tests {
             assert_eq!(tr.desired(t + 2.5), levels[k + 1], "mid-level {k}");
         }
         // The last level is held for ever.
-        assert_eq!(tr.desired(1e6), -3.0 * DEG);
+        assert_eq!(tr.desired(1e6), -3.0_f64.to_radians());
     }
 
     #[test]
@@ -150,10 +155,10 @@ mod tests {
         // sample 6000 exactly, not 5999 or 6001.
         let tr = Trajectory::default();
         let at = |k: u32| tr.desired(f64::from(k) * 1e-3);
-        assert_eq!(at(5999), 3.0 * DEG);
-        assert_eq!(at(6000), 6.0 * DEG);
+        assert_eq!(at(5999), 3.0_f64.to_radians());
+        assert_eq!(at(6000), 6.0_f64.to_radians());
         assert_eq!(at(999), 0.0);
-        assert_eq!(at(1000), 3.0 * DEG);
+        assert_eq!(at(1000), 3.0_f64.to_radians());
     }
 
     #[test]

@@ -45,7 +45,7 @@ use crate::tendon::{TendonConfig, TendonError, TendonMap, JOINTS, MOTORS};
 use crate::truth::GroundTruth;
 use hand_model::{
     initial_grasp, GraspError, GraspSetpoints, Hand, HandParams, HandState, InitialGrasp,
-    JointTorques, ModelError, Observation, DEG,
+    JointTorques, ModelError, Observation,
 };
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -67,7 +67,7 @@ pub struct PaperStart {
     pub hold_torques: [f64; JOINTS],
 }
 
-/// The initial grasp of `PHYSICS.md` under the STP set-points (K_P1 = 50,
+/// The initial grasp (`docs/model.md#initial-grasp`) under the STP set-points (K_P1 = 50,
 /// K_P2 = 12 N·m/rad, 2° thumb squeeze), as the stack finds it, with a
 /// passive MP stiffness `joint_stiffness` (N·m/rad) and viscous friction
 /// `joint_friction` (N·m·s/rad) resting at the grasp. The stiffness stands
@@ -85,7 +85,7 @@ pub fn paper_start(joint_stiffness: f64, joint_friction: f64) -> Result<PaperSta
         &GraspSetpoints {
             kp_index: 50.0,
             kp_thumb: 12.0,
-            thumb_squeeze: 2.0 * DEG,
+            thumb_squeeze: 2.0_f64.to_radians(),
         },
     )?;
     let hand = Hand::new(HandParams {

@@ -57,7 +57,7 @@ pub struct TendonConfig {
     /// R: the moment arm of wire i (motor i + 1) about joint j, m; positive
     /// where pulling the wire turns the joint in its positive direction
     /// (toward grasping for both fingers, with the conventions of
-    /// `PHYSICS.md`).
+    /// `docs/model.md#initial-grasp`).
     pub moment_arms: [[f64; JOINTS]; MOTORS],
     /// The antagonistic pairs as 0-based motor indices
     /// `[agonist, antagonist]`; the two rows of R must be opposite.

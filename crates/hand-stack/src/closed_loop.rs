@@ -30,7 +30,7 @@ use hand_model::{
 /// and is refused.
 pub const TORQUE_LIMIT_NM: f64 = 5.0;
 
-/// Where every part starts: the initial grasp of `PHYSICS.md`, found once
+/// Where every part starts: the initial grasp (`docs/model.md#initial-grasp`), found once
 /// from the configuration. Each process finds it for itself from the same
 /// configuration; the solver is deterministic, so they all agree exactly.
 #[derive(Debug, Clone)]

@@ -3,7 +3,7 @@
 //! grasp. `cargo bench -p plant`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use hand_model::{initial_grasp, GraspSetpoints, Hand, HandParams, JointTorques, DEG};
+use hand_model::{initial_grasp, GraspSetpoints, Hand, HandParams, JointTorques};
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
@@ -11,7 +11,7 @@ fn bench(c: &mut Criterion) {
     let sp = GraspSetpoints {
         kp_index: 50.0,
         kp_thumb: 12.0,
-        thumb_squeeze: 2.0 * DEG,
+        thumb_squeeze: 2.0_f64.to_radians(),
     };
     let g = initial_grasp(&hand, &sp).expect("the paper's grasp");
     let u = JointTorques {

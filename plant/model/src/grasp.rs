@@ -1,5 +1,5 @@
 //! The initial grasp: the static equilibrium under the controller's
-//! set-points (`PHYSICS.md`, "Initial grasp").
+//! set-points (`docs/model.md#initial-grasp`).
 
 use crate::model::{Hand, HandState, ModelError, NR};
 use crate::params::HandParams;
@@ -163,7 +163,7 @@ fn solve_equilibrium(hand: &Hand, holding: &Holding, r: &mut [f64; NR]) -> Resul
     }
 }
 
-/// Finds the initial grasp of `PHYSICS.md`: from the Table II pose, the
+/// Finds the initial grasp (`docs/model.md#initial-grasp`): from the Table II pose, the
 /// thumb squeeze is ramped in without gravity, then gravity, while Newton's
 /// method follows the equilibrium; then a secant iteration on θ₁₁^d puts
 /// θ_o at its initial value.

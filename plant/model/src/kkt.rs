@@ -1,4 +1,4 @@
-//! The constrained dynamics in all 12 coordinates (form 1 of `PHYSICS.md`).
+//! The constrained dynamics in all 12 coordinates (`docs/model.md#kkt-form`).
 //!
 //! q = [x_o, y_o, θ_o, θ₁₁, θ₁₂, θ₁₃, θ₂₁, θ₂₂, d_n1, d_n2, d_t1, d_t2], seven
 //! constraints (two normal contacts, Eq. (3); two rolling contacts, Eq. (4)

@@ -1,5 +1,5 @@
-//! The simulated hand of Inoue, Takizawa and Hirai (see `PHYSICS.md` in
-//! the shared folder): kinematics, the soft-fingertip contact, the
+//! The simulated hand of Inoue, Takizawa and Hirai (`docs/model.md`):
+//! kinematics, the soft-fingertip contact, the
 //! constrained dynamics in reduced form ([`model`]) and in KKT form
 //! ([`kkt`]), the RK4 integrator and the initial grasp ([`grasp`]).
 pub mod grasp;
@@ -12,4 +12,4 @@ pub use grasp::{
     Holding, InitialGrasp,
 };
 pub use model::{Hand, HandState, JointTorques, ModelError, Observation};
-pub use params::{HandParams, DEG};
+pub use params::HandParams;

@@ -1,4 +1,4 @@
-//! The reduced equations of motion of the hand (form 2 of `PHYSICS.md`).
+//! The reduced equations of motion of the hand (`docs/model.md#reduced-form`).
 //!
 //! The generalised coordinates are r = [x_o, y_o, θ_o, θ₁₁, θ₂₁]. The
 //! coupled joints follow θ₁₁ and θ₂₁ through the integrated Eq. (11), and the
@@ -299,7 +299,7 @@ pub struct Hand {
 impl Hand {
     /// Builds the model. The rolling constants cᵢ are fixed with the object
     /// centred between the fingertips of the Table II pose (step 1 of the
-    /// initial grasp of `PHYSICS.md`), so that d_t = 0 there.
+    /// initial grasp, `docs/model.md#initial-grasp`), so that d_t = 0 there.
     pub fn new(params: HandParams) -> Self {
         let p = &params;
         let [t11, t12, t13] = p.initial_index_joints;

@@ -1,8 +1,5 @@
 //! Parameters of the hand model, in SI units, defaulted to the paper's
-//! Table II and the completions of `PHYSICS.md`.
-
-/// Degrees to radians.
-pub const DEG: f64 = std::f64::consts::PI / 180.0;
+//! Table II and its completions (`docs/model.md#parameters`).
 
 /// Everything the hand model needs to know, in SI units (m, kg, s, rad, N).
 #[derive(Debug, Clone, PartialEq)]
@@ -82,11 +79,15 @@ impl Default for HandParams {
             fingertip_damping_tangential: 10.0,
             joint_viscous_friction: 0.0,
             joint_stiffness: 0.0,
-            joint_rest: [-40.0 * DEG, -40.0 * DEG],
-            index_fixed_joint: 15.0 * DEG,
-            thumb_fixed_joint: 10.0 * DEG,
-            initial_index_joints: [-40.0 * DEG, 40.0 * DEG, 70.0 * DEG],
-            initial_thumb_joints: [-40.0 * DEG, 80.0 * DEG],
+            joint_rest: [-40.0_f64.to_radians(), -40.0_f64.to_radians()],
+            index_fixed_joint: 15.0_f64.to_radians(),
+            thumb_fixed_joint: 10.0_f64.to_radians(),
+            initial_index_joints: [
+                -40.0_f64.to_radians(),
+                40.0_f64.to_radians(),
+                70.0_f64.to_radians(),
+            ],
+            initial_thumb_joints: [-40.0_f64.to_radians(), 80.0_f64.to_radians()],
             initial_object_orientation: 0.0,
         }
     }

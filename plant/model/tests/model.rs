@@ -1,4 +1,4 @@
-//! Checks of the hand model that `PHYSICS.md` demands, plus the
+//! Checks of the hand model that `docs/model.md` states, plus the
 //! cross-checks that make a wrong derivative impossible to miss.
 
 use hand_model::kkt::{FullState, KktHand};
@@ -9,7 +9,7 @@ fn paper_setpoints() -> GraspSetpoints {
     GraspSetpoints {
         kp_index: 50.0,
         kp_thumb: 12.0,
-        thumb_squeeze: 2.0 * DEG,
+        thumb_squeeze: 2.0_f64.to_radians(),
     }
 }
 
@@ -29,7 +29,7 @@ fn pd_torques(s: &HandState, des: [f64; 2], kd: f64) -> JointTorques {
 #[test]
 fn fingertips_are_71_6845_mm_apart_at_the_table_ii_pose() {
     let hand = Hand::new(HandParams::default());
-    let tips = hand.fingertips(-40.0 * DEG, -40.0 * DEG);
+    let tips = hand.fingertips(-40.0_f64.to_radians(), -40.0_f64.to_radians());
     let apart_mm = (tips[1][0] - tips[0][0]) * 1e3;
     assert!(
         (apart_mm - 71.6845).abs() < 5e-5,
@@ -71,7 +71,7 @@ fn potential_gradient_matches_finite_differences_of_the_potential() {
     let hand = Hand::new(HandParams::default());
     let g = grasp(&hand);
     let mut r = g.state.r;
-    r[2] += 2.0 * DEG; // away from any symmetry
+    r[2] += 2.0_f64.to_radians(); // away from any symmetry
     r[0] += 1e-4;
     let (_, grad) = hand.potential_and_gradient(&r).unwrap();
     let scale = [1e-7, 1e-7, 1e-6, 1e-6, 1e-6];
@@ -212,7 +212,7 @@ fn kkt_and_reduced_forms_agree_in_closed_loop() {
         .fold(0.0f64, |m, c| m.max(c.abs()));
     assert!(residual0 < 1e-15, "initial residual {residual0}");
     let (mut des11, des21) = (g.theta11_desired, g.theta21_desired);
-    let target = 3.0 * DEG;
+    let target = 3.0_f64.to_radians();
     let (mut worst_residual, mut worst_gap) = (0.0f64, 0.0f64);
     for _ in 0..400 {
         // STP with its corrected sign, on the reduced state's θ_o.
@@ -236,9 +236,9 @@ fn kkt_and_reduced_forms_agree_in_closed_loop() {
     }
     let turned = reduced.r[2] - g.state.r[2];
     assert!(
-        turned.abs() > 0.5 * DEG,
+        turned.abs() > 0.5_f64.to_radians(),
         "the run must turn the object: {} deg",
-        turned / DEG
+        turned.to_degrees()
     );
     assert!(
         worst_residual < 1e-9,
@@ -247,6 +247,6 @@ fn kkt_and_reduced_forms_agree_in_closed_loop() {
     assert!(worst_gap < 1e-9, "the forms differ by {worst_gap:e}");
     eprintln!(
         "turned {:.3} deg; residual {worst_residual:e}; gap {worst_gap:e}",
-        turned / DEG
+        turned.to_degrees()
     );
 }

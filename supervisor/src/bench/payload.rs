@@ -120,11 +120,15 @@ impl fmt::Debug for BenchFrame {
 /// `ptr` must be valid for writes of `words ≥ 4` aligned `u64`s.
 #[inline]
 pub unsafe fn stamp(ptr: *mut u64, words: usize, seq: u64, kind: u64) {
-    debug_assert!(words > HEADER_WORDS);
-    ptr.write(seq);
-    ptr.add(1).write(head_sentinel(seq));
-    ptr.add(2).write(kind);
-    ptr.add(words - 1).write(tail_sentinel(seq));
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        debug_assert!(words > HEADER_WORDS);
+        ptr.write(seq);
+        ptr.add(1).write(head_sentinel(seq));
+        ptr.add(2).write(kind);
+        ptr.add(words - 1).write(tail_sentinel(seq));
+    }
 }
 
 /// Writes the kind word only (the echo learns the kind on receipt).
@@ -134,7 +138,11 @@ pub unsafe fn stamp(ptr: *mut u64, words: usize, seq: u64, kind: u64) {
 /// As [`stamp`].
 #[inline]
 pub unsafe fn set_kind(ptr: *mut u64, kind: u64) {
-    ptr.add(2).write(kind);
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        ptr.add(2).write(kind);
+    }
 }
 
 /// Writes the whole body of message `seq`.
@@ -143,8 +151,12 @@ pub unsafe fn set_kind(ptr: *mut u64, kind: u64) {
 ///
 /// As [`stamp`].
 pub unsafe fn fill_body(ptr: *mut u64, words: usize, seq: u64) {
-    for j in HEADER_WORDS..words - 1 {
-        ptr.add(j).write(body_word(seq, j));
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        for j in HEADER_WORDS..words - 1 {
+            ptr.add(j).write(body_word(seq, j));
+        }
     }
 }
 
@@ -158,7 +170,11 @@ pub unsafe fn fill_body(ptr: *mut u64, words: usize, seq: u64) {
 ///
 /// As [`stamp`].
 pub unsafe fn touch_body(ptr: *mut u64, words: usize, seq: u64) {
-    core::ptr::write_bytes(ptr.add(HEADER_WORDS), seq as u8, words - HEADER_WORDS - 1);
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        core::ptr::write_bytes(ptr.add(HEADER_WORDS), seq as u8, words - HEADER_WORDS - 1);
+    }
 }
 
 /// The sequence number and kind of a message, after checking its
@@ -170,19 +186,23 @@ pub unsafe fn touch_body(ptr: *mut u64, words: usize, seq: u64) {
 /// `u64`s at least in the header and the last word.
 #[inline]
 pub unsafe fn read_header(ptr: *const u64, words: usize) -> Result<(u64, u64), String> {
-    let seq = ptr.read();
-    let head = ptr.add(1).read();
-    let kind = ptr.add(2).read();
-    let tail = ptr.add(words - 1).read();
-    if head != head_sentinel(seq) || tail != tail_sentinel(seq) || kind & !kind::ALL != 0 {
-        return Err(format!(
-            "message {seq} is corrupt: head sentinel {head:#x} (expected {:#x}), tail sentinel {tail:#x} \
-             (expected {:#x}), kind {kind:#x}",
-            head_sentinel(seq),
-            tail_sentinel(seq)
-        ));
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        let seq = ptr.read();
+        let head = ptr.add(1).read();
+        let kind = ptr.add(2).read();
+        let tail = ptr.add(words - 1).read();
+        if head != head_sentinel(seq) || tail != tail_sentinel(seq) || kind & !kind::ALL != 0 {
+            return Err(format!(
+                "message {seq} is corrupt: head sentinel {head:#x} (expected {:#x}), tail sentinel {tail:#x} \
+                 (expected {:#x}), kind {kind:#x}",
+                head_sentinel(seq),
+                tail_sentinel(seq)
+            ));
+        }
+        Ok((seq, kind))
     }
-    Ok((seq, kind))
 }
 
 /// Checks that the header is that of message `seq` of kind `kind`.
@@ -197,8 +217,12 @@ pub unsafe fn check_header(
     seq: u64,
     kind: u64,
 ) -> Result<(), String> {
-    let (got_seq, got_kind) = read_header(ptr, words)?;
-    expect_seq_kind(got_seq, got_kind, seq, kind)
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        let (got_seq, got_kind) = read_header(ptr, words)?;
+        expect_seq_kind(got_seq, got_kind, seq, kind)
+    }
 }
 
 /// An error unless (`got_seq`, `got_kind`) is (`seq`, `kind`).
@@ -227,17 +251,21 @@ pub fn expect_seq_kind(got_seq: u64, got_kind: u64, seq: u64, kind: u64) -> Resu
 ///
 /// `ptr` must be valid for reads of `words` aligned, initialised `u64`s.
 pub unsafe fn check_body(ptr: *const u64, words: usize, seq: u64) -> Result<(), String> {
-    for j in HEADER_WORDS..words - 1 {
-        let got = ptr.add(j).read();
-        if got != body_word(seq, j) {
-            return Err(format!(
-                "message {seq} is corrupt: payload word {j} (byte {}) is {got:#x}, expected {:#x}",
-                8 * j,
-                body_word(seq, j)
-            ));
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        for j in HEADER_WORDS..words - 1 {
+            let got = ptr.add(j).read();
+            if got != body_word(seq, j) {
+                return Err(format!(
+                    "message {seq} is corrupt: payload word {j} (byte {}) is {got:#x}, expected {:#x}",
+                    8 * j,
+                    body_word(seq, j)
+                ));
+            }
         }
+        Ok(())
     }
-    Ok(())
 }
 
 /// A word buffer of `bytes` (a multiple of 8, at least 32) for the socket
@@ -324,6 +352,7 @@ mod tests {
     fn words_round_trip_and_corruption_is_caught() {
         let mut buf = word_buffer(FRAME_BYTES);
         let p = buf.as_mut_ptr();
+        // SAFETY: `p` points to `buf`, `buf.len()` aligned u64s.
         unsafe {
             stamp(p, buf.len(), 7, kind::CHECK);
             fill_body(p, buf.len(), 7);
@@ -336,10 +365,12 @@ mod tests {
             assert!(check_body(p, buf.len(), 8).is_err());
         }
         buf[1000] ^= 1;
+        // SAFETY: as above, read only.
         let e = unsafe { check_body(buf.as_ptr(), buf.len(), 7) }.unwrap_err();
         assert!(e.contains("word 1000"), "{e}");
         let last = buf.len() - 1;
         buf[last] ^= 1;
+        // SAFETY: as above, read only.
         assert!(unsafe { read_header(buf.as_ptr(), buf.len()) }.is_err());
     }
 

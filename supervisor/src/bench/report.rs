@@ -1,4 +1,4 @@
-//! The bench's report: the machine, the ratios and targets of issue 4, and
+//! The bench's report: the machine, the ratios and targets, and
 //! the files `bench.json`, `bench.md`, `<id>.hgrm`, `latency.svg`,
 //! `cycle.svg`.
 //!
@@ -605,7 +605,9 @@ fn case_tables(out: &mut String, cases: &[CaseRow]) {
 
 /// The issue's targets, met or missed.
 fn targets_section(out: &mut String, targets: &[TargetCheck]) {
-    out.push_str("## Targets of issue 4\n\n| target | measured | limit | result |\n| --- | ---: | ---: | --- |\n");
+    out.push_str(
+        "## Targets\n\n| target | measured | limit | result |\n| --- | ---: | ---: | --- |\n",
+    );
     for t in targets {
         let _ = writeln!(
             out,

@@ -371,10 +371,14 @@ fn drive<S: PingSide>(
 ///
 /// `ptr` must be valid for writes of `words` aligned `u64`s.
 unsafe fn write_body(ptr: *mut u64, words: usize, seq: u64, k: u64) {
-    if k & kind::CHECK != 0 {
-        fill_body(ptr, words, seq);
-    } else {
-        touch_body(ptr, words, seq);
+    // SAFETY: the caller upholds this function's `# Safety` contract,
+    // which is what every pointer access below needs.
+    unsafe {
+        if k & kind::CHECK != 0 {
+            fill_body(ptr, words, seq);
+        } else {
+            touch_body(ptr, words, seq);
+        }
     }
 }
 

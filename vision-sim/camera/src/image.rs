@@ -10,7 +10,7 @@
 //!
 //! # Frames and conventions
 //!
-//! - World (PHYSICS.md, Fig. 1): x right, y up, metres; θ_o clockwise-
+//! - World (`docs/model.md#frames`): x right, y up, metres; θ_o clockwise-
 //!   positive; object axes e_x = (cos θ_o, −sin θ_o), e_y = (sin θ_o,
 //!   cos θ_o); the object is a W_o × H_o rectangle (side W_o along e_x,
 //!   H_o along e_y) centred at (x_o, y_o).
@@ -94,9 +94,9 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::ConfigError;
 
-/// Object side W_o along e_x, m (PHYSICS.md, Table II).
+/// Object side W_o along e_x, m (`docs/model.md#parameters`).
 pub const OBJECT_WIDTH_M: f64 = 0.0517;
-/// Object side H_o along e_y, m (PHYSICS.md).
+/// Object side H_o along e_y, m (`docs/model.md#parameters`).
 pub const OBJECT_HEIGHT_M: f64 = 0.080;
 /// The object's nominal centre (x_o, y_o) at the Table II grasp, m: where
 /// the default camera looks.
@@ -1142,7 +1142,7 @@ mod tests {
         let cam = c.camera();
         let theta = 10f64.to_radians();
         let buf = render(c, 0, nominal(10.0));
-        // PHYSICS.md's e_y = (sin θ, cos θ): a point near the top end of
+        // The model's e_y = (sin θ, cos θ): a point near the top end of
         // the object, 0.45 H_o up its long axis, and one near the right
         // end of e_x = (cos θ, −sin θ), must be object pixels.
         let o = NOMINAL_OBJECT_CENTRE_M;

@@ -33,7 +33,6 @@ use std::time::Duration;
 use hand_io::canopen::master::{Bus, CanopenConfig, Identity};
 use hand_io::canopen::master::{EMULATOR_PRODUCT_CODE, EMULATOR_VENDOR_ID};
 use hand_io::tendon::{TendonConfig, TendonMap, JOINTS, MOTORS, PAIRS};
-use hand_model::DEG;
 use serde::{Deserialize, Serialize};
 
 use crate::config::check::{int_range, range_each, ranges, ConfigError, RangeRow};
@@ -42,7 +41,7 @@ use crate::config::check::{int_range, range_each, ranges, ConfigError, RangeRow}
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum PlantBackend {
-    /// The simulated hand (`PHYSICS.md`), stepped by the plant process.
+    /// The simulated hand (`docs/model.md`), stepped by the plant process.
     #[default]
     Sim,
     /// 8 CiA 402 motor drives over CANopen (`[plant.canopen]`): real
@@ -233,7 +232,7 @@ impl TendonTable {
             winding_sign: self.winding_sign,
             joint_zero: self
                 .joint_zero_deg
-                .map_or(joint_zero, |z| z.map(|d| d * DEG)),
+                .map_or(joint_zero, |z| z.map(|d| d.to_radians())),
         }
     }
 }

@@ -5,7 +5,6 @@
 use std::fmt;
 
 use control_laws::{IntegralGains, StpGains, Trajectory};
-use hand_model::DEG;
 use serde::{Deserialize, Serialize};
 
 use crate::config::check::{range, range_each, ranges, sign, ConfigError, RangeRow};
@@ -287,19 +286,19 @@ impl TrajectoryConfig {
     pub fn to_trajectory(&self) -> Trajectory {
         match self {
             TrajectoryConfig::Staircase(s) => Trajectory::Staircase {
-                levels_rad: s.levels_deg.iter().map(|l| l * DEG).collect(),
+                levels_rad: s.levels_deg.iter().map(|l| l.to_radians()).collect(),
                 first_step_s: s.first_step_s,
                 step_period_s: s.step_period_s,
             },
             TrajectoryConfig::Ramp(r) => Trajectory::Ramp {
-                start_rad: r.start_deg * DEG,
-                end_rad: r.end_deg * DEG,
+                start_rad: r.start_deg.to_radians(),
+                end_rad: r.end_deg.to_radians(),
                 start_s: r.start_s,
-                rate_rad_per_s: r.rate_deg_per_s * DEG,
+                rate_rad_per_s: r.rate_deg_per_s.to_radians(),
             },
             TrajectoryConfig::Sine(s) => Trajectory::Sine {
-                offset_rad: s.offset_deg * DEG,
-                amplitude_rad: s.amplitude_deg * DEG,
+                offset_rad: s.offset_deg.to_radians(),
+                amplitude_rad: s.amplitude_deg.to_radians(),
                 frequency_hz: s.frequency_hz,
                 start_s: s.start_s,
             },

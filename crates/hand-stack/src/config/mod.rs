@@ -8,7 +8,7 @@
 //! ...).
 //!
 //! Every field has a default, and the defaults are the paper's experiment
-//! (Table II with the completions of `PHYSICS.md`), so running with no file,
+//! (Table II with the completions of `docs/model.md#parameters`), so running with no file,
 //! or with an empty one, is the paper's run. Every table refuses unknown
 //! fields: a misspelt field silently taking its default would run a different
 //! experiment from the one the operator wrote down.
@@ -31,7 +31,7 @@ use std::path::Path;
 
 use camera_model::{CameraConfig, ImageConfig};
 use control_laws::{IntegralGains, StpGains, Trajectory};
-use hand_model::{HandParams, DEG};
+use hand_model::HandParams;
 use serde::{Deserialize, Serialize};
 
 pub mod canopen;
@@ -202,16 +202,22 @@ impl StackConfig {
             fingertip_damping_tangential: p.fingertip_damping_tangential_ns_per_m,
             joint_viscous_friction: self.joint_viscous_friction(),
             joint_stiffness: self.joint_stiffness(),
-            joint_rest: [p.initial_theta11_deg * DEG, p.initial_theta21_deg * DEG],
-            index_fixed_joint: p.index_fixed_joint_deg * DEG,
-            thumb_fixed_joint: p.thumb_fixed_joint_deg * DEG,
-            initial_index_joints: [
-                p.initial_theta11_deg * DEG,
-                p.initial_theta12_deg * DEG,
-                p.initial_theta13_deg * DEG,
+            joint_rest: [
+                p.initial_theta11_deg.to_radians(),
+                p.initial_theta21_deg.to_radians(),
             ],
-            initial_thumb_joints: [p.initial_theta21_deg * DEG, p.initial_theta22_deg * DEG],
-            initial_object_orientation: p.initial_theta_o_deg * DEG,
+            index_fixed_joint: p.index_fixed_joint_deg.to_radians(),
+            thumb_fixed_joint: p.thumb_fixed_joint_deg.to_radians(),
+            initial_index_joints: [
+                p.initial_theta11_deg.to_radians(),
+                p.initial_theta12_deg.to_radians(),
+                p.initial_theta13_deg.to_radians(),
+            ],
+            initial_thumb_joints: [
+                p.initial_theta21_deg.to_radians(),
+                p.initial_theta22_deg.to_radians(),
+            ],
+            initial_object_orientation: p.initial_theta_o_deg.to_radians(),
         }
     }
 
@@ -293,7 +299,7 @@ impl StackConfig {
 
     /// The thumb squeeze θ₂₁^d − θ₂₁(0), rad.
     pub fn thumb_squeeze_rad(&self) -> f64 {
-        self.controller.thumb_squeeze_deg * DEG
+        self.controller.thumb_squeeze_deg.to_radians()
     }
 
     /// Which controller runs.
@@ -372,7 +378,7 @@ mod tests {
         assert_eq!(c.control_period_s(), 0.001);
         assert_eq!(c.control_period_ns(), 1_000_000);
         assert_eq!(c.physics_step_s(), 0.001 / 10.0);
-        assert_eq!(c.thumb_squeeze_rad(), 2.0 * DEG);
+        assert_eq!(c.thumb_squeeze_rad(), 2.0_f64.to_radians());
         assert_eq!(c.controller_kind(), ControllerKind::Stp);
         assert_eq!(c.duration_s(), 21.0);
         assert_eq!(c.total_samples(), 21_000);
@@ -414,13 +420,13 @@ mod tests {
         assert_eq!(h.object_width, 0.060);
         assert_eq!(h.index_link_mass[3], 0.061);
         assert_eq!(h.young_modulus, 1.5e6);
-        assert_eq!(h.initial_index_joints[0], -35.5 * DEG);
+        assert_eq!(h.initial_index_joints[0], -35.5_f64.to_radians());
         assert_eq!(c.stp_gains().kp_index, 40.0);
         assert_eq!(c.stp_gains().ki, 0.3);
         let cam = c.camera();
         assert_eq!(cam.latency_ns, 12_500_000);
         assert_eq!(cam.frame_period_ns, 16_666_667);
-        assert_eq!(cam.noise_std_rad, 0.1 * DEG);
+        assert_eq!(cam.noise_std_rad, 0.1_f64.to_radians());
         let c = parse(
             "[vision]\njitter_ms = 2\njitter_distribution = \"exponential\"\nburst_drop_probability = 0.01\nburst_length = 30\n",
         )

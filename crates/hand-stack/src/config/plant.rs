@@ -76,7 +76,7 @@ pub struct PlantConfig {
     /// Initial object orientation θ_o, degrees.
     pub initial_theta_o_deg: f64,
     /// Physics steps per control sample: the integrator's step is
-    /// h = control_period / substeps (10 → 0.1 ms, `PHYSICS.md`).
+    /// h = control_period / substeps (10 → 0.1 ms, `docs/model.md#integration`).
     pub substeps_per_sample: u32,
     /// Control sample period, ms (the zero-order hold of the torques).
     pub control_period_ms: f64,

@@ -4,7 +4,6 @@
 //! translation into the camera model's integer nanoseconds.
 
 use camera_model::{CameraConfig, ImageConfig, JitterDistribution};
-use hand_model::DEG;
 use serde::{Deserialize, Serialize};
 
 use crate::config::check::{accepted_range, in_range, int_range, out_of_range, range, ConfigError};
@@ -344,7 +343,7 @@ impl VisionConfig {
             latency_ns: ms_to_ns(r.latency_ms),
             jitter_ns: ms_to_ns(r.jitter_ms),
             drop_probability: r.drop_probability,
-            noise_std_rad: r.noise_std_deg * DEG,
+            noise_std_rad: r.noise_std_deg.to_radians(),
             seed: self.seed,
             jitter_distribution: r.jitter_distribution,
             burst_drop_probability: r.burst_drop_probability,
