@@ -384,3 +384,43 @@ pub fn write_config(dir: &TempDir, name: &str, text: &str) -> PathBuf {
     std::fs::write(&p, text).expect("writing a config");
     p
 }
+
+/// What every child binary of the stack (`plant`, `vision-sim`,
+/// `controller`) does on its own before it has any peer: a missing
+/// configuration file is refused with exit code 2 and a message that names
+/// it; the `canopen` backend is refused in lockstep, before anything
+/// starts. `binary` is the child's executable, `name` its message prefix.
+pub fn assert_child_refuses_bad_starts(binary: &Path, name: &str) {
+    let run = |args: &[&str]| {
+        let out = Command::new(binary)
+            .args(args)
+            .args(["--instance", &unique_instance("cli")])
+            .output()
+            .expect("starting the binary");
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, stderr) = run(&["--config", "/nonexistent/stack.toml", "--mode", "lockstep"]);
+    assert_eq!(code, Some(2), "{stderr}");
+    let expected = format!("{name}: cannot read configuration file /nonexistent/stack.toml");
+    assert!(stderr.starts_with(&expected), "{stderr}");
+
+    let dir = TempDir::new(&format!("{name}-cli"));
+    let config = write_config(&dir, "stack.toml", "");
+    let config = config.to_str().expect("a UTF-8 temp path");
+    let (code, stderr) = run(&[
+        "--config",
+        config,
+        "--mode",
+        "lockstep",
+        "--backend",
+        "canopen",
+    ]);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.contains("plant.backend = \"canopen\" cannot run in lockstep mode"),
+        "{stderr}"
+    );
+}
