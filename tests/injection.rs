@@ -12,49 +12,22 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-/// `supervisor run --mode lockstep` of `duration` s with `config`.
+/// `supervisor run --mode lockstep` of `duration` s with `config`, which
+/// must succeed; the directory (with `stack.toml`) and the report.
 fn lockstep(tag: &str, config: &str, duration: &str) -> (TempDir, std::path::PathBuf) {
     let dir = TempDir::new(tag);
     let config = write_config(&dir, "stack.toml", config);
-    let out = dir.join("run");
-    let instance = unique_instance(tag);
-    let run = run_supervisor(
-        &strs(&run_args(
-            &out,
-            "lockstep",
-            duration,
-            Some(&config),
-            &instance,
-        )),
-        &[],
-    );
+    let (out, run) = lockstep_into(&dir, tag, Some(&config), duration, &[]);
     assert_eq!(run.code(), Some(0), "lockstep run failed:\n{}", run.stderr);
     (dir, out)
 }
 
-/// `supervisor simulate` of the same configuration into `dir/sim`.
+/// `supervisor simulate` of the same configuration into `dir/sim`, which
+/// must succeed.
 fn simulate(dir: &TempDir, duration: &str) -> std::path::PathBuf {
-    let out = dir.join("sim");
-    let sim = run_supervisor(
-        &[
-            "simulate",
-            "--out",
-            &out.display().to_string(),
-            "--duration",
-            duration,
-            "--config",
-            &dir.join("stack.toml").display().to_string(),
-        ],
-        &[],
-    );
+    let (out, sim) = simulate_into(dir, "sim", Some(&dir.join("stack.toml")), duration, &[]);
     assert_eq!(sim.code(), Some(0), "simulate failed:\n{}", sim.stderr);
     out
-}
-
-fn assert_same_timeseries(a: &std::path::Path, b: &std::path::Path) {
-    let x = std::fs::read(a.join("timeseries.csv")).expect("timeseries");
-    let y = std::fs::read(b.join("timeseries.csv")).expect("timeseries");
-    assert!(x == y, "timeseries.csv of lockstep and simulate differ");
 }
 
 /// The estimate age after the first delivery is the latency D, within one
@@ -118,7 +91,7 @@ fn scheduled_change_applies_from_the_next_frame_and_lockstep_equals_simulate() {
     let config = "[[vision.delay_schedule]]\nat_s = 1.0\ndelay_ms = 80\n";
     let (dir, run) = lockstep("sched", config, "2");
     let sim = simulate(&dir, "2");
-    assert_same_timeseries(&run, &sim);
+    assert_identical_timeseries(&run, &sim, timeseries(&sim).len());
 
     let rows = timeseries(&run);
     let (delay, age) = (column("vision_delay_ms"), column("estimate_age_ms"));
@@ -212,7 +185,7 @@ fn image_estimator_closes_the_loop_like_truth_and_publishes_frames() {
     }
 
     let sim = simulate(&dir, "2");
-    assert_same_timeseries(&out, &sim);
+    assert_identical_timeseries(&out, &sim, timeseries(&sim).len());
     let (s, r) = (summary(&out), summary(&sim));
     let err = &s["estimator_error_deg"];
     assert_eq!(err, &r["estimator_error_deg"]);

@@ -3,71 +3,13 @@
 
 use stack_tests::*;
 
-/// Runs `supervisor run --mode lockstep` and `supervisor simulate` with the
-/// same configuration and duration; returns the two run directories.
-fn lockstep_and_simulate(tag: &str, config: Option<&str>, duration: &str) -> (TempDir, TempDir) {
-    let run_dir = TempDir::new(&format!("{tag}-run"));
-    let sim_dir = TempDir::new(&format!("{tag}-sim"));
-    let config_path = config.map(|text| write_config(&run_dir, "stack.toml", text));
-    let instance = unique_instance(tag);
-    let out = run_dir.join("report");
-    let args = run_args(
-        &out,
-        "lockstep",
-        duration,
-        config_path.as_deref(),
-        &instance,
-    );
-    let run = run_supervisor(&strs(&args), &[]);
-    assert_eq!(
-        run.code(),
-        Some(0),
-        "supervisor run failed:\n{}",
-        run.stderr
-    );
-
-    let sim_out = sim_dir.join("report");
-    let mut sim_args = vec![
-        "simulate".to_string(),
-        "--out".into(),
-        sim_out.display().to_string(),
-        "--duration".into(),
-        duration.into(),
-    ];
-    if let Some(c) = &config_path {
-        sim_args.push("--config".into());
-        sim_args.push(c.display().to_string());
-    }
-    let sim = run_supervisor(&strs(&sim_args), &[]);
-    assert_eq!(
-        sim.code(),
-        Some(0),
-        "supervisor simulate failed:\n{}",
-        sim.stderr
-    );
-    (run_dir, sim_dir)
-}
-
-fn assert_identical(run: &TempDir, sim: &TempDir, expected_rows: usize) {
-    let a = std::fs::read(run.join("report/timeseries.csv")).expect("run timeseries");
-    let b = std::fs::read(sim.join("report/timeseries.csv")).expect("simulate timeseries");
-    let (la, lb) = (
-        String::from_utf8(a.clone()).unwrap(),
-        String::from_utf8(b.clone()).unwrap(),
-    );
-    assert_eq!(la.lines().count(), expected_rows + 1, "rows + header");
-    for (i, (x, y)) in la.lines().zip(lb.lines()).enumerate() {
-        assert_eq!(x, y, "line {i} differs");
-    }
-    assert_eq!(a, b, "timeseries.csv differ byte for byte");
-}
-
 #[test]
 fn lockstep_stp_is_bit_identical_to_simulate() {
-    let (run, sim) = lockstep_and_simulate("ls-stp", None, "6");
-    assert_identical(&run, &sim, 6000);
-    let s = summary(&run.join("report"));
-    let r = summary(&sim.join("report"));
+    let twin = lockstep_and_simulate("ls-stp", None, "6", &[]);
+    twin.assert_both_succeeded();
+    twin.assert_identical(6000);
+    let s = summary(&twin.run);
+    let r = summary(&twin.sim);
     assert_eq!(s["run"]["mode"], "lockstep");
     assert_eq!(s["run"]["rows_written"], 6000);
     assert_eq!(s["run"]["rows_missing"], 0);
@@ -114,15 +56,16 @@ drop_probability = 0.1
 noise_std_deg = 0.05
 seed = 7
 "#;
-    let (run, sim) = lockstep_and_simulate("ls-int", Some(config), "2");
-    assert_identical(&run, &sim, 2000);
-    let s = summary(&run.join("report"));
+    let twin = lockstep_and_simulate("ls-int", Some(config), "2", &[]);
+    twin.assert_both_succeeded();
+    twin.assert_identical(2000);
+    let s = summary(&twin.run);
     assert_eq!(s["controller"], "integral");
-    let rows = timeseries(&run.join("report"));
+    let rows = timeseries(&twin.run);
     // Before the first frame arrives (40 ms and more) there is no estimate.
     assert!(rows[0][3].is_nan(), "θ_o measured at t = 0 must be NaN");
     assert!(rows[1999][3].is_finite());
-    assert_eq!(s["vision"], summary(&sim.join("report"))["vision"]);
+    assert_eq!(s["vision"], summary(&twin.sim)["vision"]);
 }
 
 /// After start-up the cycles of the plant, the controller and vision never
@@ -160,33 +103,10 @@ fn a_lost_grasp_stops_lockstep_where_simulate_stops() {
     // rolls out of the fingers within about 0.1 s, with torques still
     // inside the plant's limit (so nothing is refused).
     let config = "[controller]\nki_stp_per_s = 8\n[controller.trajectory]\nkind = \"staircase\"\nlevels_deg = [0, 30]\nfirst_step_s = 0.1\n";
-    let dir = TempDir::new("lost");
-    let config = write_config(&dir, "stack.toml", config);
-    let (run_out, sim_out) = (dir.join("run"), dir.join("sim"));
-    let instance = unique_instance("lost");
-    let run = run_supervisor(
-        &strs(&run_args(
-            &run_out,
-            "lockstep",
-            "3",
-            Some(&config),
-            &instance,
-        )),
-        &[],
-    );
-    let sim = run_supervisor(
-        &[
-            "simulate",
-            "--out",
-            &sim_out.display().to_string(),
-            "--duration",
-            "3",
-            "--config",
-            &config.display().to_string(),
-        ],
-        &[],
-    );
-    let (s, r) = (summary(&run_out), summary(&sim_out));
+    let twin = lockstep_and_simulate("lost", Some(config), "3", &[]);
+    let (run, sim) = (&twin.run_finished, &twin.sim_finished);
+    let (run_out, sim_out) = (&twin.run, &twin.sim);
+    let (s, r) = (summary(run_out), summary(sim_out));
     assert_eq!(
         r["grasp_lost"], true,
         "the premise: simulate loses the grasp"
@@ -200,8 +120,7 @@ fn a_lost_grasp_stops_lockstep_where_simulate_stops() {
         s["run"]["failure"].is_null(),
         "a lost grasp is not a process failure"
     );
-    let a = std::fs::read(run_out.join("timeseries.csv")).unwrap();
-    let b = std::fs::read(sim_out.join("timeseries.csv")).unwrap();
-    assert!(a == b, "the rows up to the loss differ");
+    let rows = timeseries(sim_out).len();
+    assert_identical_timeseries(run_out, sim_out, rows);
     assert!(run.stderr.contains("grasp lost"), "{}", run.stderr);
 }

@@ -1,24 +1,41 @@
 //! The controller process: [`ControllerSim`] behind the bus.
 //!
+//! A controller, at its first start as after a restart, initialises its
+//! law from the first state it answers: the STP integrator from the θ₁₁^d
+//! the plant holds, the integral controller's ∫e likewise
+//! ([`ControllerSim::resume`]). At the start of a run these are the initial
+//! values; after a restart the loop resumes where the plant held it.
+//!
 //! # Lockstep
 //!
-//! For every plant state k, in order: wait for the estimate answering k,
-//! call [`ControllerSim::step`] at t_k (the state's simulated time) with
-//! that estimate, publish the command answering k. Exactly what
-//! `supervisor simulate` does in one process.
+//! For every plant state k, in order: wait for the estimate answering k
+//! (unless the schedule has vision stalled or down at k: then the newest
+//! estimate so far), call [`ControllerSim::step`] at t_k (the state's
+//! simulated time) with it, publish the command answering k. Exactly what
+//! `supervisor simulate` does in one process. The `[[faults]]` schedule
+//! applies: a stall sends nothing for its samples (the law does not step);
+//! a kill makes the process die (SIGKILL) at the first sample of its
+//! window, and the restarted process answers from the sample after it.
 //!
 //! # Real time
 //!
 //! Answers each state as it arrives (waiting with the `[realtime]` wait
 //! strategy), with the newest estimate received so far. If several states
 //! are waiting, only the newest is answered (a command for an old state is
-//! worth nothing to a zero-order-hold plant) and the skipped ones count as
-//! sequence gaps. The controller's "deadline" is the state's `t_sample_ns`:
-//! its wake-up latency is the time from the plant's publication to the
-//! controller running, and a deadline miss is a command finished more than
-//! one control period after its state was sampled (the plant has moved
-//! on). The age of the estimate at use, `t_computed_ns − capture_time_ns`,
-//! goes into the command and the telemetry.
+//! worth nothing to the plant) and the skipped ones count as sequence gaps.
+//! The controller's "deadline" is the state's `t_sample_ns`: its wake-up
+//! latency is the time from the plant's publication to the controller
+//! running, and a deadline miss is a command finished more than one control
+//! period after its state was sampled (the plant has moved on). The age of
+//! the estimate at use, `t_computed_ns − capture_time_ns`, goes into the
+//! command and the telemetry. Faults are the supervisor's to inject
+//! (signals), not this process's.
+//!
+//! # Stale estimates
+//!
+//! An estimate older than the camera's bound (or `[controller]
+//! max_estimate_age_ms`) holds the integrator; the PD stage runs on. The
+//! samples and episodes are in the `DONE` report.
 
 use core::time::Duration;
 
@@ -29,12 +46,14 @@ use hand_bus::{
 
 use hand_stack::alloc::AllocWindow;
 use hand_stack::child::{
-    apply_realtime, prepare_wait, print_line, stop_requested, wait_connected, wait_for_start,
-    wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport, READY_PREFIX,
+    apply_realtime, die_as_scheduled, prepare_wait, print_line, stop_requested, wait_connected,
+    wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
+    READY_PREFIX,
 };
 use hand_stack::closed_loop::{ControllerSim, StartPoint};
 use hand_stack::config::{Mode, StackConfig};
-use hand_stack::convert::{command_sample, joint_reading};
+use hand_stack::convert::{command_sample, estimate_at_use, joint_reading};
+use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
 
 struct Ports {
     states: Subscriber<PlantState>,
@@ -58,11 +77,11 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         process: "controller".into(),
         ..Default::default()
     };
-    // plant, supervisor
+    // the plant
     if !wait_connected(&[
         Expect::Publisher(&ports.states),
         Expect::Publisher(&ports.estimates),
-        Expect::Subscribers(&ports.commands, 2),
+        Expect::Subscribers(&ports.commands, 1),
     ])? {
         return Ok(done);
     }
@@ -90,9 +109,13 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     }
     let mut controller = ControllerSim::new(cfg, &start);
     match args.mode {
-        Mode::Lockstep => lockstep(cfg, &ports, &mut controller, &mut done)?,
+        Mode::Lockstep => lockstep(cfg, args, &ports, &mut controller, &mut done)?,
         Mode::Realtime => realtime(cfg, &ports, &mut controller, &mut done)?,
     }
+    let (episodes, total) = controller.stale_estimates().list();
+    done.stale_estimate_samples = controller.stale_estimates().samples();
+    done.stale_estimate_episodes_total = total;
+    done.stale_estimate_episodes = episodes.iter().map(Into::into).collect();
     Ok(done)
 }
 
@@ -113,41 +136,103 @@ fn next_state(
     }
 }
 
+/// The command sample answering `state`, from `cmd`, with the estimate
+/// it used.
+fn command_for(
+    cmd: &hand_stack::closed_loop::Command,
+    seq: u64,
+    state: &PlantState,
+    estimate: Option<&VisionEstimate>,
+    now_ns: u64,
+) -> TorqueCommand {
+    let mut sample = command_sample(cmd);
+    sample.seq = seq;
+    sample.answers_state_seq = state.seq;
+    sample.t_computed_ns = now_ns;
+    if let Some(e) = estimate.filter(|e| e.is_valid()) {
+        sample.estimate_seq = e.seq;
+        sample.estimate_age_ns = now_ns.saturating_sub(e.capture_time_ns);
+        sample.estimate_theta_o = e.theta_o_measured;
+        sample.vision_delay_ms = e.delay_ms;
+    } else if let Some(e) = estimate {
+        sample.vision_delay_ms = e.delay_ms;
+    }
+    sample
+}
+
+/// Lockstep: waits for vision's sample for state `k` (vision answers every
+/// state it takes; a later one means this process lagged while stalled or
+/// down) and makes it the newest estimate unless vision withheld it. Does
+/// not wait while the schedule has vision down at `k`. `false` on stop.
+fn estimate_for(
+    ports: &Ports,
+    plan: &FaultPlan,
+    k: u64,
+    newest: &mut Option<VisionEstimate>,
+    strategy: hand_bus::WaitStrategy,
+) -> Result<bool, ChildError> {
+    if matches!(
+        plan.activity(FaultProcess::Vision, k),
+        Activity::Down { .. }
+    ) {
+        return Ok(true);
+    }
+    loop {
+        while let Some(e) = ports.estimates.receive()? {
+            if e.answers_state_seq >= k {
+                if !e.is_withheld() {
+                    *newest = Some(e);
+                }
+                return Ok(true);
+            }
+        }
+        if stop_requested() {
+            return Ok(false);
+        }
+        ports.estimates.wait(strategy, Duration::from_millis(100))?;
+    }
+}
+
 fn lockstep(
     cfg: &StackConfig,
+    args: &ChildArgs,
     ports: &Ports,
     controller: &mut ControllerSim,
     done: &mut DoneReport,
 ) -> Result<(), ChildError> {
     let strategy = wait_strategy(Mode::Lockstep, cfg);
+    let plan = cfg.fault_plan();
+    let exit_at = plan.exit_window(FaultProcess::Controller, args.restart);
+    let back_from = plan.back_from(FaultProcess::Controller, args.restart);
     let mut allocs = AllocWindow::default();
     let mut seq = 0u64;
-    'states: while let Some(state) = next_state(&ports.states, strategy)? {
+    let mut newest: Option<VisionEstimate> = None;
+    let mut resumed = false;
+    while let Some(state) = next_state(&ports.states, strategy)? {
         let k = state.seq;
-        let estimate = loop {
-            if let Some(e) = ports.estimates.receive()? {
-                if e.answers_state_seq == k {
-                    break e;
-                }
-                continue; // an older one: never in lockstep, but harmless
-            }
-            if stop_requested() {
-                break 'states;
-            }
-            ports.estimates.wait(strategy, Duration::from_millis(100))?;
-        };
+        if back_from.as_ref().is_some_and(|w| k < w.end) {
+            continue; // still down: the plant holds these samples
+        }
+        if exit_at.as_ref().is_some_and(|w| k >= w.start) {
+            die_as_scheduled("controller");
+        }
+        // The estimate first: vision answers every state it takes, whether
+        // this process is stalled or not.
+        if !estimate_for(ports, &plan, k, &mut newest, strategy)? {
+            break;
+        }
+        if !plan.runs(FaultProcess::Controller, k) {
+            continue; // stalled: nothing sent, the law does not step
+        }
+        if !resumed {
+            controller.resume(state.held_theta11_desired, state.held_integral);
+            resumed = true;
+        }
         let wake = monotonic_ns();
         let t_ns = state.sim_time_ns;
-        let theta = estimate.is_valid().then_some(estimate.theta_o_measured);
-        let cmd = controller.step(t_ns, theta, &joint_reading(&state));
-        let mut sample = command_sample(&cmd);
-        sample.seq = seq;
-        sample.answers_state_seq = k;
-        sample.t_computed_ns = t_ns;
-        if estimate.is_valid() {
-            sample.estimate_seq = estimate.seq;
-            sample.estimate_age_ns = t_ns.saturating_sub(estimate.capture_time_ns);
-        }
+        let used = newest.as_ref().and_then(|e| estimate_at_use(e, t_ns));
+        let cmd = controller.step(k, t_ns, used, &joint_reading(&state));
+        let sample = command_for(&cmd, seq, &state, newest.as_ref(), t_ns);
         ports.commands.publish(sample)?;
         let end = monotonic_ns();
         let mut rec = CycleTelemetry::new(ProcessKind::Controller, k);
@@ -187,8 +272,9 @@ fn realtime(
         if state.has_flag(PlantState::STOPPING) {
             break;
         }
-        if let Some(last) = last_state {
-            done.sequence_gaps += state.seq.saturating_sub(last + 1);
+        match last_state {
+            Some(last) => done.sequence_gaps += state.seq.saturating_sub(last + 1),
+            None => controller.resume(state.held_theta11_desired, state.held_integral),
         }
         last_state = Some(state.seq);
         while let Some(e) = ports.estimates.receive()? {
@@ -196,17 +282,11 @@ fn realtime(
                 latest = Some(e);
             }
         }
-        let theta = latest.map(|e| e.theta_o_measured);
-        let cmd = controller.step(state.sim_time_ns, theta, &joint_reading(&state));
-        let mut sample = command_sample(&cmd);
-        sample.seq = seq;
-        sample.answers_state_seq = state.seq;
         let now = monotonic_ns();
-        sample.t_computed_ns = now;
-        if let Some(e) = latest {
-            sample.estimate_seq = e.seq;
-            sample.estimate_age_ns = now.saturating_sub(e.capture_time_ns);
-        }
+        let used = latest.as_ref().and_then(|e| estimate_at_use(e, now));
+        let cmd = controller.step(state.seq, state.sim_time_ns, used, &joint_reading(&state));
+        let now = monotonic_ns();
+        let sample = command_for(&cmd, seq, &state, latest.as_ref(), now);
         ports.commands.publish(sample)?;
         let end = monotonic_ns();
         if end > state.t_sample_ns + period {

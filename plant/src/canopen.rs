@@ -7,8 +7,9 @@
 //!
 //! After its ports are connected, the plant brings the drives up
 //! ([`CanopenPlant::connect`]: NMT, SDO configuration, the CiA 402 state
-//! machine to Operation enabled) holding the [safe output](safe_torques),
-//! the bias torques that hold the initial grasp. A drive that is missing,
+//! machine to Operation enabled) holding the initial command
+//! (`hand_stack::hold::initial_command`): the torques that hold the initial
+//! grasp. A drive that is missing,
 //! of the wrong identity or faulted fails the start-up with the master's
 //! message, which names the drive and the object; the plant exits 1 before
 //! `READY`. From then until the supervisor's `start` line the plant keeps
@@ -25,9 +26,9 @@
 //! deadline's index, and a skipped cycle leaves a gap. Cycle k:
 //!
 //! 1. takes the commands that arrived late;
-//! 2. the watchdog (as in the simulated plant: `plant.watchdog_ms` without
-//!    an acceptable command → the safe output, flagged
-//!    `WATCHDOG_SAFE_OUTPUT`); refused commands are refused as there;
+//! 2. the torques, as in the simulated plant ([`crate::command`]): the
+//!    fresh command answering the previous state, else the hold on the
+//!    previous joints; the record of the previous sample;
 //! 3. one master cycle ([`CanopenPlant::cycle`]): the torques through the
 //!    tendon mapping into the RPDOs, SYNC k, every TPDO of SYNC k; the
 //!    drives act on these torques at SYNC k + 1 (synchronous PDOs), one
@@ -58,12 +59,11 @@
 use core::time::Duration;
 
 use hand_bus::{
-    monotonic_ns, Bus, MissedCycles, PeriodicCycle, PlantState, ProcessKind, Publisher, Subscriber,
-    TelemetryPublisher, TorqueCommand, NOT_MEASURED,
+    monotonic_ns, Bus, MissedCycles, PeriodicCycle, PlantRecord, PlantState, ProcessKind,
+    Publisher, Subscriber, TelemetryPublisher, TorqueCommand, NOT_MEASURED,
 };
 use hand_io::{flags, CanopenPlant, JointReadings};
 use hand_model::JointTorques;
-
 use hand_stack::alloc::AllocWindow;
 use hand_stack::child::CanopenDone;
 use hand_stack::child::{
@@ -71,14 +71,17 @@ use hand_stack::child::{
     wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
     READY_PREFIX,
 };
-use hand_stack::closed_loop::StartPoint;
+use hand_stack::closed_loop::{JointReading, StartPoint};
 use hand_stack::config::{Mode, StackConfig};
+use hand_stack::faults::FaultPlan;
+use hand_stack::hold::{initial_command, Applied};
 
-use crate::command::{safe_torques, wait_answer_until, CommandHold, Watchdog};
+use crate::command::Commands;
 
 struct Ports {
     states: Publisher<PlantState>,
     truth: Publisher<PlantState>,
+    records: Publisher<PlantRecord>,
     commands: Subscriber<TorqueCommand>,
     telemetry: TelemetryPublisher,
 }
@@ -96,6 +99,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     let ports = Ports {
         states: bus.publisher(&names.plant_state())?,
         truth: bus.publisher(&names.plant_ground_truth())?,
+        records: bus.publisher(&names.plant_record())?,
         commands: bus.subscriber(&names.controller_command())?,
         telemetry: TelemetryPublisher::open(&bus, ProcessKind::Plant)?,
     };
@@ -108,12 +112,14 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         Expect::Subscribers(&ports.states, 1),
         // vision, supervisor
         Expect::Subscribers(&ports.truth, 2),
+        // supervisor
+        Expect::Subscribers(&ports.records, 1),
         Expect::Publisher(&ports.commands),
     ])? {
         return Ok(done);
     }
     prepare_wait(&ports.commands, wait_strategy(args.mode, cfg))?;
-    let safe = safe_torques(cfg, &start);
+    let safe = initial_command(cfg, &start).torques;
     let (mut drives, mut report) = connect_drives(cfg, &start, &safe)?;
     let rt = apply_realtime(
         args.mode,
@@ -131,7 +137,20 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     );
     hold_until_start(&mut drives, joints(&safe), cfg.control_period_ns())?;
     let result = match wait_for_start() {
-        Some(t0) => realtime(cfg, &ports, &mut drives, safe, t0, &mut done, &mut report),
+        Some(t0) => {
+            let mut can = CanLoop {
+                cfg,
+                ports: &ports,
+                drives: &mut drives,
+                cmds: Commands::new(cfg, &start, FaultPlan::default()),
+                report: &mut report,
+                period: cfg.control_period_ns(),
+                samples: cfg.total_samples(),
+                previous: None,
+                after: None,
+            };
+            realtime(&mut can, t0, &mut done)
+        }
         None => Ok(()),
     };
     shut_down(&mut drives, &mut report);
@@ -275,84 +294,113 @@ fn with_truth(s: &PlantState, truth: Option<&hand_io::truth::GroundTruth>) -> Pl
     t
 }
 
-#[allow(clippy::too_many_arguments)]
-fn realtime(
-    cfg: &StackConfig,
-    ports: &Ports,
-    drives: &mut CanopenPlant,
-    safe: JointTorques,
-    t0: u64,
-    done: &mut DoneReport,
-    report: &mut CanopenDone,
-) -> Result<(), ChildError> {
-    let period = cfg.control_period_ns();
-    let strategy = wait_strategy(Mode::Realtime, cfg);
-    let mut cycle = PeriodicCycle::with_first_deadline(t0, period, MissedCycles::Skip);
-    let mut hold = CommandHold::new(safe);
-    let mut watchdog = Watchdog::new(cfg.watchdog_ns(), t0);
-    let mut allocs = AllocWindow::default();
-    let syncs_at_start = drives.syncs();
-    let samples = cfg.total_samples();
-    let bus_failed =
-        |e: hand_io::CanopenError| ChildError::Drives(format!("the drives' bus failed: {e}"));
-    let mut k = 0;
-    let mut applied = NOT_MEASURED;
-    while !stop_requested() {
-        let start = cycle.wait();
-        k = start.cycle;
-        let deadline = start.deadline_ns;
-        while let Some(c) = ports.commands.receive()? {
-            if hold.take(&c) {
-                watchdog.feed(deadline);
-            }
-        }
-        let safe_now = watchdog.check(deadline);
-        let mut fl = 0;
-        let torques = if safe_now {
-            done.safe_output_cycles += 1;
-            fl |= PlantState::WATCHDOG_SAFE_OUTPUT;
-            applied = NOT_MEASURED;
-            joints(&safe)
-        } else {
-            applied = hold.seq();
-            joints(hold.torques())
+/// The CAN cycle of one run: the drives, the command path, the report.
+struct CanLoop<'a> {
+    cfg: &'a StackConfig,
+    ports: &'a Ports,
+    drives: &'a mut CanopenPlant,
+    cmds: Commands,
+    report: &'a mut CanopenDone,
+    period: u64,
+    samples: u64,
+    /// The previous cycle's state (with the ground truth) and joints.
+    previous: Option<(PlantState, JointReading)>,
+    after: Option<Applied<TorqueCommand>>,
+}
+
+fn bus_failed(e: hand_io::CanopenError) -> ChildError {
+    ChildError::Drives(format!("the drives' bus failed: {e}"))
+}
+
+impl CanLoop<'_> {
+    /// The torques of this cycle: the fresh command answering the previous
+    /// state, or the hold on the previous joints; the record of the
+    /// previous sample. Before any state: the initial command's.
+    fn torques(&mut self) -> Result<[f64; 5], ChildError> {
+        let Some((prev, j)) = self.previous else {
+            return Ok(joints(&self.cmds.initial_torques()));
         };
-        let r = drives.cycle(torques).map_err(bus_failed)?;
+        let applied = self.cmds.apply(prev.seq, &j);
+        self.ports
+            .records
+            .publish(Commands::record(&prev, &applied))?;
+        self.after = Some(applied);
+        Ok(joints(&applied.torques))
+    }
+
+    /// One cycle's exchange with the drives and state `k` published (on
+    /// `plant/state` as the drives measure it, on `plant/ground_truth` with
+    /// the emulator's object pose). Returns the sample time.
+    fn exchange(&mut self, k: u64, done: &mut DoneReport) -> Result<u64, ChildError> {
+        let torques = self.torques()?;
+        let r = self.drives.cycle(torques).map_err(bus_failed)?;
         let t_sample = monotonic_ns();
-        if hold.take_refused_flag() {
-            fl |= PlantState::COMMAND_REFUSED;
-        }
-        let mut state = state_of(&r, k, k * period);
-        state.flags = fl | r.flags;
+        let mut state = state_of(&r, k, k * self.period);
         state.t_sample_ns = t_sample;
-        state.applied_command_seq = applied;
-        state.watchdog_trips = watchdog.trips();
-        state.refused_commands = hold.refused();
-        ports.states.publish(state)?;
-        let truth = with_truth(&state, drives.ground_truth());
-        ports.truth.publish(truth)?;
+        self.cmds.fill_state(&mut state, self.after.as_ref());
+        state.flags |= r.flags;
+        self.ports.states.publish(state)?;
+        let truth = with_truth(&state, self.drives.ground_truth());
+        self.ports.truth.publish(truth)?;
         if truth.has_flag(PlantState::GRASP_LOST) && done.grasp_lost.is_none() {
             done.grasp_lost = Some(format!(
                 "the emulated hand lost the grasp by {:.3} s of the run (the drive emulator's ground truth)",
-                k as f64 * period as f64 * 1e-9
+                k as f64 * self.period as f64 * 1e-9
             ));
         }
-        note_drive_flags(report, drives, r.flags, k, k < samples);
+        note_drive_flags(self.report, self.drives, r.flags, k, k < self.samples);
+        let j = JointReading {
+            theta11: r.angles[0],
+            theta11_dot: r.rates[0],
+            theta21: r.angles[3],
+            theta21_dot: r.rates[3],
+        };
+        self.previous = Some((truth, j));
+        Ok(t_sample)
+    }
+
+    /// The last state, flagged `STOPPING`, with the drives' last readings
+    /// on the initial command's torques.
+    fn finish(&mut self, k: u64) -> Result<(), ChildError> {
+        let r = self
+            .drives
+            .cycle(joints(&self.cmds.initial_torques()))
+            .map_err(bus_failed)?;
+        let mut s = state_of(&r, k + 1, (k + 1) * self.period);
+        s.t_sample_ns = monotonic_ns();
+        self.cmds.fill_state(&mut s, self.after.as_ref());
+        s.flags |= r.flags | PlantState::STOPPING;
+        self.ports.states.publish(s)?;
+        self.ports
+            .truth
+            .publish(with_truth(&s, self.drives.ground_truth()))?;
+        Ok(())
+    }
+}
+
+fn realtime(can: &mut CanLoop<'_>, t0: u64, done: &mut DoneReport) -> Result<(), ChildError> {
+    let strategy = wait_strategy(Mode::Realtime, can.cfg);
+    let mut cycle = PeriodicCycle::with_first_deadline(t0, can.period, MissedCycles::Skip);
+    let mut allocs = AllocWindow::default();
+    let syncs_at_start = can.drives.syncs();
+    let mut k = 0;
+    while !stop_requested() {
+        let start = cycle.wait();
+        k = start.cycle;
+        can.cmds.drain(&can.ports.commands)?;
+        let t_sample = can.exchange(k, done)?;
         let end = cycle.end();
         if end.overrun {
             done.deadline_misses += 1;
         }
-        let latency = wait_answer_until(
-            &ports.commands,
+        let latency = can.cmds.wait_answer_until(
+            &can.ports.commands,
             k,
             strategy,
             end.next_deadline_ns,
             t_sample,
-            &mut hold,
-            &mut watchdog,
-            deadline,
         )?;
-        ports.telemetry.publish_cycle(&start, &end, |t| {
+        can.ports.telemetry.publish_cycle(&start, &end, |t| {
             t.latency_ns = latency;
             t.compute_ns = t_sample - start.wake_ns;
         })?;
@@ -360,26 +408,15 @@ fn realtime(
         allocs.cycle_done();
     }
     let wall_s = monotonic_ns().saturating_sub(t0) as f64 * 1e-9;
-    report.syncs_in_run = drives.syncs() - syncs_at_start;
-    report.cycle_rate_hz = if wall_s > 0.0 {
+    can.report.syncs_in_run = can.drives.syncs() - syncs_at_start;
+    can.report.cycle_rate_hz = if wall_s > 0.0 {
         done.cycles as f64 / wall_s
     } else {
         0.0
     };
     done.heap_allocations_in_cycles = allocs.count();
-    done.refused_commands = hold.refused();
-    done.watchdog_trips = watchdog.trips();
-    // The last state, flagged STOPPING, with the drives' last readings.
-    let r = drives.cycle(joints(&safe)).map_err(bus_failed)?;
-    let mut s = state_of(&r, k + 1, (k + 1) * period);
-    s.flags = r.flags | PlantState::STOPPING;
-    s.t_sample_ns = monotonic_ns();
-    s.applied_command_seq = applied;
-    s.watchdog_trips = watchdog.trips();
-    s.refused_commands = hold.refused();
-    ports.states.publish(s)?;
-    ports.truth.publish(with_truth(&s, drives.ground_truth()))?;
-    Ok(())
+    can.cmds.report(done);
+    can.finish(k)
 }
 
 /// The master's flags of cycle `k` into the drives' report: what was seen

@@ -5,61 +5,64 @@
 //!
 //! A [`PeriodicCycle`] at the control period, first deadline at the run's
 //! start `t0`, [`MissedCycles::CatchUp`]: the simulated hand must take one
-//! step per period of wall-clock time, so a late cycle is followed by
-//! back-to-back ones, and state k always describes simulated time k·T.
-//! Cycle k:
+//! step per period of wall-clock time (physics does not stop when this
+//! process is late), so a late cycle is followed by back-to-back ones, and
+//! state k always describes simulated time k·T. Cycle k:
 //!
 //! 1. takes the commands that arrived late (after the previous wait);
-//! 2. integrates one control sample (state k−1 → k, `substeps` RK4 steps)
-//!    with the newest accepted command held (zero-order hold), or with the
-//!    safe output if the watchdog has expired;
+//! 2. integrates sample k−1 (state k−1 → k, `substeps` RK4 steps) with the
+//!    fresh command answering k−1 if it came, the plant's hold otherwise
+//!    ([`crate::command`]), and publishes the record of sample k−1;
 //! 3. publishes state k, stamped `t_sample_ns` = now;
 //! 4. waits, until the next deadline, for the command answering k, and
 //!    records the sensor-to-actuator latency: `t_sample_ns` of state k →
 //!    the moment the plant receives that command (published in the cycle's
-//!    telemetry as `latency_ns`). The command takes effect in the next
-//!    integration, as in lockstep.
+//!    telemetry as `latency_ns`).
 //!
 //! # Lockstep
 //!
 //! No clock: state k (simulated time k·T) → wait for the command answering
-//! k → integrate → state k + 1, for the run's `total_samples`, then a last
-//! state flagged `STOPPING`. The plant also waits for the supervisor's
-//! acknowledgement (its telemetry, `cycle` = rows written) so that it never
-//! runs more than [`LOCKSTEP_WINDOW`] samples ahead
-//! of the recording: no sample can be overwritten in a subscriber buffer.
-//! The watchdog does not apply: time stands still while the plant waits; a
-//! silent controller is caught by the supervisor's heartbeat instead.
-//!
-//! # Safety
-//!
-//! The watchdog and the refusal of bad commands are [`crate::command`]'s.
+//! k → integrate → record k → state k + 1, for the run's `total_samples`,
+//! then a last state flagged `STOPPING`. The plant also waits for the
+//! supervisor's acknowledgement (its telemetry, `cycle` = rows written) so
+//! that it never runs more than [`LOCKSTEP_WINDOW`] samples ahead of the
+//! recording: no sample can be overwritten in a subscriber buffer. The
+//! `[[faults]]` schedule applies: while the controller is stalled or down
+//! the plant does not wait for it and holds; a plant stall holds too (and
+//! the answers to its states are discarded); a plant kill ends the process
+//! at the first sample of its window.
 
 use core::time::Duration;
 
 use hand_bus::{
-    monotonic_ns, Bus, CycleTelemetry, MissedCycles, PeriodicCycle, PlantState, ProcessKind,
-    Publisher, Subscriber, TelemetryPublisher, TorqueCommand, WaitStrategy, NOT_MEASURED,
+    monotonic_ns, Bus, CycleTelemetry, MissedCycles, PeriodicCycle, PlantRecord, PlantState,
+    ProcessKind, Publisher, Subscriber, TelemetryPublisher, TorqueCommand, VisionEstimate,
+    WaitStrategy,
 };
-use hand_model::JointTorques;
+use hand_model::ModelError;
 use hand_stack::alloc::AllocWindow;
 use hand_stack::child::{
-    apply_realtime, prepare_wait, print_line, stop_requested, wait_connected, wait_for_start,
-    wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport, LOCKSTEP_WINDOW,
-    READY_PREFIX,
+    apply_realtime, die_as_scheduled, prepare_wait, print_line, stop_requested, wait_connected,
+    wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
+    LOCKSTEP_WINDOW, READY_PREFIX,
 };
-use hand_stack::closed_loop::{PlantSim, StartPoint};
+use hand_stack::closed_loop::{JointReading, PlantSim, StartPoint};
 use hand_stack::config::{Mode, StackConfig};
 use hand_stack::convert::state_from_observation;
+use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
 
-use crate::command::{safe_torques, wait_answer_until, CommandHold, Watchdog};
+use crate::command::Commands;
 
 struct Ports {
     states: Publisher<PlantState>,
+    records: Publisher<PlantRecord>,
     commands: Subscriber<TorqueCommand>,
     telemetry: TelemetryPublisher,
     /// The supervisor's acknowledgements (lockstep only).
     acks: Option<Subscriber<CycleTelemetry>>,
+    /// Vision's answers, for the samples the controller does not answer
+    /// (lockstep only: see [`wait_for_peers`]).
+    estimates: Option<Subscriber<VisionEstimate>>,
 }
 
 /// The plant process with the simulated hand: see the module documentation.
@@ -69,16 +72,23 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     let names = bus.names().clone();
     let ports = Ports {
         states: bus.publisher(&names.plant_state())?,
+        records: bus.publisher(&names.plant_record())?,
         commands: bus.subscriber(&names.controller_command())?,
         telemetry: TelemetryPublisher::open(&bus, ProcessKind::Plant)?,
         acks: match args.mode {
             Mode::Lockstep => Some(bus.subscriber(&names.telemetry(ProcessKind::Supervisor))?),
             Mode::Realtime => None,
         },
+        estimates: match args.mode {
+            Mode::Lockstep => Some(bus.subscriber(&names.vision_estimate())?),
+            Mode::Realtime => None,
+        },
     };
     let mut expect = vec![
         // vision, controller, supervisor
         Expect::Subscribers(&ports.states, 3),
+        // supervisor
+        Expect::Subscribers(&ports.records, 1),
         Expect::Publisher(&ports.commands),
     ];
     if let Some(acks) = &ports.acks {
@@ -112,283 +122,264 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     let Some(t0) = wait_for_start() else {
         return Ok(done);
     };
-    let mut sim = PlantSim::new(cfg, &start);
-    let safe = safe_torques(cfg, &start);
+    let plan = match args.mode {
+        Mode::Lockstep => cfg.fault_plan(),
+        // In real time faults are the supervisor's to inject (signals).
+        Mode::Realtime => FaultPlan::default(),
+    };
+    let mut plant = Plant {
+        ports: &ports,
+        sim: PlantSim::new(cfg, &start),
+        cmds: Commands::new(cfg, &start, plan.clone()),
+        period: cfg.control_period_ns(),
+        allocs: AllocWindow::default(),
+    };
     match args.mode {
-        Mode::Lockstep => lockstep(cfg, &ports, &mut sim, safe, &mut done)?,
-        Mode::Realtime => realtime(cfg, &ports, &mut sim, safe, t0, &mut done)?,
+        Mode::Lockstep => lockstep(cfg, &plan, &mut plant, &mut done)?,
+        Mode::Realtime => realtime(cfg, &mut plant, t0, &mut done)?,
     }
+    plant.cmds.report(&mut done);
+    done.heap_allocations_in_cycles = plant.allocs.count();
     Ok(done)
 }
 
-/// A state k with the observation of `sim` and the plant's bookkeeping.
-fn state_now(
-    sim: &PlantSim,
-    seq: u64,
-    sim_time_ns: u64,
-    hold: &mut CommandHold,
-    applied_seq: u64,
-    watchdog_trips: u64,
-    flags: u32,
-) -> PlantState {
-    let mut s = state_from_observation(&sim.observe());
-    s.seq = seq;
-    s.sim_time_ns = sim_time_ns;
-    s.applied_command_seq = applied_seq;
-    s.watchdog_trips = watchdog_trips;
-    s.refused_commands = hold.refused();
-    s.flags = flags
-        | if hold.take_refused_flag() {
-            PlantState::COMMAND_REFUSED
-        } else {
-            0
-        };
-    s
+/// The simulated hand behind its ports, with its command path.
+struct Plant<'a> {
+    ports: &'a Ports,
+    sim: PlantSim,
+    cmds: Commands,
+    period: u64,
+    allocs: AllocWindow,
+}
+
+impl Plant<'_> {
+    /// State `k`, stamped `t_sample_ns`, after the step `after` (none for
+    /// the first state).
+    fn state(
+        &mut self,
+        k: u64,
+        t_sample_ns: u64,
+        after: Option<&hand_stack::hold::Applied<TorqueCommand>>,
+    ) -> PlantState {
+        let mut s = state_from_observation(&self.sim.observe());
+        s.seq = k;
+        s.sim_time_ns = k * self.period;
+        s.t_sample_ns = t_sample_ns;
+        self.cmds.fill_state(&mut s, after);
+        s
+    }
+
+    /// Sample `k`, from `state` (state k as published): the fresh command
+    /// or the hold, one integration, the record. Returns the step's torques
+    /// and the model's error if the grasp was lost.
+    fn step(
+        &mut self,
+        state: &PlantState,
+    ) -> Result<(hand_stack::hold::Applied<TorqueCommand>, Option<ModelError>), ChildError> {
+        let joints = JointReading::of(&self.sim.observe());
+        let applied = self.cmds.apply(state.seq, &joints);
+        let stepped = self.sim.step(&applied.torques);
+        self.ports
+            .records
+            .publish(Commands::record(state, &applied))?;
+        Ok((applied, stepped.err()))
+    }
+
+    /// The state after a lost grasp, flagged `GRASP_LOST` and `STOPPING`.
+    fn publish_lost(
+        &mut self,
+        k: u64,
+        t_sample_ns: u64,
+        after: &hand_stack::hold::Applied<TorqueCommand>,
+        e: &ModelError,
+        done: &mut DoneReport,
+    ) -> Result<(), ChildError> {
+        done.grasp_lost = Some(e.to_string());
+        let mut s = self.state(k, t_sample_ns, Some(after));
+        s.flags |= PlantState::GRASP_LOST | PlantState::STOPPING;
+        self.ports.states.publish(s)?;
+        Ok(())
+    }
+
+    /// The last state, flagged `STOPPING`.
+    fn finish(
+        &mut self,
+        k: u64,
+        after: Option<&hand_stack::hold::Applied<TorqueCommand>>,
+    ) -> Result<(), ChildError> {
+        let mut s = self.state(k, monotonic_ns(), after);
+        s.flags |= PlantState::STOPPING;
+        self.ports.states.publish(s)?;
+        Ok(())
+    }
+}
+
+/// Lockstep: waits, after publishing state `k`, for the peer that must
+/// take it before the plant goes on, so that every process sees every
+/// state it needs whatever the schedule: the controller's answer when the
+/// controller runs at `k` (taken unless the plant is stalled at `k`), else
+/// vision's sample when vision is up, else nobody. Returns when it came
+/// (monotonic ns), or `None` on stop.
+fn wait_for_peers(
+    plant: &mut Plant<'_>,
+    plan: &FaultPlan,
+    k: u64,
+    strategy: WaitStrategy,
+) -> Result<Option<u64>, ChildError> {
+    let ports = plant.ports;
+    // A restarted peer connects while the plant waits: hand it the state
+    // it needs (the history).
+    let idle = || ports.states.update_connections().map_err(ChildError::from);
+    if plan.runs(FaultProcess::Controller, k) {
+        return plant.cmds.wait_answer(&ports.commands, k, strategy, idle);
+    }
+    plant.cmds.drain(&ports.commands)?;
+    let vision_up = !matches!(
+        plan.activity(FaultProcess::Vision, k),
+        Activity::Down { .. }
+    );
+    match (&ports.estimates, vision_up) {
+        (Some(estimates), true) => loop {
+            while let Some(e) = estimates.receive()? {
+                if e.answers_state_seq >= k {
+                    return Ok(Some(monotonic_ns()));
+                }
+            }
+            if stop_requested() {
+                return Ok(None);
+            }
+            idle()?;
+            estimates.wait(strategy, Duration::from_millis(100))?;
+        },
+        _ => Ok(Some(monotonic_ns())),
+    }
+}
+
+/// Lockstep flow control: waits until the recording is within
+/// [`LOCKSTEP_WINDOW`] samples of `k`. `false` on stop.
+fn wait_for_recording(
+    acks: &Subscriber<CycleTelemetry>,
+    acked: &mut u64,
+    k: u64,
+) -> Result<bool, ChildError> {
+    while k >= *acked + LOCKSTEP_WINDOW {
+        if let Some(a) = acks.receive_latest()? {
+            *acked = (*acked).max(a.cycle);
+            continue;
+        }
+        if stop_requested() {
+            return Ok(false);
+        }
+        acks.wait(WaitStrategy::Block, Duration::from_millis(100))?;
+    }
+    Ok(true)
 }
 
 fn lockstep(
     cfg: &StackConfig,
-    ports: &Ports,
-    sim: &mut PlantSim,
-    safe: JointTorques,
+    plan: &FaultPlan,
+    plant: &mut Plant<'_>,
     done: &mut DoneReport,
 ) -> Result<(), ChildError> {
-    let period = cfg.control_period_ns();
+    let period = plant.period;
     let samples = cfg.total_samples();
     let strategy = wait_strategy(Mode::Lockstep, cfg);
-    let mut hold = CommandHold::new(safe);
-    let mut applied = NOT_MEASURED;
-    let mut acked = 0u64;
-    let mut allocs = AllocWindow::default();
+    let ports = plant.ports;
     let acks = ports
         .acks
         .as_ref()
         .expect("lockstep opens the acknowledgements");
+    let mut acked = 0u64;
+    let mut after = None;
     for k in 0..samples {
-        // Flow control: never more than the window ahead of the recording.
-        while k >= acked + LOCKSTEP_WINDOW {
-            if let Some(a) = acks.receive_latest()? {
-                acked = acked.max(a.cycle);
-                continue;
-            }
-            if stop_requested() {
-                return finish(
-                    ports,
-                    sim,
-                    k,
-                    k * period,
-                    &mut hold,
-                    applied,
-                    0,
-                    done,
-                    allocs,
-                );
-            }
-            acks.wait(WaitStrategy::Block, Duration::from_millis(100))?;
+        if !wait_for_recording(acks, &mut acked, k)? {
+            return plant.finish(k, after.as_ref());
+        }
+        if plan
+            .exit_window(FaultProcess::Plant, 0)
+            .is_some_and(|w| k >= w.start)
+        {
+            die_as_scheduled("plant");
         }
         let begin = monotonic_ns();
         let t_ns = k * period;
-        let mut state = state_now(sim, k, t_ns, &mut hold, applied, 0, 0);
-        state.t_sample_ns = t_ns;
+        let state = plant.state(k, t_ns, after.as_ref());
         let published = monotonic_ns();
         ports.states.publish(state)?;
-        let Some(at) = wait_answer(&ports.commands, k, strategy, &mut hold)? else {
-            return finish(
-                ports,
-                sim,
-                k + 1,
-                (k + 1) * period,
-                &mut hold,
-                applied,
-                0,
-                done,
-                allocs,
-            );
+        let Some(at) = wait_for_peers(plant, plan, k, strategy)? else {
+            return plant.finish(k + 1, after.as_ref());
         };
-        applied = hold.seq();
-        let stepped = sim.step(hold.torques());
+        let answered = plan.runs(FaultProcess::Controller, k) && plan.runs(FaultProcess::Plant, k);
+        let (applied, lost) = plant.step(&state)?;
         let end = monotonic_ns();
         let mut rec = CycleTelemetry::new(ProcessKind::Plant, k);
         rec.deadline_ns = begin;
         rec.wake_ns = begin;
         rec.work_end_ns = end;
         rec.compute_ns = (published - begin) + (end - at);
-        rec.latency_ns = at - published;
+        rec.latency_ns = if answered {
+            at - published
+        } else {
+            hand_bus::NOT_MEASURED
+        };
         ports.telemetry.publish(rec)?;
         done.cycles += 1;
-        allocs.cycle_done();
-        if let Err(e) = stepped {
-            done.grasp_lost = Some(e.to_string());
-            let mut s = state_now(sim, k + 1, t_ns + period, &mut hold, applied, 0, 0);
-            s.t_sample_ns = t_ns + period;
-            s.flags |= PlantState::GRASP_LOST | PlantState::STOPPING;
-            ports.states.publish(s)?;
-            done.refused_commands = hold.refused();
-            done.heap_allocations_in_cycles = allocs.count();
-            return Ok(());
+        plant.allocs.cycle_done();
+        if let Some(e) = lost {
+            return plant.publish_lost(k + 1, t_ns + period, &applied, &e, done);
         }
+        after = Some(applied);
     }
-    finish(
-        ports,
-        sim,
-        samples,
-        samples * period,
-        &mut hold,
-        applied,
-        0,
-        done,
-        allocs,
-    )
-}
-
-/// Waits for the command answering state `k`, taking (and counting) every
-/// command on the way. Returns when it was received (monotonic ns), or
-/// `None` when a stop was requested.
-fn wait_answer(
-    commands: &Subscriber<TorqueCommand>,
-    k: u64,
-    strategy: WaitStrategy,
-    hold: &mut CommandHold,
-) -> Result<Option<u64>, ChildError> {
-    loop {
-        while let Some(c) = commands.receive()? {
-            hold.take(&c);
-            if c.answers_state_seq == k {
-                return Ok(Some(monotonic_ns()));
-            }
-        }
-        if stop_requested() {
-            return Ok(None);
-        }
-        commands.wait(strategy, Duration::from_millis(100))?;
-    }
-}
-
-/// The last state, flagged `STOPPING`, and the final counters.
-#[allow(clippy::too_many_arguments)]
-fn finish(
-    ports: &Ports,
-    sim: &PlantSim,
-    seq: u64,
-    sim_time_ns: u64,
-    hold: &mut CommandHold,
-    applied: u64,
-    trips: u64,
-    done: &mut DoneReport,
-    allocs: AllocWindow,
-) -> Result<(), ChildError> {
-    done.heap_allocations_in_cycles = allocs.count();
-    done.refused_commands = hold.refused();
-    done.watchdog_trips = trips;
-    let mut s = state_now(
-        sim,
-        seq,
-        sim_time_ns,
-        hold,
-        applied,
-        trips,
-        PlantState::STOPPING,
-    );
-    s.t_sample_ns = monotonic_ns();
-    ports.states.publish(s)?;
-    Ok(())
+    plant.finish(samples, after.as_ref())
 }
 
 fn realtime(
     cfg: &StackConfig,
-    ports: &Ports,
-    sim: &mut PlantSim,
-    safe: JointTorques,
+    plant: &mut Plant<'_>,
     t0: u64,
     done: &mut DoneReport,
 ) -> Result<(), ChildError> {
-    let period = cfg.control_period_ns();
+    let period = plant.period;
     let strategy = wait_strategy(Mode::Realtime, cfg);
+    let ports = plant.ports;
     let mut cycle = PeriodicCycle::with_first_deadline(t0, period, MissedCycles::CatchUp);
-    let mut hold = CommandHold::new(safe);
-    let mut watchdog = Watchdog::new(cfg.watchdog_ns(), t0);
-    let mut allocs = AllocWindow::default();
-    let mut applied = NOT_MEASURED;
     let mut k = 0u64;
+    let mut previous: Option<PlantState> = None;
+    let mut after = None;
     while !stop_requested() {
         let start = cycle.wait();
-        let deadline = start.deadline_ns;
         // Commands that arrived after the previous cycle stopped waiting.
-        while let Some(c) = ports.commands.receive()? {
-            if hold.take(&c) {
-                watchdog.feed(deadline);
+        plant.cmds.drain(&ports.commands)?;
+        if let Some(prev) = previous {
+            let (applied, lost) = plant.step(&prev)?;
+            if let Some(e) = lost {
+                return plant.publish_lost(k, monotonic_ns(), &applied, &e, done);
             }
+            after = Some(applied);
         }
-        let safe_now = watchdog.check(deadline);
-        if safe_now {
-            done.safe_output_cycles += 1;
-        }
-        let mut flags = 0;
-        if k > 0 {
-            let (torques, seq) = if safe_now {
-                flags |= PlantState::WATCHDOG_SAFE_OUTPUT;
-                (&safe, NOT_MEASURED)
-            } else {
-                (hold.torques(), hold.seq())
-            };
-            applied = seq;
-            if let Err(e) = sim.step(torques) {
-                done.grasp_lost = Some(e.to_string());
-                let mut s = state_now(sim, k, k * period, &mut hold, applied, watchdog.trips(), 0);
-                s.t_sample_ns = monotonic_ns();
-                s.flags |= PlantState::GRASP_LOST | PlantState::STOPPING;
-                ports.states.publish(s)?;
-                done.refused_commands = hold.refused();
-                done.watchdog_trips = watchdog.trips();
-                done.heap_allocations_in_cycles = allocs.count();
-                return Ok(());
-            }
-        }
-        let mut state = state_now(
-            sim,
-            k,
-            k * period,
-            &mut hold,
-            applied,
-            watchdog.trips(),
-            flags,
-        );
         let t_sample = monotonic_ns();
-        state.t_sample_ns = t_sample;
+        let state = plant.state(k, t_sample, after.as_ref());
         ports.states.publish(state)?;
+        previous = Some(state);
         let end = cycle.end();
         if end.overrun {
             done.deadline_misses += 1;
         }
-
         // Wait for the answer to k until the next deadline.
-        let latency = wait_answer_until(
+        let latency = plant.cmds.wait_answer_until(
             &ports.commands,
             k,
             strategy,
             end.next_deadline_ns,
             t_sample,
-            &mut hold,
-            &mut watchdog,
-            deadline,
         )?;
         ports.telemetry.publish_cycle(&start, &end, |r| {
             r.latency_ns = latency;
             r.compute_ns = t_sample - start.wake_ns;
         })?;
         done.cycles += 1;
-        allocs.cycle_done();
+        plant.allocs.cycle_done();
         k += 1;
     }
-    finish(
-        ports,
-        sim,
-        k,
-        k * period,
-        &mut hold,
-        applied,
-        watchdog.trips(),
-        done,
-        allocs,
-    )
+    plant.finish(k, after.as_ref())
 }

@@ -5,12 +5,14 @@
 //! command line and calls these.
 
 pub mod bench;
+pub mod fault_driver;
 pub mod hardware;
 pub mod histogram;
 pub mod inject;
 pub mod plot;
 pub mod process;
 pub mod report;
+pub mod restart;
 pub mod run;
 pub mod simulate;
 pub mod sweep;

@@ -12,13 +12,14 @@ use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use camera_model::Estimate;
 use control_laws::Trajectory;
-use hand_model::{InitialGrasp, Observation};
+use hand_model::InitialGrasp;
 use serde::{Deserialize, Serialize};
 
-use hand_stack::closed_loop::Command;
-use hand_stack::config::StackConfig;
+use hand_stack::child::EpisodeReport;
+use hand_stack::config::{ControllerKind, StackConfig};
+use hand_stack::hold::Source;
+use hand_stack::in_process::SampleRecord;
 
 /// The columns of `timeseries.csv`, in order.
 pub const TIMESERIES_HEADER: &str = "t_s,theta_o_deg,theta_o_desired_deg,theta_o_measured_deg,\
@@ -70,35 +71,40 @@ pub struct TimeseriesRow {
     pub estimate_age_ms: f64,
 }
 
-/// One row of the timeseries from what the three parts saw and did in one
-/// sample. `simulate` and the multi-process stack build their rows with
-/// this same function, from the samples they computed or received.
-pub fn timeseries_row(
-    t_ns: u64,
-    obs: &Observation,
-    estimate: Option<&Estimate>,
-    cmd: &Command,
-    vision_delay_ms: f64,
-) -> TimeseriesRow {
+/// The row of one sample from what the plant saw at its start and applied
+/// over it, and θ_o^d there. `simulate` and the multi-process stack build
+/// their rows with this same function, from the records they computed or
+/// received. The estimate columns are the fresh command's: a sample on the
+/// plant's hold had no controller, so they are NaN there.
+pub fn timeseries_row(r: &SampleRecord, theta_o_desired: f64) -> TimeseriesRow {
+    let fresh = r.source == Source::Fresh;
+    let (obs, u) = (&r.obs, &r.torques);
     TimeseriesRow {
-        t_s: t_ns as f64 * 1e-9,
+        t_s: r.t_ns as f64 * 1e-9,
         theta_o: obs.object[2],
-        theta_o_desired: cmd.theta_o_desired,
-        theta_o_measured: estimate.map_or(f64::NAN, |e| e.theta_rad),
+        theta_o_desired,
+        theta_o_measured: if fresh {
+            r.info.estimate_theta
+        } else {
+            f64::NAN
+        },
         theta_11: obs.index_joints[0],
-        theta_11_desired: cmd.theta11_desired,
+        theta_11_desired: r.theta11_desired,
         theta_21: obs.thumb_joints[0],
-        theta_21_desired: cmd.theta21_desired,
-        u_11: cmd.torques.index[0],
-        u_21: cmd.torques.thumb[0],
-        u_12: cmd.torques.index[1],
-        u_22: cmd.torques.thumb[1],
+        theta_21_desired: r.theta21_desired,
+        u_11: u.index[0],
+        u_21: u.thumb[0],
+        u_12: u.index[1],
+        u_22: u.thumb[1],
         d_n1: obs.d_n[0],
         d_n2: obs.d_n[1],
         d_t1: obs.d_t[0],
         d_t2: obs.d_t[1],
-        vision_delay_ms,
-        estimate_age_ms: estimate.map_or(f64::NAN, |e| e.age_ns(t_ns) as f64 * 1e-6),
+        vision_delay_ms: r.info.vision_delay_ms,
+        estimate_age_ms: match r.info.estimate_age_ns {
+            Some(age) if fresh => age as f64 * 1e-6,
+            _ => f64::NAN,
+        },
     }
 }
 
@@ -280,6 +286,89 @@ pub fn initial_grasp_section(
         "holding_torque_nm": grasp.holding_torque,
         "d_n_mm": first_row.map(|r| [r.d_n1 * 1e3, r.d_n2 * 1e3]),
     })
+}
+
+/// What the plant's command path did in a run, for the `hold` section.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct HoldReport {
+    /// Samples on the hold.
+    pub held_samples: u64,
+    /// Episodes that outlasted the watchdog.
+    pub watchdog_trips: u64,
+    /// Commands refused (a non-finite torque).
+    pub refused_commands: u64,
+    /// Commands clamped to the torque limit.
+    pub clamped_commands: u64,
+    /// The first episodes.
+    pub episodes: Vec<EpisodeReport>,
+    /// How many there were.
+    pub episodes_total: u64,
+}
+
+/// The `hold` section: how often and how long the plant held the hand on
+/// its own, and what it did then.
+pub fn hold_section(h: &HoldReport, kind: ControllerKind, period_ns: u64) -> serde_json::Value {
+    serde_json::json!({
+        "held_samples": h.held_samples,
+        "watchdog_trips": h.watchdog_trips,
+        "refused_commands": h.refused_commands,
+        "clamped_commands": h.clamped_commands,
+        "episodes_total": h.episodes_total,
+        "episodes": episodes_json(&h.episodes, period_ns),
+        "the_plant_holds_with": match kind {
+            ControllerKind::Stp => "the STP controller's joint PD on the held set-points θ11^d, θ21^d (its integrator frozen)",
+            ControllerKind::Integral => "the integral controller's last torques",
+        },
+    })
+}
+
+/// The `stale_estimates` section: the samples whose estimate was too old,
+/// on which the controller held its integrator.
+pub fn stale_section(
+    samples: u64,
+    episodes: &[EpisodeReport],
+    total: u64,
+    period_ns: u64,
+) -> serde_json::Value {
+    serde_json::json!({
+        "samples": samples,
+        "episodes_total": total,
+        "episodes": episodes_json(episodes, period_ns),
+    })
+}
+
+fn episodes_json(episodes: &[EpisodeReport], period_ns: u64) -> serde_json::Value {
+    let s = |samples: u64| samples as f64 * period_ns as f64 * 1e-9;
+    serde_json::Value::Array(
+        episodes
+            .iter()
+            .map(|e| {
+                serde_json::json!({
+                    "start_s": s(e.start_sample),
+                    "samples": e.samples,
+                    "length_ms": s(e.samples) * 1e3,
+                    "cause": e.cause,
+                })
+            })
+            .collect(),
+    )
+}
+
+/// The `faults` section: the schedule of the run, as configured.
+pub fn faults_section(cfg: &StackConfig) -> serde_json::Value {
+    serde_json::Value::Array(
+        cfg.faults
+            .iter()
+            .map(|f| {
+                serde_json::json!({
+                    "at_s": f.at_s,
+                    "process": f.process.as_str(),
+                    "kind": f.kind.as_str(),
+                    "duration_ms": f.duration_ms,
+                })
+            })
+            .collect(),
+    )
 }
 
 /// Builds a [`Summary`] one row at a time, so the closed loop need not keep

@@ -3,12 +3,15 @@
 
 use crate::plot::{plot_fig3, PlotError};
 use crate::report::{
-    initial_grasp_section, timeseries_row, RunDir, Summary, SummaryBuilder, TimeseriesWriter,
+    faults_section, hold_section, initial_grasp_section, stale_section, timeseries_row, HoldReport,
+    RunDir, Summary, SummaryBuilder, TimeseriesRow, TimeseriesWriter,
 };
 use hand_model::{GraspError, ModelError};
-use hand_stack::camera::{report_sections, Camera};
-use hand_stack::closed_loop::{ControllerSim, JointReading, PlantSim, StartPoint};
+use hand_stack::camera::report_sections;
+use hand_stack::child::EpisodeReport;
+use hand_stack::closed_loop::StartPoint;
 use hand_stack::config::StackConfig;
+use hand_stack::in_process::InProcessLoop;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -37,21 +40,21 @@ pub struct SimulateReport {
     pub stopped: Option<ModelError>,
 }
 
-/// Runs the closed loop of `cfg` and writes the run's files into `out`:
-/// `timeseries.csv`, `summary.json`, `fig3.svg`, `config.toml`.
+/// Runs the closed loop of `cfg` (with its `[[faults]]` schedule) and
+/// writes the run's files into `out`: `timeseries.csv`, `summary.json`,
+/// `fig3.svg`, `config.toml`.
 pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimError> {
     let dir = RunDir::create(out)?;
     dir.write_config(cfg)?;
     let start = StartPoint::new(cfg)?;
-    let mut plant = PlantSim::new(cfg, &start);
-    let mut camera = Camera::new(cfg);
-    let mut controller = ControllerSim::new(cfg, &start);
+    let mut run = InProcessLoop::new(cfg, &start);
     let period_ns = cfg.control_period_ns();
     let samples = cfg.total_samples();
+    let trajectory = cfg.trajectory();
     let mut writer = TimeseriesWriter::create(&dir.timeseries_csv(), period_ns)?;
     let mut summary = SummaryBuilder::new(
         cfg.controller_kind().as_str(),
-        controller.trajectory(),
+        &trajectory,
         cfg.duration_s(),
     );
     // Reserve for up to ten minutes; longer runs grow as they go.
@@ -60,16 +63,12 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
 
     let wall = Instant::now();
     for k in 0..samples {
-        let t_ns = k * period_ns;
-        let obs = plant.observe();
-        let estimate = camera.step(t_ns, obs.object, None);
-        let cmd = controller.step(t_ns, estimate.map(|e| e.theta_rad), &JointReading::of(&obs));
-        let delay_ms = camera.current_latency_ns() as f64 * 1e-6;
-        let row = timeseries_row(t_ns, &obs, estimate.as_ref(), &cmd, delay_ms);
+        let (record, lost) = run.step(k);
+        let row = timeseries_row(&record, trajectory.desired(record.t_ns as f64 * 1e-9));
         writer.write_row(k, &row)?;
         summary.push(&row);
         rows.push(row);
-        if let Err(e) = plant.step(&cmd.torques) {
+        if let Some(e) = lost {
             summary.grasp_lost((k + 1) as f64 * period_ns as f64 * 1e-9);
             stopped = Some(e);
             break;
@@ -77,36 +76,14 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
     }
     writer.finish()?;
     let wall_s = wall.elapsed().as_secs_f64();
-
-    let mut summary = summary.finish(wall_s);
-    let counters = camera.counters();
-    summary
-        .insert_section(
-            "vision",
-            serde_json::json!({
-                "frames_captured": counters.captured,
-                "frames_dropped": counters.dropped,
-                "frames_delivered": counters.delivered,
-                "frames_superseded": counters.superseded,
-            }),
-        )
-        .map_err(std::io::Error::other)?;
-    summary
-        .insert_section(
-            "initial_grasp",
-            initial_grasp_section(&start.grasp, rows.first()),
-        )
-        .map_err(std::io::Error::other)?;
-    for (name, value) in report_sections(camera.injections(), camera.estimator_report().as_ref()) {
-        summary
-            .insert_section(name, value)
-            .map_err(std::io::Error::other)?;
-    }
-    if let Some(e) = &stopped {
-        summary
-            .insert_section("stopped", e.to_string())
-            .map_err(std::io::Error::other)?;
-    }
+    let summary = sections(
+        cfg,
+        &start,
+        &run,
+        summary.finish(wall_s),
+        &rows,
+        stopped.as_ref(),
+    )?;
     summary.write_json(&dir.summary_json())?;
     plot_fig3(&rows, &dir.fig3_svg())?;
     Ok(SimulateReport {
@@ -114,4 +91,70 @@ pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimErro
         dir: dir.dir,
         stopped,
     })
+}
+
+/// The summary's sections beside the numbers of the rows: the camera,
+/// the initial grasp, the hold and the stale estimates, the faults, why
+/// the run stopped.
+fn sections(
+    cfg: &StackConfig,
+    start: &StartPoint,
+    run: &InProcessLoop,
+    mut summary: Summary,
+    rows: &[TimeseriesRow],
+    stopped: Option<&ModelError>,
+) -> Result<Summary, std::io::Error> {
+    let period_ns = cfg.control_period_ns();
+    let camera = run.camera();
+    let counters = camera.counters();
+    let path = run.command_path();
+    let (episodes, episodes_total) = path.episodes();
+    let hold = HoldReport {
+        held_samples: path.held_samples(),
+        watchdog_trips: path.watchdog_trips(),
+        refused_commands: path.refused(),
+        clamped_commands: path.clamped(),
+        episodes: episodes.iter().map(EpisodeReport::from).collect(),
+        episodes_total,
+    };
+    let stale = run.controller().stale_estimates();
+    let (stale_episodes, stale_total) = stale.list();
+    let stale_episodes: Vec<EpisodeReport> = stale_episodes.iter().map(Into::into).collect();
+    let mut named = vec![
+        (
+            "vision",
+            serde_json::json!({
+                "frames_captured": counters.captured,
+                "frames_dropped": counters.dropped,
+                "frames_delivered": counters.delivered,
+                "frames_superseded": counters.superseded,
+            }),
+        ),
+        (
+            "initial_grasp",
+            initial_grasp_section(&start.grasp, rows.first()),
+        ),
+        (
+            "hold",
+            hold_section(&hold, cfg.controller_kind(), period_ns),
+        ),
+        (
+            "stale_estimates",
+            stale_section(stale.samples(), &stale_episodes, stale_total, period_ns),
+        ),
+        ("faults", faults_section(cfg)),
+    ];
+    named.extend(report_sections(
+        camera.injections(),
+        camera.estimator_report().as_ref(),
+    ));
+    if let Some(e) = stopped {
+        named.push(("stopped", serde_json::json!(e.to_string())));
+    }
+    for (name, value) in named {
+        summary
+            .insert_section(name, value)
+            .map_err(std::io::Error::other)?;
+    }
+    Ok(summary)
 }

@@ -424,3 +424,131 @@ pub fn assert_child_refuses_bad_starts(binary: &Path, name: &str) {
         "{stderr}"
     );
 }
+
+/// `supervisor run --mode lockstep` and `supervisor simulate` of the same
+/// configuration: the directory that holds both reports, and each report.
+pub struct Twin {
+    /// Holds `stack.toml`, `run/` and `sim/`.
+    pub dir: TempDir,
+    /// The lockstep run's report.
+    pub run: PathBuf,
+    /// The simulation's report.
+    pub sim: PathBuf,
+    /// What the lockstep supervisor said.
+    pub run_finished: Finished,
+    /// What `simulate` said.
+    pub sim_finished: Finished,
+}
+
+/// `supervisor run --mode lockstep` of `duration` s into `dir/run`, with
+/// `config` (`dir/stack.toml`, if any) and `extra` arguments.
+pub fn lockstep_into(
+    dir: &TempDir,
+    tag: &str,
+    config: Option<&Path>,
+    duration: &str,
+    extra: &[&str],
+) -> (PathBuf, Finished) {
+    let out = dir.join("run");
+    let mut args = run_args(&out, "lockstep", duration, config, &unique_instance(tag));
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let finished = run_supervisor(&strs(&args), &[]);
+    (out, finished)
+}
+
+/// `supervisor simulate` of `duration` s into `dir/name`, with `config`
+/// and `extra` arguments.
+pub fn simulate_into(
+    dir: &TempDir,
+    name: &str,
+    config: Option<&Path>,
+    duration: &str,
+    extra: &[&str],
+) -> (PathBuf, Finished) {
+    let out = dir.join(name);
+    let mut args = vec![
+        "simulate".to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--duration".into(),
+        duration.into(),
+    ];
+    if let Some(c) = config {
+        args.push("--config".into());
+        args.push(c.display().to_string());
+    }
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let finished = run_supervisor(&strs(&args), &[]);
+    (out, finished)
+}
+
+/// Runs `supervisor run --mode lockstep` and `supervisor simulate` of
+/// `duration` s with `config` (none: the defaults), with `extra` arguments
+/// for both (e.g. `--controller integral`). Either may fail: the caller
+/// checks the exit codes it expects ([`Twin::run_finished`]).
+pub fn lockstep_and_simulate(
+    tag: &str,
+    config: Option<&str>,
+    duration: &str,
+    extra: &[&str],
+) -> Twin {
+    let dir = TempDir::new(tag);
+    let config_path = config.map(|text| write_config(&dir, "stack.toml", text));
+    let (run, run_finished) = lockstep_into(&dir, tag, config_path.as_deref(), duration, extra);
+    let (sim, sim_finished) = simulate_into(&dir, "sim", config_path.as_deref(), duration, extra);
+    Twin {
+        dir,
+        run,
+        sim,
+        run_finished,
+        sim_finished,
+    }
+}
+
+impl Twin {
+    /// Both exited 0.
+    pub fn assert_both_succeeded(&self) {
+        assert_eq!(
+            self.run_finished.code(),
+            Some(0),
+            "supervisor run failed:\n{}",
+            self.run_finished.stderr
+        );
+        assert_eq!(
+            self.sim_finished.code(),
+            Some(0),
+            "supervisor simulate failed:\n{}",
+            self.sim_finished.stderr
+        );
+    }
+
+    /// `supervisor simulate` of the same run without the configuration (the
+    /// defaults: the undisturbed run), into `dir/plain`, which must succeed.
+    pub fn undisturbed(&self, duration: &str, extra: &[&str]) -> PathBuf {
+        let (out, sim) = simulate_into(&self.dir, "plain", None, duration, extra);
+        assert_eq!(sim.code(), Some(0), "simulate failed:\n{}", sim.stderr);
+        out
+    }
+
+    /// The two `timeseries.csv` are the same bytes, with `rows` rows.
+    pub fn assert_identical(&self, rows: usize) {
+        assert_identical_timeseries(&self.run, &self.sim, rows);
+    }
+}
+
+/// `a/timeseries.csv` and `b/timeseries.csv` are the same bytes, with
+/// `rows` rows (the first differing line is shown).
+pub fn assert_identical_timeseries(a: &Path, b: &Path, rows: usize) {
+    let x = std::fs::read_to_string(a.join("timeseries.csv")).expect("the first timeseries");
+    let y = std::fs::read_to_string(b.join("timeseries.csv")).expect("the second timeseries");
+    assert_eq!(
+        x.lines().count(),
+        rows + 1,
+        "rows + header in {}",
+        a.display()
+    );
+    for (i, (p, q)) in x.lines().zip(y.lines()).enumerate() {
+        assert_eq!(p, q, "line {i} differs");
+    }
+    assert!(x == y, "timeseries.csv differ byte for byte");
+}

@@ -54,12 +54,13 @@ use hand_bus::{
 use hand_stack::alloc::AllocWindow;
 use hand_stack::camera::{Camera, InjectionSource};
 use hand_stack::child::{
-    apply_realtime, prepare_wait, print_line, stop_requested, wait_connected, wait_for_start,
-    wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport, VisionCounters,
-    READY_PREFIX,
+    apply_realtime, die_as_scheduled, prepare_wait, print_line, stop_requested, wait_connected,
+    wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
+    VisionCounters, READY_PREFIX,
 };
 use hand_stack::config::{EstimatorKind, Mode, StackConfig};
 use hand_stack::convert::estimate_sample;
+use hand_stack::faults::FaultProcess;
 
 struct Ports {
     states: Subscriber<PlantState>,
@@ -97,10 +98,10 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         process: "vision".into(),
         ..Default::default()
     };
-    // controller, supervisor
+    // the controller
     if !wait_connected(&[
         Expect::Publisher(&ports.states),
-        Expect::Subscribers(&ports.estimates, 2),
+        Expect::Subscribers(&ports.estimates, 1),
     ])? {
         return Ok(done);
     }
@@ -125,7 +126,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         return Ok(done);
     };
     let camera = match args.mode {
-        Mode::Lockstep => lockstep(cfg, &ports, &mut done)?,
+        Mode::Lockstep => lockstep(cfg, args, &ports, &mut done)?,
         Mode::Realtime => realtime(cfg, &ports, t0, &mut done)?,
     };
     let c = camera.counters();
@@ -158,6 +159,8 @@ fn handle_control(ports: &Ports, camera: &mut Camera, now_ns: u64) -> Result<(),
             delay_ms,
             jitter_ms,
             drop_probability,
+            max_delay_ms: f64::NAN,
+            predicted_critical_delay_ms: f64::NAN,
             accepted: u32::from(result.is_ok()),
             error_code: result.err().map_or(ControlReply::OK, |r| r.code),
         })?;
@@ -187,21 +190,50 @@ fn step_camera(
     }
 }
 
-fn lockstep(cfg: &StackConfig, ports: &Ports, done: &mut DoneReport) -> Result<Camera, ChildError> {
+/// The next state, oldest first; `None` on stop or on the plant's
+/// `STOPPING` state.
+fn next_state(
+    ports: &Ports,
+    strategy: hand_bus::WaitStrategy,
+) -> Result<Option<PlantState>, ChildError> {
+    loop {
+        if let Some(state) = ports.states.receive()? {
+            return Ok((!state.has_flag(PlantState::STOPPING)).then_some(state));
+        }
+        if stop_requested() {
+            return Ok(None);
+        }
+        // A restarted controller connects while this waits: hand it the
+        // last estimate (the history), which it needs to go on.
+        ports.estimates.update_connections()?;
+        ports.states.wait(strategy, Duration::from_millis(100))?;
+    }
+}
+
+fn lockstep(
+    cfg: &StackConfig,
+    args: &ChildArgs,
+    ports: &Ports,
+    done: &mut DoneReport,
+) -> Result<Camera, ChildError> {
     let strategy = wait_strategy(Mode::Lockstep, cfg);
-    let mut camera = Camera::new(cfg);
+    let plan = cfg.fault_plan();
+    let exit_at = plan.exit_window(FaultProcess::Vision, args.restart);
+    let back_from = plan.back_from(FaultProcess::Vision, args.restart);
+    // A restarted camera starts afresh at the first sample it is back.
+    let mut camera = match &back_from {
+        Some(w) => Camera::restarted_at(cfg, w.end * cfg.control_period_ns()),
+        None => Camera::new(cfg),
+    };
     let mut allocs = AllocWindow::default();
     let mut seq = 0u64;
-    loop {
-        let Some(state) = ports.states.receive()? else {
-            if stop_requested() {
-                break;
-            }
-            ports.states.wait(strategy, Duration::from_millis(100))?;
-            continue;
-        };
-        if state.has_flag(PlantState::STOPPING) {
-            break;
+    while let Some(state) = next_state(ports, strategy)? {
+        let k = state.seq;
+        if back_from.as_ref().is_some_and(|w| k < w.end) {
+            continue; // still down
+        }
+        if exit_at.as_ref().is_some_and(|w| k >= w.start) {
+            die_as_scheduled("vision");
         }
         let wake = monotonic_ns();
         let t_ns = state.sim_time_ns;
@@ -209,12 +241,15 @@ fn lockstep(cfg: &StackConfig, ports: &Ports, done: &mut DoneReport) -> Result<C
         let pose = [state.x_o, state.y_o, state.theta_o];
         let estimate = step_camera(ports, &mut camera, t_ns, pose)?;
         let delay_ms = camera.current_latency_ns() as f64 * 1e-6;
-        let mut sample = estimate_sample(estimate.as_ref(), delay_ms);
+        let mut sample = estimate_sample(estimate.as_ref(), delay_ms, camera.fresh_age_bound_ns());
         sample.seq = seq;
-        sample.answers_state_seq = state.seq;
+        sample.answers_state_seq = k;
+        // Stalled: the camera's clock runs on, but no estimate goes out;
+        // the sample only tells the others that vision has taken state k.
+        sample.withheld = u32::from(!plan.runs(FaultProcess::Vision, k));
         ports.estimates.publish(sample)?;
         let end = monotonic_ns();
-        let mut rec = CycleTelemetry::new(ProcessKind::Vision, state.seq);
+        let mut rec = CycleTelemetry::new(ProcessKind::Vision, k);
         rec.deadline_ns = wake;
         rec.wake_ns = wake;
         rec.work_end_ns = end;
@@ -258,7 +293,7 @@ fn realtime(
             if let Some(e) = estimate.filter(|e| Some(e.frame_seq) != last_frame) {
                 last_frame = Some(e.frame_seq);
                 let delay_ms = camera.current_latency_ns() as f64 * 1e-6;
-                let mut sample = estimate_sample(Some(&e), delay_ms);
+                let mut sample = estimate_sample(Some(&e), delay_ms, camera.fresh_age_bound_ns());
                 sample.seq = seq;
                 sample.answers_state_seq = state_seq;
                 ports.estimates.publish(sample)?;

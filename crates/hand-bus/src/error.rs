@@ -83,6 +83,33 @@ pub enum BusError {
         detail: String,
     },
 
+    /// Another process holds this role of the instance: a stack with this
+    /// instance name is already running.
+    #[error(
+        "stack instance {instance:?} is already running: its {role} is {} (lock {}); stop that stack first, or give this one another --instance",
+        pid.map_or("another process".to_string(), |p| format!("process {p}")),
+        path.display()
+    )]
+    InstanceBusy {
+        /// The instance name.
+        instance: String,
+        /// The role asked for (`supervisor`, `plant`, `vision`, `controller`).
+        role: String,
+        /// The holder's pid, as its lock file says.
+        pid: Option<u32>,
+        /// The lock file.
+        path: std::path::PathBuf,
+    },
+
+    /// The lock file of a role could not be made or taken.
+    #[error("cannot use the stack's lock file {}: {detail}", path.display())]
+    Lock {
+        /// The file or its directory.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        detail: String,
+    },
+
     /// Any other failure to open, create or use a service or port.
     #[error("{action} on service {service:?} failed: {detail}")]
     Transport {

@@ -14,6 +14,7 @@
 //!   time of the process, its children or a thread.
 //! - [`apply_rt`]: `SCHED_FIFO`, `mlockall`, CPU affinity, best effort.
 //! - [`TelemetryPublisher`]: one record per cycle for the supervisor.
+//! - [`RoleLock`]: one process per role per instance.
 //!
 //! A process typically does:
 //!
@@ -47,6 +48,7 @@ pub mod samples;
 mod clock;
 mod cycle;
 mod error;
+mod lock;
 mod names;
 mod rt;
 mod telemetry;
@@ -61,11 +63,12 @@ pub use cycle::{
     PeriodicCycle,
 };
 pub use error::BusError;
+pub use lock::{lock_dir, RoleLock};
 pub use names::{Qos, ServiceNames, Topic, DEFAULT_INSTANCE, MAX_INSTANCE_LEN};
 pub use rt::{apply_rt, RtConfig, RtReport};
 pub use samples::{
-    ControlReply, ControlRequest, CycleTelemetry, PlantState, ProcessKind, TorqueCommand,
-    VisionEstimate, VisionFrame, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,
+    ControlReply, ControlRequest, CycleTelemetry, PlantRecord, PlantState, ProcessKind,
+    TorqueCommand, VisionEstimate, VisionFrame, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,
 };
 pub use telemetry::TelemetryPublisher;
 pub use transport::{

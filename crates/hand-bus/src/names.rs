@@ -12,8 +12,8 @@ use core::marker::PhantomData;
 
 use crate::error::BusError;
 use crate::samples::{
-    ControlReply, ControlRequest, CycleTelemetry, PlantState, ProcessKind, TorqueCommand,
-    VisionEstimate, VisionFrame,
+    ControlReply, ControlRequest, CycleTelemetry, PlantRecord, PlantState, ProcessKind,
+    TorqueCommand, VisionEstimate, VisionFrame,
 };
 
 /// Instance used when the operator gives none.
@@ -63,6 +63,17 @@ impl Qos {
         subscriber_buffer: 4096,
         history: 0,
         max_publishers: 2,
+        max_subscribers: 4,
+        max_nodes: 16,
+    };
+
+    /// The plant's per-sample record, read by the recorder only: a buffer
+    /// of four seconds at 1 kHz, so that a recorder that is late by up to
+    /// that much loses nothing. Nobody reads it late: no history.
+    pub const RECORD: Qos = Qos {
+        subscriber_buffer: 4096,
+        history: 0,
+        max_publishers: 1,
         max_subscribers: 4,
         max_nodes: 16,
     };
@@ -175,6 +186,12 @@ impl ServiceNames {
         Topic::new(self.name(ProcessKind::Plant, "ground_truth"), Qos::STREAM)
     }
 
+    /// `<instance>/plant/record`: the plant's [`PlantRecord`] of every
+    /// sample, for the recorder.
+    pub fn plant_record(&self) -> Topic<PlantRecord> {
+        Topic::new(self.name(ProcessKind::Plant, "record"), Qos::RECORD)
+    }
+
     /// `<instance>/vision/estimate`: vision's [`VisionEstimate`].
     pub fn vision_estimate(&self) -> Topic<VisionEstimate> {
         Topic::new(self.name(ProcessKind::Vision, "estimate"), Qos::STREAM)
@@ -240,6 +257,7 @@ mod tests {
         let n = ServiceNames::new("hand").unwrap();
         assert_eq!(n.instance(), "hand");
         assert_eq!(n.plant_state().name(), "hand/plant/state");
+        assert_eq!(n.plant_record().name(), "hand/plant/record");
         assert_eq!(n.vision_estimate().name(), "hand/vision/estimate");
         assert_eq!(n.vision_frame().name(), "hand/vision/frame");
         assert_eq!(n.controller_command().name(), "hand/controller/command");
@@ -289,7 +307,13 @@ mod tests {
 
     #[test]
     fn qos_keeps_history_within_buffer() {
-        for q in [Qos::STREAM, Qos::TELEMETRY, Qos::CONTROL, Qos::FRAME] {
+        for q in [
+            Qos::STREAM,
+            Qos::RECORD,
+            Qos::TELEMETRY,
+            Qos::CONTROL,
+            Qos::FRAME,
+        ] {
             assert!(q.history <= q.subscriber_buffer);
             assert!(q.subscriber_buffer >= 1 && q.max_subscribers >= 1);
         }

@@ -20,7 +20,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the memory layout of every sample type of this module. It is
 /// part of each iceoryx2 type name, see the module documentation.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Marker of a `u64` time or duration field that holds no measurement (for
 /// instance the estimate age before the first camera frame arrived).
@@ -90,7 +90,7 @@ impl core::fmt::Display for ProcessKind {
 /// Joint order everywhere is θ11, θ12, θ13 (finger 1, base to tip), θ21,
 /// θ22 (finger 2), as in the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("hand_bus::PlantState@v1")]
+#[type_name("hand_bus::PlantState@v2")]
 #[repr(C)]
 pub struct PlantState {
     /// Step number, 0 for the initial grasp, +1 per published state.
@@ -104,8 +104,19 @@ pub struct PlantState {
     pub applied_command_seq: u64,
     /// Watchdog trips so far (no fresh command in time → safe output).
     pub watchdog_trips: u64,
-    /// Commands refused so far (non-finite or out of range).
+    /// Commands refused so far (a non-finite torque).
     pub refused_commands: u64,
+    /// Commands whose torques were clamped to the plant's limit so far.
+    pub clamped_commands: u64,
+    /// The index MP set-point θ11^d of the command the plant holds (rad):
+    /// the STP controller's integrator, from which a restarted controller
+    /// resumes.
+    pub held_theta11_desired: f64,
+    /// The thumb MP set-point θ21^d of the command the plant holds (rad).
+    pub held_theta21_desired: f64,
+    /// The integral controller's integral ∫(θo^d − θo) dt of the command
+    /// the plant holds (rad·s), from which a restarted controller resumes.
+    pub held_integral: f64,
     /// Object position x (m).
     pub x_o: f64,
     /// Object position y (m).
@@ -147,14 +158,20 @@ pub struct PlantState {
 }
 
 impl PlantState {
-    /// The watchdog fired: the plant applies the safe output (bias torque only).
+    /// No fresh command for longer than the watchdog: the plant has been
+    /// holding (see [`PlantState::HOLDING`]) for a whole watchdog period.
     pub const WATCHDOG_SAFE_OUTPUT: u32 = 1 << 0;
-    /// The last command was refused (non-finite or out of range).
+    /// The last command was refused (a non-finite torque).
     pub const COMMAND_REFUSED: u32 = 1 << 1;
     /// The object left the grasp (contact lost).
     pub const GRASP_LOST: u32 = 1 << 2;
     /// The plant is stopping; this is one of its last states.
     pub const STOPPING: u32 = 1 << 3;
+    /// The step that led to this state ran on the plant's hold (the held
+    /// command's joint law on the current joints), not on a fresh command.
+    pub const HOLDING: u32 = 1 << 4;
+    /// The last command was clamped to the plant's torque limit.
+    pub const COMMAND_CLAMPED: u32 = 1 << 5;
 
     /// True when every bit of `flag` is set.
     pub const fn has_flag(&self, flag: u32) -> bool {
@@ -209,7 +226,7 @@ impl PlantState {
 /// The orientation of the object as the (simulated) camera sees it,
 /// published by vision once per delivered frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("hand_bus::VisionEstimate@v1")]
+#[type_name("hand_bus::VisionEstimate@v2")]
 #[repr(C)]
 pub struct VisionEstimate {
     /// Number of this estimate, +1 per published estimate.
@@ -228,21 +245,34 @@ pub struct VisionEstimate {
     pub theta_o_measured: f64,
     /// The mean delay in force when the frame was delivered (ms).
     pub delay_ms: f64,
+    /// The age beyond which the camera, as it is set now, calls its newest
+    /// estimate stale: it stopped delivering (ns).
+    pub fresh_bound_ns: u64,
     /// 1 when `theta_o_measured` holds a measurement, 0 when no frame was
     /// usable yet (e.g. before the first frame left the delay line).
     pub valid: u32,
+    /// 1 when vision withholds its output for this state (a stall of the
+    /// lockstep fault schedule): the sample only says that vision has
+    /// taken the state, and carries no estimate.
+    pub withheld: u32,
 }
 
 impl VisionEstimate {
     /// True when the estimate holds a measurement.
     pub const fn is_valid(&self) -> bool {
-        self.valid != 0
+        self.valid != 0 && self.withheld == 0
+    }
+
+    /// True when the sample carries no output (see
+    /// [`VisionEstimate::withheld`]).
+    pub const fn is_withheld(&self) -> bool {
+        self.withheld != 0
     }
 }
 
 /// The joint torques computed by the controller for one plant state.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("hand_bus::TorqueCommand@v1")]
+#[type_name("hand_bus::TorqueCommand@v2")]
 #[repr(C)]
 pub struct TorqueCommand {
     /// Number of this command, +1 per published command.
@@ -273,6 +303,23 @@ pub struct TorqueCommand {
     pub theta21_desired: f64,
     /// Desired object orientation θo,d (rad), for reporting.
     pub theta_o_desired: f64,
+    /// The controller's joint law, which the plant keeps applying on its
+    /// own while commands are late: u = −K_P(θ − θ^d) − K_D θ̇ at θ11
+    /// (with `theta11_desired`) and θ21 (with `theta21_desired`) where the
+    /// gain is positive, the commanded torque elsewhere. K_P1 (N·m/rad);
+    /// 0 for a controller that sends torques only.
+    pub kp_index: f64,
+    /// K_P2 of the hold law (N·m/rad).
+    pub kp_thumb: f64,
+    /// K_D of the hold law at both MP joints (N·m·s/rad).
+    pub kd: f64,
+    /// The integral controller's ∫(θo^d − θo) dt (rad·s) after this
+    /// command: the plant holds it for a restarted controller.
+    pub integral: f64,
+    /// θo of the estimate used (rad), NaN if none.
+    pub estimate_theta_o: f64,
+    /// Camera latency in force when that estimate was delivered (ms).
+    pub vision_delay_ms: f64,
 }
 
 impl TorqueCommand {
@@ -293,12 +340,45 @@ impl TorqueCommand {
     }
 }
 
+/// What the plant did in one control sample, for the recorder: state k
+/// and what it applied over [k, k+1). Published once per sample after the
+/// step (the last one of a run before its `STOPPING` state), so that every
+/// sample of a run reaches the record whatever the other processes did.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hand_bus::PlantRecord@v2")]
+#[repr(C)]
+pub struct PlantRecord {
+    /// State k, as published (with the object's pose from the ground
+    /// truth where the plant has one).
+    pub state: PlantState,
+    /// The command in force over the sample: the fresh one answering k,
+    /// or the one the plant held (see `source`).
+    pub command: TorqueCommand,
+    /// The torques applied, u11, u12, u13, u21, u22 (N·m): the command's,
+    /// clamped, or the hold law's.
+    pub torques: [f64; 5],
+    /// [`PlantRecord::FRESH`], [`PlantRecord::HELD`] or
+    /// [`PlantRecord::INITIAL`].
+    pub source: u32,
+    /// Unused; keeps the size a multiple of 8.
+    pub reserved: u32,
+}
+
+impl PlantRecord {
+    /// The command answering state k was applied.
+    pub const FRESH: u32 = 0;
+    /// No fresh command: the plant applied its hold on the command it held.
+    pub const HELD: u32 = 1;
+    /// No command yet: the plant held the initial grasp's command.
+    pub const INITIAL: u32 = 2;
+}
+
 /// One record per cycle of a process, for the supervisor's histograms.
 ///
 /// Build it with [`CycleTelemetry::from_cycle`] (real-time cycle) or
 /// [`CycleTelemetry::new`] (lockstep) and fill the process-specific fields.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("hand_bus::CycleTelemetry@v1")]
+#[type_name("hand_bus::CycleTelemetry@v2")]
 #[repr(C)]
 pub struct CycleTelemetry {
     /// Index of the cycle, from 0 (gaps are cycles skipped or records lost).
@@ -375,7 +455,7 @@ impl CycleTelemetry {
 
 /// A live change of the vision delay, published by the supervisor.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("hand_bus::ControlRequest@v1")]
+#[type_name("hand_bus::ControlRequest@v2")]
 #[repr(C)]
 pub struct ControlRequest {
     /// Number of the request; the reply carries it back.
@@ -410,7 +490,7 @@ impl ControlRequest {
 /// The answer to a [`ControlRequest`], published by the process that
 /// handles it (vision).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("hand_bus::ControlReply@v1")]
+#[type_name("hand_bus::ControlReply@v2")]
 #[repr(C)]
 pub struct ControlReply {
     /// `seq` of the request answered.
@@ -421,6 +501,12 @@ pub struct ControlReply {
     pub jitter_ms: f64,
     /// Drop probability in force after the request.
     pub drop_probability: f64,
+    /// The largest delay the receiver accepts (ms).
+    pub max_delay_ms: f64,
+    /// The delay at which the loop is predicted to lose stability, π/(2K)
+    /// from the model's static gain (ms); NaN where the receiver does not
+    /// know it.
+    pub predicted_critical_delay_ms: f64,
     /// 1 when the request was applied, 0 when refused.
     pub accepted: u32,
     /// [`ControlReply::OK`] or one of the `ERR_*` codes.
@@ -472,7 +558,7 @@ pub const FRAME_PAYLOAD_BYTES: usize = 640 * 480;
 /// in place by a subscriber, never copied. Not `Copy`-sized in spirit: do
 /// not pass it by value.
 #[derive(Clone, Copy, ZeroCopySend)]
-#[type_name("hand_bus::VisionFrame@v1")]
+#[type_name("hand_bus::VisionFrame@v2")]
 #[repr(C)]
 pub struct VisionFrame {
     /// The camera's frame number (the delay line's `frame_seq`; it also
@@ -512,12 +598,16 @@ impl core::fmt::Debug for VisionFrame {
 
 // Layout guards: a change of any sample type makes these fail to compile.
 // Bump LAYOUT_VERSION and the `type_name`s, then write the new sizes here.
-const _: () = assert!(core::mem::size_of::<PlantState>() == 6 * 8 + 16 * 8 + 4 * 8 + 8);
-const _: () = assert!(core::mem::size_of::<VisionEstimate>() == 5 * 8 + 2 * 8 + 8);
-const _: () = assert!(core::mem::size_of::<TorqueCommand>() == 5 * 8 + 8 * 8);
+const _: () = assert!(core::mem::size_of::<PlantState>() == 7 * 8 + 3 * 8 + 16 * 8 + 4 * 8 + 8);
+const _: () = assert!(core::mem::size_of::<VisionEstimate>() == 5 * 8 + 2 * 8 + 8 + 2 * 4);
+const _: () = assert!(core::mem::size_of::<TorqueCommand>() == 5 * 8 + 14 * 8);
+const _: () = assert!(
+    core::mem::size_of::<PlantRecord>()
+        == core::mem::size_of::<PlantState>() + core::mem::size_of::<TorqueCommand>() + 5 * 8 + 8
+);
 const _: () = assert!(core::mem::size_of::<CycleTelemetry>() == 9 * 8 + 8);
 const _: () = assert!(core::mem::size_of::<ControlRequest>() == 4 * 8);
-const _: () = assert!(core::mem::size_of::<ControlReply>() == 4 * 8 + 8);
+const _: () = assert!(core::mem::size_of::<ControlReply>() == 6 * 8 + 8);
 const _: () = assert!(core::mem::size_of::<VisionFrame>() == 2 * 8 + 2 * 4 + FRAME_PAYLOAD_BYTES);
 
 #[cfg(test)]
@@ -537,6 +627,7 @@ mod tests {
             name::<PlantState>(),
             name::<VisionEstimate>(),
             name::<TorqueCommand>(),
+            name::<PlantRecord>(),
             name::<CycleTelemetry>(),
             name::<ControlRequest>(),
             name::<ControlReply>(),
@@ -582,6 +673,8 @@ mod tests {
             PlantState::COMMAND_REFUSED,
             PlantState::GRASP_LOST,
             PlantState::STOPPING,
+            PlantState::HOLDING,
+            PlantState::COMMAND_CLAMPED,
         ];
         let s = PlantState {
             flags: PlantState::GRASP_LOST | PlantState::STOPPING,
@@ -589,7 +682,7 @@ mod tests {
         };
         assert!(s.has_flag(PlantState::GRASP_LOST));
         assert!(!s.has_flag(PlantState::WATCHDOG_SAFE_OUTPUT));
-        assert_eq!(all.iter().fold(0, |a, f| a | f).count_ones(), 4);
+        assert_eq!(all.iter().fold(0, |a, f| a | f).count_ones(), 6);
     }
 
     #[test]

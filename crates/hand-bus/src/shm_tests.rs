@@ -262,7 +262,7 @@ fn another_sample_type_on_an_existing_service_is_refused_clearly() {
     let msg = err.to_string();
     for part in [
         topic.name(),
-        "hand_bus::TorqueCommand@v1",
+        &format!("hand_bus::TorqueCommand@v{}", crate::LAYOUT_VERSION),
         "another sample type or layout",
         "stop it",
         "--instance",
@@ -349,6 +349,8 @@ fn control_request_and_reply_travel() {
             delay_ms: got.delay_ms,
             jitter_ms: got.jitter_ms,
             drop_probability: got.drop_probability,
+            max_delay_ms: 1471.0,
+            predicted_critical_delay_ms: 1471.0,
             accepted: 1,
             error_code: ControlReply::OK,
         })

@@ -31,6 +31,8 @@ use camera_model::{
 use hand_bus::{monotonic_ns, ControlReply};
 use serde::{Deserialize, Serialize};
 
+use crate::faults::FaultPlan;
+
 use crate::config::{
     self, ms_to_ns, DelayChange, EstimatorKind, StackConfig, TimingField, TimingOutOfRange,
     MAX_LATENCY_MS,
@@ -276,6 +278,15 @@ impl ImagePath {
 pub struct Camera {
     delay: DelayLine,
     epoch_ns: u64,
+    /// The run's start on the camera's clock: the `[[faults]]` times count
+    /// from it.
+    run_start_ns: u64,
+    /// The run's fault schedule (its camera losses).
+    plan: FaultPlan,
+    /// The newest estimate not lost to a camera loss.
+    last_kept: Option<Estimate>,
+    /// Frames delivered but lost to a camera loss.
+    lost_to_faults: u64,
     image: Option<ImagePath>,
     schedule: Vec<(u64, DelayChange)>,
     next_change: usize,
@@ -298,6 +309,14 @@ impl Camera {
     /// simulate and lockstep need no worst case).
     pub fn new(cfg: &StackConfig) -> Self {
         Self::with_delay_line(cfg, DelayLine::new(cfg.camera()), 0)
+    }
+
+    /// The camera of a vision process restarted in a lockstep run (whose
+    /// start is 0): its first frame exposed at `epoch_ns`.
+    pub fn restarted_at(cfg: &StackConfig, epoch_ns: u64) -> Self {
+        let mut camera = Self::starting_at(cfg, epoch_ns);
+        camera.run_start_ns = 0;
+        camera
     }
 
     /// The camera of `cfg` on CLOCK_MONOTONIC, frame 0 exposed at
@@ -342,6 +361,10 @@ impl Camera {
         Self {
             delay,
             epoch_ns,
+            run_start_ns: epoch_ns,
+            plan: cfg.fault_plan(),
+            last_kept: None,
+            lost_to_faults: 0,
             image,
             injections: Vec::with_capacity(schedule.len() + INJECTION_LOG_RESERVE),
             schedule,
@@ -386,7 +409,26 @@ impl Camera {
             }
             _ => pose[2],
         };
-        self.delay.step(now_ns, theta)
+        let newest = self.delay.step(now_ns, theta)?;
+        // A frame exposed during a camera loss never arrives: the newest
+        // before it stays the newest.
+        let exposed = newest.capture_ns.saturating_sub(self.run_start_ns);
+        if self.plan.camera_lost(exposed) {
+            if self
+                .last_kept
+                .is_none_or(|k| k.frame_seq != newest.frame_seq)
+            {
+                self.lost_to_faults += 1;
+            }
+            return self.last_kept;
+        }
+        self.last_kept = Some(newest);
+        Some(newest)
+    }
+
+    /// Frames lost to the camera losses of the fault schedule.
+    pub fn lost_to_faults(&self) -> u64 {
+        self.lost_to_faults
     }
 
     fn apply_schedule(&mut self, now_ns: u64) {
@@ -448,6 +490,12 @@ impl Camera {
             c.jitter_ns as f64 * 1e-6,
             c.drop_probability,
         )
+    }
+
+    /// How old the newest estimate can be while the camera works as it is
+    /// set now ([`camera_model::CameraConfig::fresh_age_bound_ns`]), ns.
+    pub fn fresh_age_bound_ns(&self) -> u64 {
+        self.delay.config().fresh_age_bound_ns()
     }
 
     /// The latency the next captured frame gets, ns.

@@ -80,6 +80,11 @@ pub struct ChildArgs {
     /// must be given the same).
     #[arg(long, value_enum)]
     pub backend: Option<config::PlantBackend>,
+    /// How many times this process has been restarted in the run (0: its
+    /// first start). A restarted child resumes from what the plant holds;
+    /// in lockstep it also tells which scheduled kill it comes back from.
+    #[arg(long, default_value_t = 0)]
+    pub restart: u32,
 }
 
 /// What a child obtained of the real-time set-up, as reported in its
@@ -160,6 +165,28 @@ pub struct DoneReport {
     /// cycle rate).
     #[serde(default)]
     pub canopen: Option<CanopenDone>,
+    /// Plant: commands clamped to the torque limit.
+    #[serde(default)]
+    pub clamped_commands: u64,
+    /// Plant: samples run on its hold (no fresh command).
+    #[serde(default)]
+    pub held_samples: u64,
+    /// Plant: the episodes on the hold (the first ones, see
+    /// `hold_episodes_total`).
+    #[serde(default)]
+    pub hold_episodes: Vec<EpisodeReport>,
+    /// Plant: how many episodes on the hold there were.
+    #[serde(default)]
+    pub hold_episodes_total: u64,
+    /// Controller: samples whose estimate was stale (integrator held).
+    #[serde(default)]
+    pub stale_estimate_samples: u64,
+    /// Controller: the episodes on a stale estimate.
+    #[serde(default)]
+    pub stale_estimate_episodes: Vec<EpisodeReport>,
+    /// Controller: how many such episodes there were.
+    #[serde(default)]
+    pub stale_estimate_episodes_total: u64,
 }
 
 /// What the plant process reports of the drives in its `DONE` line, and
@@ -205,6 +232,37 @@ pub struct CanopenDone {
     pub drive_states_at_end: Vec<String>,
     /// The orderly shutdown (disable, NMT stop) failed with this.
     pub shutdown_error: Option<String>,
+}
+
+/// A run of samples in some condition, as reported.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EpisodeReport {
+    /// The first sample.
+    pub start_sample: u64,
+    /// How many samples.
+    pub samples: u64,
+    /// What began it.
+    pub cause: String,
+}
+
+impl From<&crate::episodes::Episode<()>> for EpisodeReport {
+    fn from(e: &crate::episodes::Episode<()>) -> Self {
+        Self {
+            start_sample: e.start_sample,
+            samples: e.samples,
+            cause: "stale estimate".into(),
+        }
+    }
+}
+
+impl From<&crate::hold::HoldEpisode> for EpisodeReport {
+    fn from(e: &crate::hold::HoldEpisode) -> Self {
+        Self {
+            start_sample: e.start_sample,
+            samples: e.samples,
+            cause: e.cause.as_str().into(),
+        }
+    }
 }
 
 /// Set by SIGTERM/SIGINT or by the end of stdin: the loop must end.
@@ -261,6 +319,17 @@ pub fn wait_for_start() -> Option<u64> {
     }
 }
 
+/// A kill of the `[[faults]]` schedule (lockstep), as a real one would be:
+/// SIGKILL, no report, no cleanup.
+pub fn die_as_scheduled(name: &str) -> ! {
+    eprintln!("{name}: killed as scheduled ([[faults]])");
+    // SAFETY: raising a signal at this process has no preconditions.
+    unsafe {
+        libc::raise(libc::SIGKILL);
+    }
+    unreachable!("SIGKILL can be neither caught nor ignored")
+}
+
 /// Prints one protocol line on stdout and flushes it.
 pub fn print_line(prefix: &str, value: &impl Serialize) {
     let json = serde_json::to_string(value).expect("protocol reports are plain data");
@@ -311,6 +380,16 @@ pub fn child_main(
     body: impl FnOnce(&StackConfig, &ChildArgs) -> Result<DoneReport, ChildError>,
 ) -> std::process::ExitCode {
     signals::install_stop_handlers();
+    // One process per role per instance, before anything is touched: a
+    // second stack on a running instance must not take over its hand.
+    let role = if name == "vision-sim" { "vision" } else { name };
+    let _lock = match hand_bus::RoleLock::acquire(&args.instance, role) {
+        Ok(lock) => lock,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            return std::process::ExitCode::from(EXIT_BAD_CONFIG);
+        }
+    };
     let cfg = match child_config(args) {
         Ok(c) => c,
         Err(e) => {

@@ -13,6 +13,7 @@
 //!    hold over `substeps` RK4 steps) and reaches state k + 1.
 
 use crate::config::{ControllerKind, StackConfig};
+use crate::episodes::EpisodeLog;
 use control_laws::{
     integral_step, stp_step, IntegralGains, IntegralState, StpGains, StpInput, StpState, Trajectory,
 };
@@ -137,7 +138,9 @@ impl JointReading {
     }
 }
 
-/// The controller's command for one sample, with what it aimed at.
+/// The controller's command for one sample, with what it aimed at and the
+/// joint law the plant keeps applying while commands are late (the hold
+/// of the plant's command path).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Command {
     /// The joint torques.
@@ -148,6 +151,51 @@ pub struct Command {
     pub theta11_desired: f64,
     /// θ₂₁^d.
     pub theta21_desired: f64,
+    /// The PD gains of the hold law at the MP joints (zero for a controller
+    /// that sends torques only).
+    pub hold: HoldGains,
+    /// The integral controller's ∫(θ_o^d − θ_o) dt after this sample, rad·s
+    /// (0 for STP, whose integrator is θ₁₁^d).
+    pub integral: f64,
+}
+
+/// What a command carries besides its law, for the record: the estimate
+/// it used and the camera latency in force then.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandInfo {
+    /// θ_o of the estimate used, rad; NaN for none.
+    pub estimate_theta: f64,
+    /// Its age at use, ns; `None` for none.
+    pub estimate_age_ns: Option<u64>,
+    /// The camera latency in force when it was delivered, ms; NaN when no
+    /// delivery was known.
+    pub vision_delay_ms: f64,
+}
+
+impl CommandInfo {
+    /// No estimate, no latency known.
+    pub fn none() -> Self {
+        Self {
+            estimate_theta: f64::NAN,
+            estimate_age_ns: None,
+            vision_delay_ms: f64::NAN,
+        }
+    }
+}
+
+/// The joint law of a command that the plant applies on its own while no
+/// fresh command comes: at θ₁₁ and θ₂₁, where the gain is positive,
+/// u = −K_P(θ − θ^d) − K_D θ̇ with the command's set-points (the STP
+/// controller's own PD stage, its integrator frozen); elsewhere the
+/// command's torque.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HoldGains {
+    /// K_P1 at θ₁₁, N·m/rad.
+    pub kp_index: f64,
+    /// K_P2 at θ₂₁, N·m/rad.
+    pub kp_thumb: f64,
+    /// K_D at both, N·m·s/rad.
+    pub kd: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -162,6 +210,18 @@ enum Law {
     },
 }
 
+/// What the controller knows of the newest estimate at a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimateAtUse {
+    /// θ_o, rad.
+    pub theta_rad: f64,
+    /// Its age now, ns (now − exposure, on the clock of the run).
+    pub age_ns: u64,
+    /// The age beyond which the camera, as it is set now, says an estimate
+    /// is stale ([`camera_model::CameraConfig::fresh_age_bound_ns`]), ns.
+    pub fresh_bound_ns: u64,
+}
+
 /// The configured controller with its state and trajectory.
 #[derive(Debug, Clone)]
 pub struct ControllerSim {
@@ -171,6 +231,10 @@ pub struct ControllerSim {
     theta21_desired: f64,
     bias: [f64; 2],
     dt_s: f64,
+    /// `[controller] max_estimate_age_ms`, if set: overrides the camera's
+    /// own bound.
+    max_estimate_age_ns: Option<u64>,
+    stale: EpisodeLog<()>,
 }
 
 impl ControllerSim {
@@ -194,6 +258,40 @@ impl ControllerSim {
             theta21_desired: g.theta21_desired,
             bias: g.holding_torque,
             dt_s: cfg.control_period_s(),
+            max_estimate_age_ns: cfg.max_estimate_age_ns(),
+            stale: EpisodeLog::default(),
+        }
+    }
+
+    /// Continues from what the plant holds: the STP integrator (θ₁₁^d) or
+    /// the integral controller's ∫e of the command in force. A controller
+    /// always starts so, from the first state it answers: at the start of
+    /// a run these are the initial values bit for bit; after a restart the
+    /// loop resumes where it was, without a bump.
+    pub fn resume(&mut self, held_theta11_desired: f64, held_integral: f64) {
+        match &mut self.law {
+            Law::Stp { state, .. } => state.theta11_desired = held_theta11_desired,
+            Law::Integral { state, .. } => state.integral = held_integral,
+        }
+    }
+
+    /// The samples run on a stale estimate (integrator held) and their
+    /// episodes.
+    pub fn stale_estimates(&self) -> &EpisodeLog<()> {
+        &self.stale
+    }
+
+    /// The measurement the law gets at sample `k`: the estimate, unless it
+    /// is older than the limit (then none: the integrator holds), counted.
+    fn measurement(&mut self, k: u64, estimate: Option<EstimateAtUse>) -> Option<f64> {
+        let e = estimate?;
+        let limit = self.max_estimate_age_ns.unwrap_or(e.fresh_bound_ns);
+        if e.age_ns > limit {
+            self.stale.during(k, ());
+            None
+        } else {
+            self.stale.outside();
+            Some(e.theta_rad)
         }
     }
 
@@ -202,14 +300,17 @@ impl ControllerSim {
         &self.trajectory
     }
 
-    /// One sample at `t_ns` (time since the start of the run) with the
-    /// newest estimate of θ_o, if any has arrived yet.
+    /// Sample `k`, at `t_ns` (time since the start of the run), with the
+    /// newest estimate of θ_o, if any has arrived yet. A stale estimate
+    /// holds the integrator (the PD stage runs on).
     pub fn step(
         &mut self,
+        k: u64,
         t_ns: u64,
-        theta_o_measured: Option<f64>,
+        estimate: Option<EstimateAtUse>,
         joints: &JointReading,
     ) -> Command {
+        let theta_o_measured = self.measurement(k, estimate);
         let theta_o_desired = self.trajectory.desired(t_ns as f64 * 1e-9);
         match &mut self.law {
             Law::Stp { gains, state } => {
@@ -235,6 +336,12 @@ impl ControllerSim {
                     theta_o_desired,
                     theta11_desired: out.theta11_desired,
                     theta21_desired: out.theta21_desired,
+                    hold: HoldGains {
+                        kp_index: gains.kp_index,
+                        kp_thumb: gains.kp_thumb,
+                        kd: gains.kd,
+                    },
+                    integral: 0.0,
                 }
             }
             Law::Integral { gains, state } => {
@@ -254,6 +361,8 @@ impl ControllerSim {
                     theta_o_desired,
                     theta11_desired: self.theta11_desired_0,
                     theta21_desired: self.theta21_desired,
+                    hold: HoldGains::default(),
+                    integral: state.integral,
                 }
             }
         }

@@ -5,10 +5,12 @@
 //! `supervisor simulate` exactly.
 
 use camera_model::Estimate;
-use hand_bus::{PlantState, TorqueCommand, VisionEstimate, NOT_MEASURED};
+use hand_bus::{PlantRecord, PlantState, TorqueCommand, VisionEstimate, NOT_MEASURED};
 use hand_model::{JointTorques, Observation};
 
-use crate::closed_loop::{Command, JointReading};
+use crate::closed_loop::{Command, CommandInfo, EstimateAtUse, HoldGains, JointReading};
+use crate::hold::Source;
+use crate::in_process::SampleRecord;
 
 /// The fields of a [`PlantState`] that describe the hand, from an
 /// observation. Bookkeeping fields (seq, times, counters, flags) are the
@@ -82,8 +84,14 @@ pub fn command_sample(cmd: &Command) -> TorqueCommand {
         theta11_desired: cmd.theta11_desired,
         theta21_desired: cmd.theta21_desired,
         theta_o_desired: cmd.theta_o_desired,
+        kp_index: cmd.hold.kp_index,
+        kp_thumb: cmd.hold.kp_thumb,
+        kd: cmd.hold.kd,
+        integral: cmd.integral,
         estimate_seq: NOT_MEASURED,
         estimate_age_ns: NOT_MEASURED,
+        estimate_theta_o: f64::NAN,
+        vision_delay_ms: f64::NAN,
         ..Default::default()
     };
     c.set_torques([t.index[0], t.index[1], t.index[2], t.thumb[0], t.thumb[1]]);
@@ -97,13 +105,20 @@ pub fn command_of(c: &TorqueCommand) -> Command {
         theta_o_desired: c.theta_o_desired,
         theta11_desired: c.theta11_desired,
         theta21_desired: c.theta21_desired,
+        hold: HoldGains {
+            kp_index: c.kp_index,
+            kp_thumb: c.kp_thumb,
+            kd: c.kd,
+        },
+        integral: c.integral,
     }
 }
 
 /// The estimate sample of the camera's output (`None`: no frame yet,
 /// published as `valid = 0` so that a lockstep controller still gets an
-/// answer for its state).
-pub fn estimate_sample(e: Option<&Estimate>, delay_ms: f64) -> VisionEstimate {
+/// answer for its state), with the latency in force and the camera's bound
+/// on a fresh estimate's age.
+pub fn estimate_sample(e: Option<&Estimate>, delay_ms: f64, fresh_bound_ns: u64) -> VisionEstimate {
     match e {
         Some(e) => VisionEstimate {
             frame_seq: e.frame_seq,
@@ -111,6 +126,7 @@ pub fn estimate_sample(e: Option<&Estimate>, delay_ms: f64) -> VisionEstimate {
             delivery_time_ns: e.delivery_ns,
             theta_o_measured: e.theta_rad,
             delay_ms,
+            fresh_bound_ns,
             valid: 1,
             ..Default::default()
         },
@@ -120,10 +136,52 @@ pub fn estimate_sample(e: Option<&Estimate>, delay_ms: f64) -> VisionEstimate {
             delivery_time_ns: NOT_MEASURED,
             theta_o_measured: f64::NAN,
             delay_ms,
+            fresh_bound_ns,
             valid: 0,
             ..Default::default()
         },
     }
+}
+
+/// The plant's record of a sample, as the report takes it.
+pub fn sample_record_of(r: &PlantRecord) -> SampleRecord {
+    let u = r.torques;
+    SampleRecord {
+        k: r.state.seq,
+        t_ns: r.state.sim_time_ns,
+        obs: observation_of(&r.state),
+        torques: JointTorques {
+            index: [u[0], u[1], u[2]],
+            thumb: [u[3], u[4]],
+        },
+        theta11_desired: r.command.theta11_desired,
+        theta21_desired: r.command.theta21_desired,
+        source: match r.source {
+            PlantRecord::FRESH => Source::Fresh,
+            PlantRecord::INITIAL => Source::Initial,
+            _ => Source::Held,
+        },
+        info: command_info(&r.command),
+    }
+}
+
+/// What a command sample carries of its estimate, for the record.
+pub fn command_info(c: &TorqueCommand) -> CommandInfo {
+    CommandInfo {
+        estimate_theta: c.estimate_theta_o,
+        estimate_age_ns: (c.estimate_age_ns != NOT_MEASURED).then_some(c.estimate_age_ns),
+        vision_delay_ms: c.vision_delay_ms,
+    }
+}
+
+/// What the controller takes of an estimate sample at `now_ns` (on the
+/// sample's clock): `None` for an invalid one.
+pub fn estimate_at_use(v: &VisionEstimate, now_ns: u64) -> Option<EstimateAtUse> {
+    v.is_valid().then(|| EstimateAtUse {
+        theta_rad: v.theta_o_measured,
+        age_ns: now_ns.saturating_sub(v.capture_time_ns),
+        fresh_bound_ns: v.fresh_bound_ns,
+    })
 }
 
 /// The camera estimate an estimate sample carries, its times shifted by
@@ -190,8 +248,16 @@ mod tests {
             theta_o_desired: 3.0f64.to_radians(),
             theta11_desired: -0.7,
             theta21_desired: f64::NAN,
+            hold: HoldGains {
+                kp_index: 50.0 / 3.0,
+                kp_thumb: 12.0,
+                kd: 1e-3 / 7.0,
+            },
+            integral: -2.0 / 3.0,
         };
         let back = command_of(&command_sample(&cmd));
+        assert_eq!(back.hold, cmd.hold);
+        assert_eq!(back.integral.to_bits(), cmd.integral.to_bits());
         assert_eq!(bits(&back.torques.index), bits(&cmd.torques.index));
         assert_eq!(bits(&back.torques.thumb), bits(&cmd.torques.thumb));
         assert_eq!(
@@ -216,15 +282,15 @@ mod tests {
             delivery_ns: 7_000_456,
             frame_seq: 42,
         };
-        let v = estimate_sample(Some(&e), 12.5);
+        let v = estimate_sample(Some(&e), 12.5, 13_000_000);
         assert_eq!(estimate_of(&v, 0), Some(e));
-        assert_eq!(v.delay_ms, 12.5);
+        assert_eq!((v.delay_ms, v.fresh_bound_ns), (12.5, 13_000_000));
         let shifted = estimate_of(&v, 1_000_000).unwrap();
         assert_eq!(
             (shifted.capture_ns, shifted.delivery_ns),
             (4_000_123, 6_000_456)
         );
-        let none = estimate_sample(None, 0.0);
+        let none = estimate_sample(None, 0.0, 13_000_000);
         assert!(!none.is_valid());
         assert_eq!(estimate_of(&none, 0), None);
     }

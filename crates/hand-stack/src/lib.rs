@@ -19,4 +19,8 @@ pub mod child;
 pub mod closed_loop;
 pub mod config;
 pub mod convert;
+pub mod episodes;
+pub mod faults;
+pub mod hold;
+pub mod in_process;
 pub mod signals;

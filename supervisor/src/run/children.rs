@@ -10,7 +10,7 @@ use std::process::{ChildStdin, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::time::{Duration, Instant};
 
-use hand_bus::{monotonic_ns, ProcessKind};
+use hand_bus::{cleanup_stale_resources, monotonic_ns, ProcessKind};
 use hand_stack::child::{DoneReport, ReadyReport, DONE_PREFIX, READY_PREFIX, START_PREFIX};
 use hand_stack::config::Mode;
 use hand_stack::signals;
@@ -102,6 +102,14 @@ pub(super) struct ChildProc {
     stderr_tail: VecDeque<String>,
     /// When its telemetry last arrived.
     pub(super) last_heartbeat_ns: u64,
+    /// How many times it was restarted before this start.
+    restart: u32,
+    /// Whether it has been sent the `start` line.
+    started: bool,
+    /// Dead, to be started again no earlier than this (monotonic ns).
+    awaiting_restart: Option<u64>,
+    /// Silent (no telemetry for the heartbeat timeout) since then.
+    silent_since_ns: Option<u64>,
 }
 
 impl ChildProc {
@@ -188,20 +196,30 @@ impl ChildProc {
     }
 }
 
-fn spawn_child(
-    index: usize,
-    binary: &Path,
-    config: &Path,
-    instance: &str,
+/// How a child is started: the same for its first start and its restarts.
+struct Launch {
+    binaries: [PathBuf; 3],
+    config: PathBuf,
+    instance: String,
     mode: Mode,
-    events: &Sender<Event>,
-) -> std::io::Result<ChildProc> {
+    events: Sender<Event>,
+}
+
+fn spawn_child(launch: &Launch, index: usize, restart: u32) -> std::io::Result<ChildProc> {
     use std::os::unix::process::CommandExt;
+    let binary = &launch.binaries[index];
+    let events = &launch.events;
     let mut process = OwnedChild::spawn(
         Command::new(binary)
             .arg("--config")
-            .arg(config)
-            .args(["--instance", instance, "--mode", mode.as_str()])
+            .arg(&launch.config)
+            .args([
+                "--instance",
+                &launch.instance,
+                "--mode",
+                launch.mode.as_str(),
+            ])
+            .args(["--restart", &restart.to_string()])
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -240,13 +258,55 @@ fn spawn_child(
         exited_at_ns: 0,
         stderr_tail: VecDeque::new(),
         last_heartbeat_ns: 0,
+        restart,
+        started: false,
+        awaiting_restart: None,
+        silent_since_ns: None,
     })
+}
+
+/// A restart of a child during the run, for the report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Restart {
+    /// `vision` or `controller`.
+    pub process: String,
+    /// Which restart of that process (1 for the first).
+    pub restart: u32,
+    /// How the previous one ended (`killed by signal (SIGKILL)`, `exited
+    /// with code 101`).
+    pub how: String,
+    /// When it died, s since the run's start.
+    pub died_at_s: f64,
+    /// When it was started again, s.
+    pub restarted_at_s: f64,
+    /// When the new one said `READY`, s.
+    pub ready_at_s: Option<f64>,
+    /// Its last lines on stderr before it died.
+    pub stderr_tail: Vec<String>,
+}
+
+/// A child that published no telemetry for the heartbeat timeout: held,
+/// reported, not killed for being slow.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Silence {
+    /// `plant`, `vision` or `controller`.
+    pub process: String,
+    /// When its last telemetry arrived, s since the run's start.
+    pub from_s: f64,
+    /// When it was heard again, s; `None` if never.
+    pub to_s: Option<f64>,
 }
 
 /// The children started so far, and the lines they write.
 pub(super) struct Children {
     procs: Vec<ChildProc>,
     events: Receiver<Event>,
+    launch: Launch,
+    t0: Option<u64>,
+    /// Every restart so far.
+    pub(super) restarts: Vec<Restart>,
+    /// Every silence so far, the open ones included.
+    pub(super) silences: Vec<Silence>,
 }
 
 impl Children {
@@ -260,10 +320,17 @@ impl Children {
         mode: Mode,
     ) -> (Children, Option<ChildFailure>) {
         let (tx, events) = mpsc::channel();
+        let launch = Launch {
+            binaries: binaries.clone(),
+            config: config.to_path_buf(),
+            instance: instance.to_owned(),
+            mode,
+            events: tx,
+        };
         let mut procs = Vec::new();
         let mut failure = None;
-        for (i, binary) in binaries.iter().enumerate() {
-            match spawn_child(i, binary, config, instance, mode, &tx) {
+        for i in 0..binaries.len() {
+            match spawn_child(&launch, i, 0) {
                 Ok(c) => procs.push(c),
                 Err(e) => {
                     failure = Some(ChildFailure {
@@ -278,7 +345,15 @@ impl Children {
                 }
             }
         }
-        (Children { procs, events }, failure)
+        let children = Children {
+            procs,
+            events,
+            launch,
+            t0: None,
+            restarts: Vec::new(),
+            silences: Vec::new(),
+        };
+        (children, failure)
     }
 
     /// Says which children run under which pid: one line each on stderr,
@@ -327,30 +402,154 @@ impl Children {
     }
 
     /// Notes that the telemetry of the children flagged in `heard` arrived
-    /// at `now_ns`.
+    /// at `now_ns`; a silence of theirs ends.
     pub(super) fn heard_from(&mut self, heard: [bool; 3], now_ns: u64) {
-        for (c, _) in self.procs.iter_mut().zip(heard).filter(|(_, h)| *h) {
+        let at_s = self.seconds(now_ns);
+        for (i, c) in self.procs.iter_mut().enumerate() {
+            if !heard.get(i).copied().unwrap_or(false) {
+                continue;
+            }
             c.last_heartbeat_ns = now_ns;
+            if c.silent_since_ns.take().is_some() {
+                if let Some(s) = self
+                    .silences
+                    .iter_mut()
+                    .rev()
+                    .find(|s| s.process == c.name() && s.to_s.is_none())
+                {
+                    s.to_s = Some(at_s);
+                }
+            }
         }
     }
 
-    /// The first running child whose telemetry is older than
-    /// `timeout_ns` at `now_ns`.
-    pub(super) fn silent(&self, now_ns: u64, timeout_ns: u64) -> Option<&ChildProc> {
-        self.procs.iter().find(|c| {
-            now_ns.saturating_sub(c.last_heartbeat_ns) > timeout_ns && c.status().is_none()
-        })
+    /// Opens a silence for every running child whose telemetry is older
+    /// than `timeout_ns` at `now_ns`, saying so once: it is held and
+    /// reported, not killed for being slow.
+    pub(super) fn note_silences(&mut self, now_ns: u64, timeout_ns: u64) {
+        let t0 = self.t0.unwrap_or(0);
+        for c in &mut self.procs {
+            let silent = now_ns.saturating_sub(c.last_heartbeat_ns) > timeout_ns
+                && c.status().is_none()
+                && c.awaiting_restart.is_none()
+                && c.started;
+            if silent && c.silent_since_ns.is_none() {
+                c.silent_since_ns = Some(c.last_heartbeat_ns);
+                let from_s = c.last_heartbeat_ns.saturating_sub(t0) as f64 * 1e-9;
+                eprintln!(
+                    "supervisor: {} has published nothing for {} ms (since {from_s:.3} s); the plant holds meanwhile",
+                    c.name(),
+                    timeout_ns / 1_000_000
+                );
+                self.silences.push(Silence {
+                    process: c.name().into(),
+                    from_s,
+                    to_s: None,
+                });
+            }
+        }
+    }
+
+    /// `now_ns` as s since the run's start (0 before it).
+    fn seconds(&self, now_ns: u64) -> f64 {
+        now_ns.saturating_sub(self.t0.unwrap_or(now_ns)) as f64 * 1e-9
     }
 
     /// Writes `start <t0>` to every child, whose heartbeat counts from
     /// there.
     pub(super) fn send_start(&mut self, t0: u64) {
+        self.t0 = Some(t0);
         for c in &mut self.procs {
             c.last_heartbeat_ns = t0;
-            if let Some(stdin) = c.stdin.as_mut() {
-                // A child that died meanwhile is found by its exit.
-                let _ = writeln!(stdin, "{START_PREFIX}{t0}");
-                let _ = stdin.flush();
+            send_start_line(c, t0);
+        }
+    }
+
+    /// Sends the run's start to a restarted child once it is `READY`.
+    pub(super) fn start_restarted(&mut self) {
+        let Some(t0) = self.t0 else { return };
+        let now = monotonic_ns();
+        let at_s = self.seconds(now);
+        for c in &mut self.procs {
+            if c.ready.is_some() && !c.started {
+                c.last_heartbeat_ns = now;
+                send_start_line(c, t0);
+                if let Some(r) = self
+                    .restarts
+                    .iter_mut()
+                    .rev()
+                    .find(|r| r.process == c.name() && r.restart == c.restart)
+                {
+                    r.ready_at_s = Some(at_s);
+                }
+            }
+        }
+    }
+
+    /// Child `index` died during the run: it is to be started again no
+    /// earlier than `not_before_ns`.
+    pub(super) fn plan_restart(&mut self, index: usize, not_before_ns: u64) {
+        let died_at_s = self.seconds(self.procs[index].exited_at_ns);
+        let c = &mut self.procs[index];
+        let how = exit_text(c.status().as_ref());
+        eprintln!(
+            "supervisor: {} {how} at {died_at_s:.3} s; it is restarted (supervisor.on_child_failure), the plant holds meanwhile",
+            c.name()
+        );
+        c.awaiting_restart = Some(not_before_ns);
+        self.restarts.push(Restart {
+            process: c.name().into(),
+            restart: c.restart + 1,
+            how,
+            died_at_s,
+            restarted_at_s: f64::NAN,
+            ready_at_s: None,
+            stderr_tail: c.stderr_tail(),
+        });
+    }
+
+    /// Starts again, at `now_ns`, every dead child whose restart is due.
+    /// The stale iceoryx2 resources of the dead one are removed first.
+    pub(super) fn restart_due(&mut self, now_ns: u64) -> Option<ChildFailure> {
+        for i in 0..self.procs.len() {
+            let due = self.procs[i].awaiting_restart.is_some_and(|t| t <= now_ns);
+            if !due {
+                continue;
+            }
+            if let Err(e) = cleanup_stale_resources() {
+                eprintln!("supervisor: the dead process's resources were not removed: {e}");
+            }
+            let restart = self.procs[i].restart + 1;
+            match spawn_child(&self.launch, i, restart) {
+                Ok(c) => {
+                    eprintln!("supervisor: restarted {} (pid {})", c.name(), c.pid());
+                    self.procs[i] = c;
+                    let at_s = self.seconds(now_ns);
+                    if let Some(r) = self.restarts.last_mut() {
+                        r.restarted_at_s = at_s;
+                    }
+                }
+                Err(e) => {
+                    return Some(ChildFailure {
+                        process: PROCESSES[i].as_str().into(),
+                        what: "could not be restarted".into(),
+                        exit_code: None,
+                        signal: None,
+                        at_s: self.seconds(now_ns),
+                        stderr_tail: vec![e.to_string()],
+                    })
+                }
+            }
+        }
+        None
+    }
+
+    /// Sends `sig` to child `index` (the fault schedule of a real-time
+    /// run), if it runs.
+    pub(super) fn signal(&mut self, index: usize, sig: i32) {
+        if let Some(c) = self.procs.get_mut(index) {
+            if c.alive() {
+                c.process.signal(sig);
             }
         }
     }
@@ -367,9 +566,12 @@ impl Children {
         }
     }
 
-    /// The index of the first child found to have exited.
+    /// The index of the first child found to have exited (and not yet
+    /// planned for a restart).
     pub(super) fn exited(&mut self) -> Option<usize> {
-        self.procs.iter_mut().position(|c| !c.alive())
+        self.procs
+            .iter_mut()
+            .position(|c| c.awaiting_restart.is_none() && !c.alive())
     }
 
     /// The first child found to have exited, as a failure; `t0`: the time
@@ -487,6 +689,16 @@ impl Children {
             std::thread::sleep(Duration::from_millis(2));
         }
         self.handle_events();
+    }
+}
+
+/// Writes `start <t0>` to child `c`.
+fn send_start_line(c: &mut ChildProc, t0: u64) {
+    c.started = true;
+    if let Some(stdin) = c.stdin.as_mut() {
+        // A child that died meanwhile is found by its exit.
+        let _ = writeln!(stdin, "{START_PREFIX}{t0}");
+        let _ = stdin.flush();
     }
 }
 

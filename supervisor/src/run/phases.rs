@@ -9,10 +9,13 @@ use hand_bus::{monotonic_ns, BusError};
 use hand_stack::config::{Mode, StackConfig};
 use hand_stack::signals;
 
-use super::children::{ChildFailure, Children};
+use super::children::{ChildFailure, Children, CONTROLLER, PLANT, VISION};
 use super::ports::Ports;
 use super::progress::Progress;
 use super::recorder::Recorder;
+use crate::fault_driver::{FaultAction, FaultDriver};
+use crate::restart::RestartPolicy;
+use hand_stack::faults::FaultProcess;
 
 /// Time the children have, from their start, to say `READY`.
 pub const SETUP_TIMEOUT: Duration = Duration::from_secs(60);
@@ -170,6 +173,7 @@ fn record(
     let end_ns = t0 + rec.samples * rec.period_ns;
     let mut progress = Progress::new();
     let mut acked = 0;
+    let mut watch = Watch::new(cfg, mode);
     let halt = loop {
         if let Err(e) = take_samples(ports, rec, children) {
             eprintln!("supervisor: {e}");
@@ -191,24 +195,11 @@ fn record(
         if signals::stop_requested() {
             break Some(Halt::Interrupted(signals::last_signal()));
         }
-        if let Some(i) = children.exited() {
-            // Take what it published before it went, then judge.
-            let _ = take_samples(ports, rec, children);
-            let _ = rec.write_rows();
-            children.handle_events();
-            // Lockstep: every child exits by itself after the plant's last
-            // state; a lost grasp also ends the run (not a child failure).
-            let run_over = rec.next_row >= rec.samples
-                || rec.grasp_lost_seq.is_some()
-                || rec.drives_stopped_seq.is_some();
-            break children.exit_failure(i, t0, run_over).map(Halt::Failed);
-        }
-        let now = monotonic_ns();
-        if let Some(f) = silent_child(cfg, children, now, t0) {
-            break Some(Halt::Failed(f));
+        if let Some(halt) = watch.children(ports, rec, children, t0) {
+            break halt;
         }
         let shown_s = match mode {
-            Mode::Realtime => now.saturating_sub(t0) as f64 * 1e-9,
+            Mode::Realtime => monotonic_ns().saturating_sub(t0) as f64 * 1e-9,
             Mode::Lockstep => rec.seconds_at(rec.next_row),
         };
         progress.show(
@@ -226,21 +217,115 @@ fn record(
     halt
 }
 
-/// The first child without telemetry for `supervisor.heartbeat_timeout_ms`
-/// at `now`, as a failure.
-fn silent_child(cfg: &StackConfig, children: &Children, now: u64, t0: u64) -> Option<ChildFailure> {
-    let c = children.silent(now, cfg.heartbeat_timeout_ns())?;
-    Some(ChildFailure {
-        process: c.name().into(),
-        what: format!(
-            "stopped publishing (no telemetry for {} ms, supervisor.heartbeat_timeout_ms)",
-            cfg.supervisor.heartbeat_timeout_ms
-        ),
-        exit_code: None,
-        signal: None,
-        at_s: (now as f64 - t0 as f64) * 1e-9,
-        stderr_tail: c.stderr_tail(),
-    })
+/// What the recording watches besides the samples: the children's exits
+/// and restarts, their silences, and (real time) the fault schedule.
+struct Watch {
+    mode: Mode,
+    heartbeat_ns: u64,
+    policy: RestartPolicy,
+    faults: FaultDriver,
+    /// By child index: the end of a scheduled kill's downtime.
+    not_before_ns: [u64; 3],
+}
+
+impl Watch {
+    fn new(cfg: &StackConfig, mode: Mode) -> Self {
+        let s = &cfg.supervisor;
+        Self {
+            mode,
+            heartbeat_ns: cfg.heartbeat_timeout_ns(),
+            policy: RestartPolicy::new(
+                s.on_child_failure,
+                s.max_restarts,
+                (s.restart_window_s * 1e9) as u64,
+            ),
+            // Lockstep: every process reads the schedule itself.
+            faults: match mode {
+                Mode::Realtime => FaultDriver::new(&cfg.faults),
+                Mode::Lockstep => FaultDriver::default(),
+            },
+            not_before_ns: [0; 3],
+        }
+    }
+
+    /// One look at the children at the run's time since `t0`: the faults
+    /// due, the exits (restarted, or the end of the run), the restarts
+    /// due, the silences. `Some` when the run must end.
+    fn children(
+        &mut self,
+        ports: &Ports,
+        rec: &mut Recorder,
+        children: &mut Children,
+        t0: u64,
+    ) -> Option<Option<Halt>> {
+        let now = monotonic_ns();
+        for &(_, action) in self.faults.due(now.saturating_sub(t0)) {
+            let (process, signal) = match action {
+                FaultAction::Stop(p) => (p, libc::SIGSTOP),
+                FaultAction::Continue(p) => (p, libc::SIGCONT),
+                FaultAction::Kill {
+                    process,
+                    not_before_ns,
+                } => {
+                    self.not_before_ns[index_of(process)] = t0 + not_before_ns;
+                    (process, libc::SIGKILL)
+                }
+            };
+            eprintln!(
+                "supervisor: [[faults]] {} to {} at {:.3} s",
+                signals::signal_name(signal),
+                process.as_str(),
+                now.saturating_sub(t0) as f64 * 1e-9
+            );
+            children.signal(index_of(process), signal);
+        }
+        if let Some(i) = children.exited() {
+            // Take what it published before it went, then judge.
+            let _ = take_samples(ports, rec, children);
+            let _ = rec.write_rows();
+            children.handle_events();
+            // Lockstep: every child exits by itself after the plant's last
+            // state; a lost grasp also ends the run (not a child failure).
+            let run_over = rec.next_row >= rec.samples
+                || rec.grasp_lost_seq.is_some()
+                || rec.drives_stopped_seq.is_some();
+            let failure = children.exit_failure(i, t0, run_over)?;
+            if i == PLANT || run_over {
+                return Some(Some(Halt::Failed(failure)));
+            }
+            match self.policy.allow(PROCESS_OF[i], now) {
+                Ok(()) => children.plan_restart(i, self.not_before_ns[i].max(now)),
+                Err(why) => {
+                    let mut failure = failure;
+                    failure.what = format!("{} (not restarted: {why})", failure.what);
+                    return Some(Some(Halt::Failed(failure)));
+                }
+            }
+        }
+        if let Some(f) = children.restart_due(now) {
+            return Some(Some(Halt::Failed(f)));
+        }
+        children.start_restarted();
+        if self.mode == Mode::Realtime || rec.next_row > 0 {
+            children.note_silences(now, self.heartbeat_ns);
+        }
+        None
+    }
+}
+
+/// The fault schedule's processes by child index.
+const PROCESS_OF: [FaultProcess; 3] = [
+    FaultProcess::Plant,
+    FaultProcess::Vision,
+    FaultProcess::Controller,
+];
+
+fn index_of(process: FaultProcess) -> usize {
+    match process {
+        FaultProcess::Plant => PLANT,
+        FaultProcess::Vision => VISION,
+        FaultProcess::Controller => CONTROLLER,
+    }
 }
 
 /// Stops the children in order, still recording (the plant's last

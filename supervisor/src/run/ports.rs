@@ -2,8 +2,8 @@
 //! acknowledgement of the rows written (lockstep's flow control).
 
 use hand_bus::{
-    monotonic_ns, Bus, BusError, CycleTelemetry, PlantState, ProcessKind, Subscriber,
-    TelemetryPublisher, TorqueCommand, VisionEstimate,
+    monotonic_ns, Bus, BusError, CycleTelemetry, PlantRecord, PlantState, ProcessKind, Subscriber,
+    TelemetryPublisher,
 };
 use hand_stack::config::{PlantBackend, StackConfig};
 
@@ -12,8 +12,7 @@ use super::recorder::Recorder;
 /// The supervisor's subscriptions and its telemetry publisher.
 pub(super) struct Ports {
     states: Subscriber<PlantState>,
-    estimates: Subscriber<VisionEstimate>,
-    commands: Subscriber<TorqueCommand>,
+    records: Subscriber<PlantRecord>,
     telemetry: [Subscriber<CycleTelemetry>; 3],
     acks: TelemetryPublisher,
 }
@@ -29,8 +28,7 @@ impl Ports {
                 PlantBackend::Sim => n.plant_state(),
                 PlantBackend::Canopen => n.plant_ground_truth(),
             })?,
-            estimates: bus.subscriber(&n.vision_estimate())?,
-            commands: bus.subscriber(&n.controller_command())?,
+            records: bus.subscriber(&n.plant_record())?,
             telemetry: [
                 bus.subscriber(&n.telemetry(ProcessKind::Plant))?,
                 bus.subscriber(&n.telemetry(ProcessKind::Vision))?,
@@ -43,8 +41,7 @@ impl Ports {
     /// Whether every subscription has a publisher.
     pub(super) fn all_connected(&self) -> bool {
         self.states.publisher_count() >= 1
-            && self.estimates.publisher_count() >= 1
-            && self.commands.publisher_count() >= 1
+            && self.records.publisher_count() >= 1
             && self.telemetry.iter().all(|t| t.publisher_count() >= 1)
     }
 
@@ -58,11 +55,10 @@ impl Ports {
         Ok(heard)
     }
 
-    /// Drains the states, estimates and commands into the recorder.
+    /// Drains the states and the plant's records into the recorder.
     pub(super) fn drain_samples(&self, rec: &mut Recorder) -> Result<(), BusError> {
         self.states.drain(|s| rec.take_state(s))?;
-        self.estimates.drain(|e| rec.take_estimate(e))?;
-        self.commands.drain(|c| rec.take_command(c))?;
+        self.records.drain(|r| rec.take_record(r))?;
         Ok(())
     }
 

@@ -1,59 +1,20 @@
-//! The recorder: the plant's states, the estimates and the commands
-//! matched into timeseries rows, the telemetry into histograms and
-//! counters, the plant's safety into the watchdog record.
+//! The recorder: the plant's per-sample records into timeseries rows (one
+//! per sample, whatever the controller or vision did), the telemetry into
+//! histograms and counters, the plant's states into the watchdog record.
 
 use std::collections::VecDeque;
 use std::fs::File;
 
-use hand_bus::{CycleTelemetry, PlantState, TorqueCommand, VisionEstimate, NOT_MEASURED};
+use control_laws::Trajectory;
+use hand_bus::{CycleTelemetry, PlantRecord, PlantState, NOT_MEASURED};
 use hand_stack::config::{Mode, StackConfig};
-use hand_stack::convert::{command_of, estimate_of, observation_of};
+use hand_stack::convert::sample_record_of;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
 use crate::histogram::LatencyRecorder;
 use crate::report::{timeseries_row, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
-
-/// Samples kept for matching, per kind: far more than a command can lag
-/// behind its state.
-const RING_SIZE: usize = 1024;
-
-/// A ring of the last samples by a key (their seq), for matching a command
-/// with its state and estimate.
-struct Ring<T: Copy> {
-    slots: Vec<Option<(u64, T)>>,
-    newest: Option<u64>,
-}
-
-impl<T: Copy> Ring<T> {
-    fn new(size: usize) -> Self {
-        Self {
-            slots: vec![None; size],
-            newest: None,
-        }
-    }
-
-    fn insert(&mut self, key: u64, value: T) {
-        let n = self.slots.len() as u64;
-        self.slots[(key % n) as usize] = Some((key, value));
-        self.newest = Some(self.newest.map_or(key, |k| k.max(key)));
-    }
-
-    fn get(&self, key: u64) -> Option<&T> {
-        let n = self.slots.len() as u64;
-        match &self.slots[(key % n) as usize] {
-            Some((k, v)) if *k == key => Some(v),
-            _ => None,
-        }
-    }
-
-    /// Whether a sample with `key` has been or will never be seen (a newer
-    /// one already arrived), as opposed to "not yet".
-    fn passed(&self, key: u64) -> bool {
-        self.newest.is_some_and(|n| n >= key)
-    }
-}
 
 /// What a child's telemetry said about its cycles during the run.
 #[derive(Default)]
@@ -148,12 +109,12 @@ pub(super) struct Recorder {
     pub(super) samples: u64,
     /// Real time: `t0`; lockstep: 0 (times are simulated).
     pub(super) epoch_ns: u64,
-    default_delay_ms: f64,
-    states: Ring<PlantState>,
-    estimates: Ring<VisionEstimate>,
-    pending: VecDeque<TorqueCommand>,
+    trajectory: Trajectory,
     /// The sample of the next row to write: every row before it is written.
     pub(super) next_row: u64,
+    /// Rows of samples the plant never recorded (it skipped their cycles).
+    pub(super) rows_skipped: u64,
+    records: VecDeque<PlantRecord>,
     pub(super) writer: TimeseriesWriter<File>,
     pub(super) summary: SummaryBuilder,
     pub(super) rows: Vec<TimeseriesRow>,
@@ -181,11 +142,10 @@ impl Recorder {
             period_ns,
             samples,
             epoch_ns: 0,
-            default_delay_ms: cfg.camera().latency_ns as f64 * 1e-6,
-            states: Ring::new(RING_SIZE),
-            estimates: Ring::new(RING_SIZE),
-            pending: VecDeque::new(),
+            trajectory: cfg.trajectory(),
             next_row: 0,
+            rows_skipped: 0,
+            records: VecDeque::new(),
             writer,
             summary: SummaryBuilder::new(
                 cfg.controller_kind().as_str(),
@@ -230,13 +190,7 @@ impl Recorder {
         self.watchdog.safe_output_at_state.is_some()
     }
 
-    /// Takes a command; its row is written once its state (and estimate)
-    /// are in.
-    pub(super) fn take_command(&mut self, c: TorqueCommand) {
-        self.pending.push_back(c);
-    }
-
-    /// Takes a plant state: its safety counters, and the state for its row.
+    /// Takes a plant state: its safety counters.
     pub(super) fn take_state(&mut self, s: PlantState) {
         if let Some(last) = self.last_state_seq {
             self.state_gaps += s.seq.saturating_sub(last + 1);
@@ -268,69 +222,32 @@ impl Recorder {
         if s.flags & hand_io::flags::QUICK_STOP != 0 {
             self.drives_stopped_seq.get_or_insert(s.seq);
         }
-        if !s.has_flag(PlantState::STOPPING) {
-            self.states.insert(s.seq, s);
-        }
     }
 
-    /// Takes a vision estimate for the row that uses it.
-    pub(super) fn take_estimate(&mut self, e: VisionEstimate) {
-        // Lockstep: one estimate per state, found by the state it answers
-        // (it may be invalid and still carry the delay in force). Real
-        // time: the command names the estimate it used by its seq.
-        let key = match self.mode {
-            Mode::Lockstep => e.answers_state_seq,
-            Mode::Realtime => e.seq,
-        };
-        self.estimates.insert(key, e);
+    /// Takes the plant's record of a sample; its row is written by
+    /// [`Recorder::write_rows`].
+    pub(super) fn take_record(&mut self, r: PlantRecord) {
+        self.records.push_back(r);
     }
 
-    /// Writes the rows whose three samples are all in; returns how many.
+    /// Writes the rows of the records taken: they come in sample order
+    /// from the one plant, each once. Returns how many were written.
     pub(super) fn write_rows(&mut self) -> std::io::Result<u64> {
         let mut written = 0;
-        while let Some(c) = self.pending.front().copied() {
-            let k = c.answers_state_seq;
+        while let Some(r) = self.records.pop_front() {
+            let k = r.state.seq;
             if k < self.next_row || k >= self.samples {
-                self.pending.pop_front(); // a duplicate, a foreign one, or after the run
-                continue;
+                continue; // a repeat, or after the run's end
             }
-            let Some(state) = self.states.get(k).copied() else {
-                if self.states.passed(k) {
-                    self.pending.pop_front(); // its state was lost
-                    continue;
-                }
-                break; // not yet
-            };
-            let est_key = match self.mode {
-                Mode::Lockstep => Some(k),
-                Mode::Realtime => (c.estimate_seq != NOT_MEASURED).then_some(c.estimate_seq),
-            };
-            let estimate = match est_key {
-                None => None,
-                Some(key) => match self.estimates.get(key).copied() {
-                    Some(e) => Some(e),
-                    None if self.estimates.passed(key) => None,
-                    None => break, // not yet
-                },
-            };
-            self.pending.pop_front();
-            let obs = observation_of(&state);
-            let est = estimate.and_then(|e| estimate_of(&e, self.epoch_ns));
-            let delay_ms = estimate.map_or(self.default_delay_ms, |e| e.delay_ms);
-            let mut row = timeseries_row(
-                state.sim_time_ns,
-                &obs,
-                est.as_ref(),
-                &command_of(&c),
-                delay_ms,
-            );
-            // In real time the controller uses the estimate later than the
-            // sample time: its own measure of the age at use is the one the
-            // column means. (In lockstep the two are the same number.)
-            if self.mode == Mode::Realtime && c.estimate_age_ns != NOT_MEASURED {
-                row.estimate_age_ms = c.estimate_age_ns as f64 * 1e-6;
+            self.rows_skipped += k - self.next_row;
+            let record = sample_record_of(&r);
+            let t_s = record.t_ns as f64 * 1e-9;
+            let row = timeseries_row(&record, self.trajectory.desired(t_s));
+            if let Err(e) = self.writer.write_row(k, &row) {
+                // The row stays to be written again, should the caller try.
+                self.records.push_front(r);
+                return Err(e);
             }
-            self.writer.write_row(k, &row)?;
             self.summary.push(&row);
             self.rows.push(row);
             self.next_row = k + 1;
@@ -372,26 +289,5 @@ impl Recorder {
         if index == CONTROLLER && r.estimate_age_ns != NOT_MEASURED {
             self.hist.estimate_age.record(r.estimate_age_ns);
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ring_finds_by_key_and_tells_lost_from_not_yet() {
-        let mut r: Ring<u32> = Ring::new(4);
-        assert!(!r.passed(0));
-        r.insert(0, 10);
-        r.insert(1, 11);
-        assert_eq!(r.get(1), Some(&11));
-        assert_eq!(r.get(2), None);
-        assert!(!r.passed(2), "2 may still come");
-        r.insert(5, 15); // overwrites the slot of 1
-        assert_eq!(r.get(1), None);
-        assert!(r.passed(1), "1 was overwritten: it will never be found");
-        assert_eq!(r.get(5), Some(&15));
-        assert_eq!(r.get(0), Some(&10));
     }
 }

@@ -15,12 +15,14 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use super::children::{exit_text, ChildFailure, Children, PLANT, VISION};
+use super::children::{exit_text, ChildFailure, Children, CONTROLLER, PLANT, VISION};
 use super::phases::RunEnd;
 use super::recorder::{ProcessStats, Recorder};
 use crate::histogram::{write_hgrm, HistStats};
 use crate::plot::{plot_fig3, plot_percentiles};
-use crate::report::{initial_grasp_section, RunDir, Summary};
+use crate::report::{
+    faults_section, hold_section, initial_grasp_section, stale_section, HoldReport, RunDir, Summary,
+};
 
 /// What a finished run produced.
 #[derive(Debug, Clone)]
@@ -127,6 +129,9 @@ pub(super) fn write_report(
     for (name, value) in camera_sections(children) {
         insert(&mut summary, name, value)?;
     }
+    for (name, value) in safety_sections(cfg, children) {
+        insert(&mut summary, name, value)?;
+    }
     if let Some(e) = &stopped {
         insert(&mut summary, "stopped", json!(e))?;
     }
@@ -207,6 +212,41 @@ fn stop_reason(
             )
         })
     })
+}
+
+/// The plant's hold, the controller's stale estimates and the fault
+/// schedule, as `simulate` reports them (from the `DONE` lines of the
+/// plant and of the controller's last incarnation).
+fn safety_sections(cfg: &StackConfig, children: &Children) -> Vec<(&'static str, Value)> {
+    let period_ns = cfg.control_period_ns();
+    let plant = children.done(PLANT).cloned().unwrap_or_default();
+    let hold = HoldReport {
+        held_samples: plant.held_samples,
+        watchdog_trips: plant.watchdog_trips,
+        refused_commands: plant.refused_commands,
+        clamped_commands: plant.clamped_commands,
+        episodes: plant.hold_episodes,
+        episodes_total: plant.hold_episodes_total,
+    };
+    let controller = children.done(CONTROLLER).cloned().unwrap_or_default();
+    vec![
+        (
+            "hold",
+            hold_section(&hold, cfg.controller_kind(), period_ns),
+        ),
+        (
+            "stale_estimates",
+            stale_section(
+                controller.stale_estimate_samples,
+                &controller.stale_estimate_episodes,
+                controller.stale_estimate_episodes_total,
+                period_ns,
+            ),
+        ),
+        ("faults", faults_section(cfg)),
+        ("restarts", json!(children.restarts)),
+        ("silences", json!(children.silences)),
+    ]
 }
 
 /// The camera's changes and image path, as `simulate` reports them.

@@ -109,6 +109,27 @@ pub struct DelayLine {
 /// Frames of headroom in the ring above the computed bound.
 const RING_MARGIN: usize = 4;
 
+impl CameraConfig {
+    /// How old the newest estimate can be while the camera works as
+    /// configured, ns: the latency, the jitter's practical bound (uniform:
+    /// its width; half-normal: 3 σ; exponential: 5 means, exceeded by
+    /// 0.7 % of the frames), three frame periods (two frames lost in a row,
+    /// and the period between captures), and 10 ms for the cycles that
+    /// notice a delivery. An estimate older than this means the camera
+    /// stopped delivering: the controller holds its integrator on it.
+    pub fn fresh_age_bound_ns(&self) -> u64 {
+        let jitter = match self.jitter_distribution {
+            JitterDistribution::Uniform => self.jitter_ns,
+            JitterDistribution::Normal => self.jitter_ns.saturating_mul(3),
+            JitterDistribution::Exponential => self.jitter_ns.saturating_mul(5),
+        };
+        self.latency_ns
+            .saturating_add(jitter)
+            .saturating_add(self.frame_period_ns.saturating_mul(3))
+            .saturating_add(10_000_000)
+    }
+}
+
 impl DelayLine {
     /// A delay line whose frame 0 is exposed at time 0, with a ring sized
     /// for `config` by [`capacity_for`](Self::capacity_for).
@@ -310,6 +331,27 @@ impl DelayLine {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fresh_age_bound_is_above_the_latency_by_frames_jitter_and_a_margin() {
+        let ideal = CameraConfig::default();
+        assert_eq!(ideal.fresh_age_bound_ns(), 3_000_000 + 10_000_000);
+        let camera30 = CameraConfig::camera30();
+        assert_eq!(
+            camera30.fresh_age_bound_ns(),
+            100_000_000 + 3 * 33_333_333 + 10_000_000
+        );
+        let jittery = CameraConfig {
+            jitter_ns: 2_000_000,
+            jitter_distribution: JitterDistribution::Exponential,
+            ..camera30
+        };
+        assert_eq!(
+            jittery.fresh_age_bound_ns(),
+            camera30.fresh_age_bound_ns() + 10_000_000
+        );
+        assert!(jittery.fresh_age_bound_ns() > jittery.latency_ns);
+    }
 
     const MS: u64 = 1_000_000;
 

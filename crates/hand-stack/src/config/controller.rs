@@ -66,6 +66,12 @@ pub struct ControllerConfig {
     pub thumb_squeeze_deg: f64,
     /// θ_o^d(t).
     pub trajectory: TrajectoryConfig,
+    /// An estimate older than this holds the integrator (the PD stage runs
+    /// on), ms. Absent: the camera's own bound, which follows its timing in
+    /// force (latency, jitter, three frame periods and 10 ms: always above
+    /// the latency).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_estimate_age_ms: Option<f64>,
 }
 
 impl Default for ControllerConfig {
@@ -82,6 +88,7 @@ impl Default for ControllerConfig {
             integral_sign: -1.0,
             thumb_squeeze_deg: 2.0,
             trajectory: TrajectoryConfig::default(),
+            max_estimate_age_ms: None,
         }
     }
 }
@@ -205,6 +212,15 @@ impl ControllerConfig {
             20.0,
             "degrees",
         )?;
+        if let Some(age) = c.max_estimate_age_ms {
+            range(
+                "controller.max_estimate_age_ms",
+                age,
+                control_period_ms,
+                600_000.0,
+                "ms, at least one control period",
+            )?;
+        }
         c.trajectory.validate(control_period_ms)
     }
 

@@ -34,6 +34,9 @@ use control_laws::{IntegralGains, StpGains, Trajectory};
 use hand_model::HandParams;
 use serde::{Deserialize, Serialize};
 
+use crate::faults::{Fault, FaultKind, FaultPlan, FaultProcess};
+use check::range;
+
 pub mod canopen;
 mod check;
 pub mod controller;
@@ -51,7 +54,7 @@ pub use controller::{
 };
 pub use plant::PlantConfig;
 pub use realtime::{RealtimeConfig, WaitStrategy};
-pub use supervisor::SupervisorConfig;
+pub use supervisor::{OnChildFailure, SupervisorConfig};
 pub use units::decimal_shift;
 pub(crate) use units::ms_to_ns;
 pub use vision::{
@@ -96,6 +99,8 @@ pub struct StackConfig {
     pub supervisor: SupervisorConfig,
     /// Scheduling of the processes in real-time mode. Empty by default.
     pub realtime: RealtimeConfig,
+    /// Faults injected on purpose (`[[faults]]`): see [`crate::faults`].
+    pub faults: Vec<Fault>,
 }
 
 impl StackConfig {
@@ -149,7 +154,57 @@ impl StackConfig {
             .validate(p.object_width_mm, p.object_height_mm)?;
         self.controller.validate(p.control_period_ms)?;
         self.supervisor.validate(p.control_period_ms)?;
-        self.realtime.validate()
+        self.realtime.validate()?;
+        self.validate_faults()
+    }
+
+    /// Each `[[faults]]` entry within the run, sensible, and no two of one
+    /// process overlapping (the schedule would not say which applies).
+    fn validate_faults(&self) -> Result<(), ConfigError> {
+        let duration = self.supervisor.duration_s;
+        for (i, f) in self.faults.iter().enumerate() {
+            let field = |name: &str| format!("faults[{i}].{name}");
+            range(&field("at_s"), f.at_s, 0.0, duration, "s, within the run")?;
+            range(&field("duration_ms"), f.duration_ms, 0.001, 1e6, "ms")?;
+            if f.kind == FaultKind::CameraLoss && f.process != FaultProcess::Vision {
+                return Err(ConfigError::invalid(
+                    field("process"),
+                    format!("{:?}", f.process.as_str()),
+                    "cannot have a camera loss",
+                    "\"vision\" for kind = \"camera_loss\"",
+                ));
+            }
+            if f.kind == FaultKind::Kill && f.at_s <= 0.0 {
+                return Err(ConfigError::invalid(
+                    field("at_s"),
+                    f.at_s,
+                    "kills a process before it ever ran",
+                    "a time after the start of the run, > 0 (s)",
+                ));
+            }
+            let overlap = self.faults[..i].iter().position(|g| {
+                g.process == f.process && g.start_ns() < f.end_ns() && f.start_ns() < g.end_ns()
+            });
+            if let Some(j) = overlap {
+                return Err(ConfigError::invalid(
+                    field("at_s"),
+                    f.at_s,
+                    &format!("overlaps faults[{j}] of the same process"),
+                    "faults of one process one after the other",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The fault schedule resolved to control samples.
+    pub fn fault_plan(&self) -> FaultPlan {
+        FaultPlan::new(&self.faults, self.control_period_ns())
+    }
+
+    /// `[controller] max_estimate_age_ms` in ns, if set.
+    pub fn max_estimate_age_ns(&self) -> Option<u64> {
+        self.controller.max_estimate_age_ms.map(ms_to_ns)
     }
 
     /// Selects `backend`; for `canopen` the control period becomes the CAN

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::check::{range, ConfigError};
+use crate::config::check::{int_range, range, ConfigError};
 
 /// `[supervisor]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -12,11 +12,21 @@ pub struct SupervisorConfig {
     /// Simulated (lockstep) or wall-clock (real-time) length of a run, s.
     /// 21 s covers the paper's five levels.
     pub duration_s: f64,
-    /// A child that publishes nothing for this long is considered hung, ms.
+    /// A child that publishes nothing for this long is reported silent (an
+    /// episode in the report; it is not killed for being slow), ms.
     pub heartbeat_timeout_ms: f64,
     /// Prefix of every service name, so two stacks on one machine never see
     /// each other.
     pub instance: String,
+    /// What the supervisor does when the controller or vision exits during
+    /// a run: `restart` it (the plant holds the hand meanwhile) or `stop`
+    /// the run. A plant that exits always ends the run.
+    pub on_child_failure: OnChildFailure,
+    /// At most this many restarts of one process within
+    /// `restart_window_s`; one more ends the run.
+    pub max_restarts: u32,
+    /// The window of `max_restarts`, s.
+    pub restart_window_s: f64,
 }
 
 impl Default for SupervisorConfig {
@@ -25,8 +35,22 @@ impl Default for SupervisorConfig {
             duration_s: 21.0,
             heartbeat_timeout_ms: 500.0,
             instance: "hand".to_string(),
+            on_child_failure: OnChildFailure::Restart,
+            max_restarts: 5,
+            restart_window_s: 60.0,
         }
     }
+}
+
+/// `[supervisor] on_child_failure`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnChildFailure {
+    /// Start the process again.
+    #[default]
+    Restart,
+    /// End the run.
+    Stop,
 }
 
 impl SupervisorConfig {
@@ -56,6 +80,20 @@ impl SupervisorConfig {
             1.0,
             600_000.0,
             "ms",
+        )?;
+        int_range(
+            "supervisor.max_restarts",
+            self.max_restarts.into(),
+            0,
+            1000,
+            "restarts",
+        )?;
+        range(
+            "supervisor.restart_window_s",
+            self.restart_window_s,
+            1e-3,
+            86_400.0,
+            "s",
         )?;
         let ok = !self.instance.is_empty()
             && self.instance.len() <= 64
