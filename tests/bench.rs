@@ -103,7 +103,12 @@ fn quick_bench_writes_a_consistent_report() {
         let hgrm = out.join(format!("{id}.hgrm"));
         assert_eq!(hgrm_total_count(&hgrm), *count, "{}", hgrm.display());
     }
-    for (id, bytes) in [("uds-state", 216), ("uds-frame", 307_200), ("eventfd", 0)] {
+    let state_bytes = std::mem::size_of::<hand_bus::PlantState>() as u64;
+    for (id, bytes) in [
+        ("uds-state", state_bytes),
+        ("uds-frame", 307_200),
+        ("eventfd", 0),
+    ] {
         let c = cases.iter().find(|c| c["id"] == id).unwrap();
         assert_eq!(u(c, "payload_bytes"), bytes, "{id}");
     }
@@ -119,6 +124,11 @@ fn quick_bench_writes_a_consistent_report() {
             "{k} in {ratios:?}"
         );
     }
+    assert_readable_report(&out);
+}
+
+/// `bench.md` states the targets and the noise; the plots are drawn.
+fn assert_readable_report(out: &Path) {
     let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
     assert!(md.contains("## Targets"), "{md}");
     assert!(md.contains("met") || md.contains("missed"), "{md}");
@@ -153,7 +163,7 @@ impl StackRunner for FakeStack {
                 role: StackRole::SensorToActuator {
                     strategy: hand_bus::WaitStrategy::Block,
                 },
-                payload_bytes: 216,
+                payload_bytes: std::mem::size_of::<hand_bus::PlantState>(),
                 hist: hist(50_000),
                 cpu_s: 0.1,
                 wall_s: 1.0,

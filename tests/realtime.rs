@@ -105,12 +105,12 @@ fn realtime_run_writes_the_report_with_every_histogram() {
 }
 
 #[test]
-fn killing_the_controller_trips_the_watchdog_and_fails_the_run() {
+fn a_killed_controller_is_restarted_and_the_run_completes() {
     let _serial = serial();
     let dir = TempDir::new("kill");
     let out = dir.join("report");
     let instance = unique_instance("kill");
-    let args = run_args(&out, "realtime", "30", None, &instance);
+    let args = run_args(&out, "realtime", "3", None, &instance);
     let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
     let [_, _, controller] = parse_pids(&sup.line_containing("pids plant"));
     sup.line_containing("run started");
@@ -118,34 +118,43 @@ fn killing_the_controller_trips_the_watchdog_and_fails_the_run() {
     // SAFETY: kill with the pid the supervisor reported for its child.
     assert_eq!(unsafe { libc::kill(controller, libc::SIGKILL) }, 0);
     let status = sup.wait();
-    assert_eq!(status.code(), Some(1), "the run must fail");
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "a restarted controller fails nothing"
+    );
 
     let s = summary(&out);
-    let f = &s["run"]["failure"];
-    assert_eq!(f["process"], "controller", "{f}");
-    assert_eq!(f["signal"], "SIGKILL", "{f}");
-    assert_eq!(f["what"], "killed by signal", "{f}");
-    assert!(f["at_s"].as_f64().unwrap() > 0.0, "{f}");
-    // The plant went to its safe output within the watchdog time plus one
-    // cycle, as its own states record it.
-    let w = &s["watchdog"];
-    let cycles = w["cycles_to_safe_output"]
-        .as_u64()
-        .unwrap_or_else(|| panic!("{w}"));
-    let limit = w["cycles_to_safe_output_limit"].as_u64().unwrap();
-    assert_eq!(limit, 21, "20 ms watchdog at 1 kHz, plus one cycle");
+    assert!(s["run"]["failure"].is_null(), "{}", s["run"]);
+    assert_eq!(s["grasp_lost"], false);
+    let restarts = s["restarts"].as_array().expect("restarts");
+    assert_eq!(restarts.len(), 1, "{restarts:?}");
+    let r = &restarts[0];
+    assert_eq!(r["process"], "controller");
+    assert_eq!(r["restart"], 1);
+    assert_eq!(r["how"], "killed by SIGKILL");
     assert!(
-        cycles <= limit,
-        "safe output after {cycles} cycles, limit {limit}: {w}"
+        r["ready_at_s"].as_f64() >= r["restarted_at_s"].as_f64(),
+        "{r}"
     );
-    assert!(cycles >= 20, "the watchdog must not trip early: {w}");
-    assert!(s["processes"]["plant"]["watchdog_trips"].as_u64() >= Some(1));
-    // The report is complete anyway.
-    assert!(timeseries(&out).len() > 100);
-    assert!(out.join("histograms/plant_wakeup.hgrm").is_file());
+    // The plant held from the kill to the new controller's first command:
+    // one episode at least as long as the time it took to restart.
+    let hold = &s["hold"];
+    let longest = hold["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["samples"].as_u64().unwrap())
+        .max()
+        .unwrap();
+    assert!(longest >= 20, "no hold through the restart: {hold}");
+    assert_eq!(
+        s["run"]["rows_missing"], 0,
+        "every sample reached the record"
+    );
 
     // A new run right after, on the same instance, starts cleanly (the
-    // killed controller's iceoryx2 resources are cleaned at start).
+    // killed controller's iceoryx2 resources are cleaned).
     let out2 = dir.join("again");
     let again = run_supervisor(
         &strs(&run_args(&out2, "lockstep", "0.3", None, &instance)),
@@ -156,7 +165,44 @@ fn killing_the_controller_trips_the_watchdog_and_fails_the_run() {
 }
 
 #[test]
-fn nan_and_out_of_range_commands_are_refused_counted_and_the_object_stays_held() {
+fn with_the_stop_policy_a_killed_controller_ends_the_run_on_the_hold() {
+    let _serial = serial();
+    let dir = TempDir::new("kill-stop");
+    let out = dir.join("report");
+    let instance = unique_instance("kill-stop");
+    let config = write_config(
+        &dir,
+        "stack.toml",
+        "[supervisor]\non_child_failure = \"stop\"\n",
+    );
+    let args = run_args(&out, "realtime", "30", Some(&config), &instance);
+    let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
+    let [_, _, controller] = parse_pids(&sup.line_containing("pids plant"));
+    sup.line_containing("run started");
+    std::thread::sleep(Duration::from_millis(700));
+    // SAFETY: kill with the pid the supervisor reported for its child.
+    assert_eq!(unsafe { libc::kill(controller, libc::SIGKILL) }, 0);
+    let status = sup.wait();
+    assert_eq!(status.code(), Some(1), "the run must fail");
+    let s = summary(&out);
+    let f = &s["run"]["failure"];
+    assert_eq!(f["process"], "controller", "{f}");
+    assert_eq!(f["signal"], "SIGKILL", "{f}");
+    assert!(
+        f["what"].as_str().unwrap().contains("on_child_failure"),
+        "{f}"
+    );
+    // The plant held the hand until it was stopped, past its watchdog.
+    let w = &s["watchdog"];
+    assert!(w["safe_output_at_state"].as_u64().is_some(), "{w}");
+    assert!(s["processes"]["plant"]["watchdog_trips"].as_u64() >= Some(1));
+    assert_eq!(s["grasp_lost"], false);
+    assert!(timeseries(&out).len() > 100);
+    assert!(out.join("histograms/plant_wakeup.hgrm").is_file());
+}
+
+#[test]
+fn non_finite_commands_are_refused_over_limit_ones_clamped_and_the_object_stays_held() {
     let _serial = serial();
     let dir = TempDir::new("nan");
     let out = dir.join("report");
@@ -192,6 +238,8 @@ fn nan_and_out_of_range_commands_are_refused_counted_and_the_object_stays_held()
     nan.set_torques([0.1, f64::NAN, 0.0, 0.1, 0.0]);
     commands.publish(nan).unwrap();
     let mut huge = nan;
+    huge.seq = u64::MAX - 2;
+    huge.answers_state_seq = newest;
     huge.set_torques([100.0, 0.0, 0.0, 0.1, 0.0]);
     commands.publish(huge).unwrap();
     // Watch the plant's states until one is flagged.
@@ -222,8 +270,11 @@ fn nan_and_out_of_range_commands_are_refused_counted_and_the_object_stays_held()
     let status = sup.wait();
     assert_eq!(status.code(), Some(0), "refusals do not fail the run");
     let s = summary(&out);
-    assert_eq!(s["processes"]["plant"]["refused_commands"], 2);
-    assert_eq!(s["watchdog"]["refused_commands"], 2);
+    // The NaN one refused, the over-limit one clamped (to the limit, not
+    // replaced by a stale command).
+    assert_eq!(s["processes"]["plant"]["refused_commands"], 1);
+    assert_eq!(s["hold"]["refused_commands"], 1);
+    assert_eq!(s["hold"]["clamped_commands"], 1);
     assert_eq!(
         s["watchdog"]["trips_during_run"], 0,
         "the controller kept the plant fed"
@@ -244,7 +295,7 @@ fn nan_and_out_of_range_commands_are_refused_counted_and_the_object_stays_held()
 }
 
 #[test]
-fn a_child_that_stops_publishing_is_noticed_and_the_run_fails() {
+fn a_silent_child_is_reported_and_held_not_killed() {
     let _serial = serial();
     let dir = TempDir::new("hang");
     let out = dir.join("report");
@@ -254,7 +305,7 @@ fn a_child_that_stops_publishing_is_noticed_and_the_run_fails() {
         "stack.toml",
         "[supervisor]\nheartbeat_timeout_ms = 200\n",
     );
-    let args = run_args(&out, "realtime", "30", Some(&config), &instance);
+    let args = run_args(&out, "realtime", "3", Some(&config), &instance);
     let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
     let [_, vision, _] = parse_pids(&sup.line_containing("pids plant"));
     sup.line_containing("run started");
@@ -262,19 +313,23 @@ fn a_child_that_stops_publishing_is_noticed_and_the_run_fails() {
     // SAFETY: the pid the supervisor reported for its child. SIGSTOP: alive
     // but silent, the case an exit status cannot reveal.
     assert_eq!(unsafe { libc::kill(vision, libc::SIGSTOP) }, 0);
+    std::thread::sleep(Duration::from_millis(800));
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(vision, libc::SIGCONT) }, 0);
     let status = sup.wait();
-    assert_eq!(status.code(), Some(1));
+    assert_eq!(status.code(), Some(0), "a slow child fails nothing");
     let s = summary(&out);
-    let f = &s["run"]["failure"];
-    assert_eq!(f["process"], "vision", "{f}");
-    assert!(
-        f["what"].as_str().unwrap().contains("stopped publishing"),
-        "{f}"
-    );
-    assert!(
-        !process_alive(vision),
-        "the stopped child was not stopped for good"
-    );
+    assert!(s["run"]["failure"].is_null(), "{}", s["run"]);
+    let silences = s["silences"].as_array().expect("silences");
+    let v = silences
+        .iter()
+        .find(|x| x["process"] == "vision")
+        .unwrap_or_else(|| panic!("vision's silence not reported: {silences:?}"));
+    assert!(v["to_s"].as_f64() > v["from_s"].as_f64(), "{v}");
+    // Without frames the controller held its integrator.
+    assert!(s["stale_estimates"]["samples"].as_u64() > Some(0));
+    assert_eq!(s["grasp_lost"], false);
+    assert!(s["restarts"].as_array().unwrap().is_empty());
 }
 
 #[test]

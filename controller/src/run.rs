@@ -50,7 +50,7 @@ use hand_stack::child::{
     wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
     READY_PREFIX,
 };
-use hand_stack::closed_loop::{ControllerSim, StartPoint};
+use hand_stack::closed_loop::{CommandInfo, ControllerSim, StartPoint};
 use hand_stack::config::{Mode, StackConfig};
 use hand_stack::convert::{command_sample, estimate_at_use, joint_reading};
 use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
@@ -137,15 +137,17 @@ fn next_state(
 }
 
 /// The command sample answering `state`, from `cmd`, with the estimate
-/// it used.
+/// it used (none yet: the configured latency, `default_delay_ms`).
 fn command_for(
     cmd: &hand_stack::closed_loop::Command,
     seq: u64,
     state: &PlantState,
     estimate: Option<&VisionEstimate>,
     now_ns: u64,
+    default_delay_ms: f64,
 ) -> TorqueCommand {
     let mut sample = command_sample(cmd);
+    sample.vision_delay_ms = default_delay_ms;
     sample.seq = seq;
     sample.answers_state_seq = state.seq;
     sample.t_computed_ns = now_ns;
@@ -201,6 +203,7 @@ fn lockstep(
     done: &mut DoneReport,
 ) -> Result<(), ChildError> {
     let strategy = wait_strategy(Mode::Lockstep, cfg);
+    let default_delay_ms = CommandInfo::initial(cfg).vision_delay_ms;
     let plan = cfg.fault_plan();
     let exit_at = plan.exit_window(FaultProcess::Controller, args.restart);
     let back_from = plan.back_from(FaultProcess::Controller, args.restart);
@@ -232,7 +235,7 @@ fn lockstep(
         let t_ns = state.sim_time_ns;
         let used = newest.as_ref().and_then(|e| estimate_at_use(e, t_ns));
         let cmd = controller.step(k, t_ns, used, &joint_reading(&state));
-        let sample = command_for(&cmd, seq, &state, newest.as_ref(), t_ns);
+        let sample = command_for(&cmd, seq, &state, newest.as_ref(), t_ns, default_delay_ms);
         ports.commands.publish(sample)?;
         let end = monotonic_ns();
         let mut rec = CycleTelemetry::new(ProcessKind::Controller, k);
@@ -257,6 +260,7 @@ fn realtime(
     done: &mut DoneReport,
 ) -> Result<(), ChildError> {
     let strategy = wait_strategy(Mode::Realtime, cfg);
+    let default_delay_ms = CommandInfo::initial(cfg).vision_delay_ms;
     let period = cfg.control_period_ns();
     let mut allocs = AllocWindow::default();
     let mut latest: Option<VisionEstimate> = None;
@@ -286,7 +290,7 @@ fn realtime(
         let used = latest.as_ref().and_then(|e| estimate_at_use(e, now));
         let cmd = controller.step(state.seq, state.sim_time_ns, used, &joint_reading(&state));
         let now = monotonic_ns();
-        let sample = command_for(&cmd, seq, &state, latest.as_ref(), now);
+        let sample = command_for(&cmd, seq, &state, latest.as_ref(), now, default_delay_ms);
         ports.commands.publish(sample)?;
         let end = monotonic_ns();
         if end > state.t_sample_ns + period {

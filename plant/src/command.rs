@@ -12,7 +12,7 @@ use hand_bus::{
     NOT_MEASURED,
 };
 use hand_stack::child::{stop_requested, ChildError, DoneReport, EpisodeReport};
-use hand_stack::closed_loop::{JointReading, StartPoint};
+use hand_stack::closed_loop::{CommandInfo, JointReading, StartPoint};
 use hand_stack::config::StackConfig;
 use hand_stack::convert::{command_of, command_sample};
 use hand_stack::faults::{FaultPlan, FaultProcess};
@@ -24,9 +24,10 @@ pub struct Commands {
     /// Lockstep: answers to the states of a scheduled plant stall are
     /// discarded (the plant was not there to take them).
     discard: FaultPlan,
-    holding_samples: u64,
     watchdog_samples: u64,
     initial: hand_model::JointTorques,
+    /// The newest state published.
+    published: Option<u64>,
 }
 
 impl Commands {
@@ -37,13 +38,17 @@ impl Commands {
         let mut sample = command_sample(&initial);
         sample.seq = NOT_MEASURED;
         sample.answers_state_seq = NOT_MEASURED;
+        sample.vision_delay_ms = CommandInfo::initial(cfg).vision_delay_ms;
         let watchdog_samples = cfg.watchdog_ns() / cfg.control_period_ns();
         Self {
-            path: CommandPath::new(initial, sample, watchdog_samples),
+            // In real time the plant goes on holding while the others stop
+            // after the run: that is not the run's.
+            path: CommandPath::new(initial, sample, watchdog_samples)
+                .counted_until(cfg.total_samples()),
             discard: plan,
-            holding_samples: 0,
             watchdog_samples,
             initial: initial.torques,
+            published: None,
         }
     }
 
@@ -52,11 +57,16 @@ impl Commands {
         self.initial
     }
 
-    /// Takes one received command.
+    /// Takes one received command. One that answers no state published
+    /// yet is refused like a non-finite one: held, it would shadow every
+    /// real answer after it.
     pub fn take(&mut self, c: &TorqueCommand) -> Option<Taken> {
         let k = c.answers_state_seq;
         if !self.discard.runs(FaultProcess::Plant, k) {
             return None;
+        }
+        if self.published.is_none_or(|p| k > p) {
+            return Some(self.path.refuse(k));
         }
         Some(self.path.take(command_of(c), *c, k))
     }
@@ -128,17 +138,14 @@ impl Commands {
     /// The torques over sample `k`, which starts from state `k` with the
     /// joints `j`.
     pub fn apply(&mut self, k: u64, j: &JointReading) -> Applied<TorqueCommand> {
-        let a = self.path.apply(k, j);
-        if a.source != Source::Fresh {
-            self.holding_samples += 1;
-        }
-        a
+        self.path.apply(k, j)
     }
 
     /// The plant's bookkeeping in state `s`: the applied command, the
     /// counters, what it holds (for a restarted controller), and the flags
     /// of the step that led to it (`after`: that step's torques, if any).
     pub fn fill_state(&mut self, s: &mut PlantState, after: Option<&Applied<TorqueCommand>>) {
+        self.published = Some(self.published.map_or(s.seq, |p| p.max(s.seq)));
         let held = self.path.held();
         s.held_theta11_desired = held.theta11_desired;
         s.held_theta21_desired = held.theta21_desired;
@@ -186,7 +193,7 @@ impl Commands {
         done.refused_commands = self.path.refused();
         done.clamped_commands = self.path.clamped();
         done.watchdog_trips = self.path.watchdog_trips();
-        done.held_samples = self.holding_samples;
+        done.held_samples = self.path.held_samples();
         done.safe_output_cycles = episodes
             .iter()
             .map(|e| e.samples.saturating_sub(self.watchdog_samples))
@@ -220,6 +227,8 @@ mod tests {
         let mut s = PlantState::default();
         cmds.fill_state(&mut s, None);
         assert_eq!(s.held_theta11_desired, start.grasp.theta11_desired);
+        // An answer to a state not published yet is refused.
+        assert_eq!(cmds.take(&command(1, [0.1; 5])), Some(Taken::Refused));
         assert_eq!(s.held_integral, 0.0);
         assert_eq!(
             cmds.take(&command(0, [0.1, 0.0, 0.0, 0.2, 0.0])),
@@ -245,6 +254,13 @@ mod tests {
         let cfg = StackConfig::default();
         let start = StartPoint::new(&cfg).unwrap();
         let mut cmds = Commands::new(&cfg, &start, FaultPlan::default());
+        cmds.fill_state(
+            &mut PlantState {
+                seq: 1,
+                ..Default::default()
+            },
+            None,
+        );
         assert_eq!(
             cmds.take(&command(0, [9.0, 0.0, 0.0, -9.0, 0.0])),
             Some(Taken::Clamped)
@@ -261,15 +277,24 @@ mod tests {
 
     #[test]
     fn answers_to_the_states_of_a_plant_stall_are_discarded() {
-        let mut cfg = StackConfig::default();
-        cfg.faults = vec![Fault {
-            at_s: 0.005,
-            process: FaultProcess::Plant,
-            kind: FaultKind::Stall,
-            duration_ms: 3.0,
-        }];
+        let cfg = StackConfig {
+            faults: vec![Fault {
+                at_s: 0.005,
+                process: FaultProcess::Plant,
+                kind: FaultKind::Stall,
+                duration_ms: 3.0,
+            }],
+            ..Default::default()
+        };
         let start = StartPoint::new(&cfg).unwrap();
         let mut cmds = Commands::new(&cfg, &start, cfg.fault_plan());
+        cmds.fill_state(
+            &mut PlantState {
+                seq: 9,
+                ..Default::default()
+            },
+            None,
+        );
         assert_eq!(cmds.take(&command(4, [0.1; 5])), Some(Taken::Accepted));
         assert_eq!(cmds.take(&command(5, [0.2; 5])), None);
         assert_eq!(cmds.take(&command(7, [0.2; 5])), None);

@@ -13,7 +13,7 @@
 //!
 //! 1. **Round trips** ([`BenchCase::RoundTrip`]), one message outstanding,
 //!    between this process and a `bench-peer` process, with the stack's
-//!    state sample ([`hand_bus::PlantState`], 216 bytes) and with a
+//!    state sample ([`hand_bus::PlantState`], 248 bytes) and with a
 //!    640×480 mono8 frame ([`BenchFrame`], 307,200 bytes):
 //!    iceoryx2 spinning, blocking on an event, spin-then-block; a blocking
 //!    Unix domain socket (seqpacket, or stream for the frame where the

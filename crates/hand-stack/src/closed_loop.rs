@@ -181,6 +181,14 @@ impl CommandInfo {
             vision_delay_ms: f64::NAN,
         }
     }
+
+    /// The initial command's: no estimate, the configured latency.
+    pub fn initial(cfg: &StackConfig) -> Self {
+        Self {
+            vision_delay_ms: cfg.camera().latency_ns as f64 * 1e-6,
+            ..Self::none()
+        }
+    }
 }
 
 /// The joint law of a command that the plant applies on its own while no

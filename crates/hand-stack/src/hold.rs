@@ -149,6 +149,9 @@ pub struct CommandPath<T: Copy> {
     watchdog_samples: u64,
     watchdog_trips: u64,
     episodes: EpisodeLog<HoldCause>,
+    /// Samples from here on are held as any other but not counted: the
+    /// run is over (a real-time plant goes on while the others stop).
+    counted_until: u64,
 }
 
 /// What the path applies over one sample.
@@ -182,7 +185,23 @@ impl<T: Copy> CommandPath<T> {
             watchdog_samples,
             watchdog_trips: 0,
             episodes: EpisodeLog::default(),
+            counted_until: u64::MAX,
         }
+    }
+
+    /// Counts the episodes of the run's first `samples` samples only.
+    pub fn counted_until(mut self, samples: u64) -> Self {
+        self.counted_until = samples;
+        self
+    }
+
+    /// Refuses a command that answers state `answers` without looking at
+    /// it (its sender answers no state the plant published).
+    pub fn refuse(&mut self, answers: u64) -> Taken {
+        self.refused += 1;
+        self.refused_flag = true;
+        self.last_refused_state = Some(answers);
+        Taken::Refused
     }
 
     /// Takes a received command answering state `answers`, with `extra`.
@@ -190,10 +209,7 @@ impl<T: Copy> CommandPath<T> {
         let t = &mut cmd.torques;
         let all = t.index.iter().chain(t.thumb.iter());
         if all.clone().any(|u| !u.is_finite()) {
-            self.refused += 1;
-            self.refused_flag = true;
-            self.last_refused_state = Some(answers);
-            return Taken::Refused;
+            return self.refuse(answers);
         }
         let over = all.into_iter().any(|u| u.abs() > TORQUE_LIMIT_NM);
         if over {
@@ -242,6 +258,9 @@ impl<T: Copy> CommandPath<T> {
     /// Episode bookkeeping; returns whether the current one has outlasted
     /// the watchdog.
     fn track(&mut self, k: u64, source: Source) -> bool {
+        if k >= self.counted_until {
+            return false;
+        }
         let cause = match source {
             Source::Fresh => {
                 self.episodes.outside();

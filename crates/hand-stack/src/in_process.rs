@@ -91,7 +91,7 @@ impl InProcessLoop {
             plant: PlantSim::new(cfg, start),
             camera: Camera::new(cfg),
             controller: ControllerSim::new(cfg, start),
-            path: CommandPath::new(initial, CommandInfo::none(), watchdog_samples),
+            path: CommandPath::new(initial, CommandInfo::initial(cfg), watchdog_samples),
             newest: None,
             controller_resumed: false,
             vision_down: false,
@@ -176,7 +176,7 @@ impl InProcessLoop {
                 estimate_age_ns: d.estimate.map(|e| e.age_ns(t_ns)),
                 vision_delay_ms: d.delay_ms,
             },
-            None => CommandInfo::none(),
+            None => CommandInfo::initial(&self.cfg),
         };
         if self.plan.runs(FaultProcess::Plant, k) {
             self.path.take(cmd, info, k);

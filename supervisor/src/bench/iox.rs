@@ -4,7 +4,7 @@
 //!
 //! Why: `hand_bus::Publisher::publish` takes the sample by value and
 //! copies it into the loan, and `hand_bus::Subscriber::receive` copies the
-//! payload out. For the 216-byte state sample that *is* the stack's path
+//! payload out. For the 248-byte state sample that *is* the stack's path
 //! (and the state cases use `hand_bus`), but for a 300 KB frame the copies
 //! would measure memory bandwidth and hide what zero-copy buys. Here the
 //! producer writes into the loaned sample before the timer starts and the

@@ -10,7 +10,7 @@
 //! byte of every message before the timer starts (see [`touch_body`]).
 //!
 //! Two payloads:
-//! - the stack's state sample, [`hand_bus::PlantState`] (216 bytes), with
+//! - the stack's state sample, [`hand_bus::PlantState`] (248 bytes), with
 //!   `seq` and `flags` (its first and last fields) as sentinels;
 //! - a 640×480 mono8 camera frame, [`BenchFrame`] (307,200 bytes), whose
 //!   pixels are handled as 64-bit words so that writing and checking it is
@@ -390,6 +390,6 @@ mod tests {
         bad.theta12 += 1.0;
         check_state(&bad, 42, kind::NORMAL, false).unwrap();
         assert!(check_state(&bad, 42, kind::NORMAL, true).is_err());
-        assert_eq!(STATE_BYTES, 216);
+        assert_eq!(STATE_BYTES, 248);
     }
 }

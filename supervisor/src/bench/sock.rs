@@ -265,7 +265,7 @@ mod tests {
 
     #[test]
     fn socket_pairs_carry_state_and_frame_sizes() {
-        for bytes in [216usize, 307_200] {
+        for bytes in [248usize, 307_200] {
             let (a, b, kind) = pair_for(bytes).unwrap();
             let mut tx = vec![7u64; bytes / 8];
             tx[0] = 99;

@@ -329,12 +329,12 @@ impl Children {
         };
         let mut procs = Vec::new();
         let mut failure = None;
-        for i in 0..binaries.len() {
+        for (i, process) in PROCESSES.iter().enumerate() {
             match spawn_child(&launch, i, 0) {
                 Ok(c) => procs.push(c),
                 Err(e) => {
                     failure = Some(ChildFailure {
-                        process: PROCESSES[i].as_str().into(),
+                        process: process.as_str().into(),
                         what: "did not start".into(),
                         exit_code: None,
                         signal: None,
@@ -511,7 +511,7 @@ impl Children {
     /// Starts again, at `now_ns`, every dead child whose restart is due.
     /// The stale iceoryx2 resources of the dead one are removed first.
     pub(super) fn restart_due(&mut self, now_ns: u64) -> Option<ChildFailure> {
-        for i in 0..self.procs.len() {
+        for (i, process) in PROCESSES.iter().enumerate().take(self.procs.len()) {
             let due = self.procs[i].awaiting_restart.is_some_and(|t| t <= now_ns);
             if !due {
                 continue;
@@ -531,7 +531,7 @@ impl Children {
                 }
                 Err(e) => {
                     return Some(ChildFailure {
-                        process: PROCESSES[i].as_str().into(),
+                        process: process.as_str().into(),
                         what: "could not be restarted".into(),
                         exit_code: None,
                         signal: None,

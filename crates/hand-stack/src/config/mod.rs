@@ -189,7 +189,7 @@ impl StackConfig {
                 return Err(ConfigError::invalid(
                     field("at_s"),
                     f.at_s,
-                    &format!("overlaps faults[{j}] of the same process"),
+                    format!("overlaps faults[{j}] of the same process"),
                     "faults of one process one after the other",
                 ));
             }
