@@ -185,3 +185,51 @@ fn children_stop_by_themselves_when_the_supervisor_is_killed() {
         }
     }
 }
+
+/// A second stack on a running instance is refused before it touches
+/// anything, naming the running stack's pid; a second plant started by hand
+/// too. The first runs on undisturbed: it completes, grasp kept, every row.
+#[test]
+fn a_second_stack_on_a_running_instance_is_refused_and_the_first_goes_on() {
+    let dir = TempDir::new("second");
+    let instance = unique_instance("second");
+    let first_out = dir.join("first");
+    let mut first = spawn_supervisor_piped(
+        &strs(&run_args(&first_out, "realtime", "3", None, &instance)),
+        &[],
+    );
+    let [plant, _, _] = parse_pids(&first.line_containing("pids plant"));
+    first.line_containing("run started");
+
+    // The second stack, into the first one's directory even: refused, and
+    // nothing of the first is touched.
+    let second = run_supervisor(
+        &strs(&run_args(&first_out, "realtime", "3", None, &instance)),
+        &[],
+    );
+    assert_eq!(second.code(), Some(2), "{}", second.stderr);
+    let expected = format!("its supervisor is process {}", first.pid());
+    assert!(second.stderr.contains(&expected), "{}", second.stderr);
+    assert!(!second.stderr.contains("started plant"), "{}", second.stderr);
+
+    // A second plant on its own: refused too, naming the running plant.
+    let config = write_config(&dir, "stack.toml", "");
+    let out = std::process::Command::new(binary("plant"))
+        .arg("--config")
+        .arg(&config)
+        .args(["--instance", &instance, "--mode", "realtime"])
+        .output()
+        .expect("starting a plant");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!("its plant is process {plant}")),
+        "{stderr}"
+    );
+
+    assert_eq!(first.wait().code(), Some(0), "the first stack was disturbed");
+    let s = summary(&first_out);
+    assert_eq!(s["grasp_lost"], false);
+    assert_eq!(s["run"]["rows_missing"], 0);
+    assert!(s["restarts"].as_array().unwrap().is_empty());
+}

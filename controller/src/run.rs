@@ -51,7 +51,7 @@ use hand_stack::child::{
     READY_PREFIX,
 };
 use hand_stack::closed_loop::{CommandInfo, ControllerSim, StartPoint};
-use hand_stack::config::{Mode, StackConfig};
+use hand_stack::config::{RealtimeConfig, Mode, StackConfig};
 use hand_stack::convert::{command_sample, estimate_at_use, joint_reading};
 use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
 
@@ -92,7 +92,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     }
     let rt = apply_realtime(
         args.mode,
-        cfg.realtime.controller_priority,
+        RealtimeConfig::fifo(cfg.realtime.controller_priority),
         cfg.realtime.controller_cpu,
         cfg,
     );

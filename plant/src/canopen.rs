@@ -72,7 +72,7 @@ use hand_stack::child::{
     READY_PREFIX,
 };
 use hand_stack::closed_loop::{JointReading, StartPoint};
-use hand_stack::config::{Mode, StackConfig};
+use hand_stack::config::{RealtimeConfig, Mode, StackConfig};
 use hand_stack::faults::FaultPlan;
 use hand_stack::hold::{initial_command, Applied};
 
@@ -123,7 +123,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     let (mut drives, mut report) = connect_drives(cfg, &start, &safe)?;
     let rt = apply_realtime(
         args.mode,
-        cfg.realtime.plant_priority,
+        RealtimeConfig::fifo(cfg.realtime.plant_priority),
         cfg.realtime.plant_cpu,
         cfg,
     );

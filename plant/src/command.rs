@@ -187,6 +187,12 @@ impl Commands {
         }
     }
 
+    /// The message of a grasp lost in sample `k`: the model's `e` and what
+    /// the plant saw before it.
+    pub fn loss_message(&self, e: &hand_model::ModelError, k: u64, period_ns: u64) -> String {
+        hand_stack::hold::loss_message(e, &self.path, k, period_ns)
+    }
+
     /// The command path's counters and episodes into the `DONE` report.
     pub fn report(&self, done: &mut DoneReport) {
         let (episodes, total) = self.path.episodes();

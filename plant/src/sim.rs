@@ -47,7 +47,7 @@ use hand_stack::child::{
     LOCKSTEP_WINDOW, READY_PREFIX,
 };
 use hand_stack::closed_loop::{JointReading, PlantSim, StartPoint};
-use hand_stack::config::{Mode, StackConfig};
+use hand_stack::config::{RealtimeConfig, Mode, StackConfig};
 use hand_stack::convert::state_from_observation;
 use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
 
@@ -107,7 +107,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     }
     let rt = apply_realtime(
         args.mode,
-        cfg.realtime.plant_priority,
+        RealtimeConfig::fifo(cfg.realtime.plant_priority),
         cfg.realtime.plant_cpu,
         cfg,
     );
@@ -194,7 +194,7 @@ impl Plant<'_> {
         e: &ModelError,
         done: &mut DoneReport,
     ) -> Result<(), ChildError> {
-        done.grasp_lost = Some(e.to_string());
+        done.grasp_lost = Some(self.cmds.loss_message(e, k.saturating_sub(1), self.period));
         let mut s = self.state(k, t_sample_ns, Some(after));
         s.flags |= PlantState::GRASP_LOST | PlantState::STOPPING;
         self.ports.states.publish(s)?;

@@ -11,6 +11,7 @@ use hand_stack::camera::report_sections;
 use hand_stack::child::EpisodeReport;
 use hand_stack::closed_loop::StartPoint;
 use hand_stack::config::StackConfig;
+use hand_stack::hold::loss_message;
 use hand_stack::in_process::InProcessLoop;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -149,7 +150,9 @@ fn sections(
         camera.estimator_report().as_ref(),
     ));
     if let Some(e) = stopped {
-        named.push(("stopped", serde_json::json!(e.to_string())));
+        let k = (rows.len() as u64).saturating_sub(1);
+        let message = loss_message(e, run.command_path(), k, period_ns);
+        named.push(("stopped", serde_json::json!(message)));
     }
     for (name, value) in named {
         summary

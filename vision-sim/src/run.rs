@@ -58,7 +58,7 @@ use hand_stack::child::{
     wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
     VisionCounters, READY_PREFIX,
 };
-use hand_stack::config::{EstimatorKind, Mode, StackConfig};
+use hand_stack::config::{RealtimeConfig, EstimatorKind, Mode, StackConfig};
 use hand_stack::convert::estimate_sample;
 use hand_stack::faults::FaultProcess;
 
@@ -110,7 +110,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     }
     let rt = apply_realtime(
         args.mode,
-        cfg.realtime.vision_priority,
+        RealtimeConfig::fifo(cfg.realtime.vision_priority),
         cfg.realtime.vision_cpu,
         cfg,
     );

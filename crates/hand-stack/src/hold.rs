@@ -128,6 +128,21 @@ impl HoldCause {
     }
 }
 
+/// The window a lost grasp is explained from: the last 200 ms of the run.
+pub const LOSS_WINDOW_NS: u64 = 200_000_000;
+
+/// The message of a grasp lost at sample `k`: the model's finding and what
+/// the command path saw before it ([`CommandPath::cause_of_loss`]).
+pub fn loss_message<T: Copy>(
+    e: &impl std::fmt::Display,
+    path: &CommandPath<T>,
+    k: u64,
+    period_ns: u64,
+) -> String {
+    let window = (LOSS_WINDOW_NS / period_ns.max(1)).max(1);
+    format!("{e}; {}", path.cause_of_loss(k, window))
+}
+
 /// A run of consecutive samples on the hold.
 pub type HoldEpisode = Episode<HoldCause>;
 
@@ -152,7 +167,15 @@ pub struct CommandPath<T: Copy> {
     /// Samples from here on are held as any other but not counted: the
     /// run is over (a real-time plant goes on while the others stop).
     counted_until: u64,
+    /// The samples of the last refusals and clamps, newest last (a ring).
+    recent_refusals: [u64; RECENT],
+    recent_clamps: [u64; RECENT],
+    /// The sample being taken for (the newest state applied from).
+    current: u64,
 }
+
+/// How many refusals and clamps are remembered for [`CommandPath::cause_of_loss`].
+const RECENT: usize = 16;
 
 /// What the path applies over one sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -186,6 +209,9 @@ impl<T: Copy> CommandPath<T> {
             watchdog_trips: 0,
             episodes: EpisodeLog::default(),
             counted_until: u64::MAX,
+            recent_refusals: [u64::MAX; RECENT],
+            recent_clamps: [u64::MAX; RECENT],
+            current: 0,
         }
     }
 
@@ -201,6 +227,7 @@ impl<T: Copy> CommandPath<T> {
         self.refused += 1;
         self.refused_flag = true;
         self.last_refused_state = Some(answers);
+        remember(&mut self.recent_refusals, self.current);
         Taken::Refused
     }
 
@@ -218,6 +245,7 @@ impl<T: Copy> CommandPath<T> {
             }
             self.clamped += 1;
             self.clamped_flag = true;
+            remember(&mut self.recent_clamps, self.current);
         }
         // An answer to an older state never replaces a newer one.
         if self.held_answers.is_none_or(|h| answers >= h) {
@@ -236,6 +264,7 @@ impl<T: Copy> CommandPath<T> {
     /// `j`: the fresh command if the held one answers `k`, the hold law
     /// otherwise.
     pub fn apply(&mut self, k: u64, j: &JointReading) -> Applied<T> {
+        self.current = k;
         let source = match self.held_answers {
             Some(a) if a == k => Source::Fresh,
             Some(_) => Source::Held,
@@ -316,11 +345,55 @@ impl<T: Copy> CommandPath<T> {
         )
     }
 
+    /// What the command path saw in the `window` samples up to sample `k`,
+    /// for the message of a lost grasp: the samples on the hold (commands
+    /// late or missing: a starved or stalled controller), the commands
+    /// refused and clamped; or, if every command was fresh and as sent,
+    /// that the control law itself lost the object.
+    pub fn cause_of_loss(&self, k: u64, window: u64) -> String {
+        let from = k.saturating_sub(window);
+        let (episodes, _) = self.episodes.list();
+        let held: u64 = episodes
+            .iter()
+            .map(|e| {
+                let end = e.start_sample + e.samples;
+                end.min(k + 1).saturating_sub(e.start_sample.max(from))
+            })
+            .sum();
+        let count = |ring: &[u64; RECENT]| ring.iter().filter(|&&s| s >= from && s <= k).count();
+        let (refused, clamped) = (count(&self.recent_refusals), count(&self.recent_clamps));
+        if held == 0 && refused == 0 && clamped == 0 {
+            return format!(
+                "in its last {window} samples the plant applied every command fresh and as sent: \
+                 the control law lost the object (its gains, the vision delay, the squeeze)"
+            );
+        }
+        let mut parts = Vec::new();
+        if held > 0 {
+            parts.push(format!(
+                "{held} samples on the plant's hold (no fresh command: the controller starved, stalled or gone)"
+            ));
+        }
+        if refused > 0 {
+            parts.push(format!("{refused} commands refused (not finite)"));
+        }
+        if clamped > 0 {
+            parts.push(format!("{clamped} commands clamped to the torque limit"));
+        }
+        format!("in its last {window} samples: {}", parts.join(", "))
+    }
+
     /// The episodes on the hold, the open one included, and how many
     /// there were in all.
     pub fn episodes(&self) -> (Vec<HoldEpisode>, u64) {
         self.episodes.list()
     }
+}
+
+/// Puts `sample` into the ring of recent ones (newest last).
+fn remember(ring: &mut [u64; RECENT], sample: u64) {
+    ring.rotate_left(1);
+    ring[RECENT - 1] = sample;
 }
 
 #[cfg(test)]
@@ -444,6 +517,27 @@ mod tests {
         let a = p.apply(1, &joints(-0.6, -0.5));
         assert_eq!(a.source, Source::Held);
         assert_eq!(p.episodes().0[0].cause, HoldCause::Refused);
+    }
+
+    #[test]
+    fn a_lost_grasp_is_told_by_what_the_plant_saw_before_it() {
+        let mut p = CommandPath::new(stp_command(-0.6, 0.0), (), 20);
+        let j = joints(-0.6, -0.5);
+        for k in 0..100 {
+            p.take(stp_command(-0.6, 0.1), (), k);
+            p.apply(k, &j);
+        }
+        let m = p.cause_of_loss(99, 50);
+        assert!(m.contains("fresh and as sent") && m.contains("control law"), "{m}");
+        for k in 100..130 {
+            p.apply(k, &j);
+        }
+        p.take(stp_command(-0.6, 9.0), (), 130);
+        p.apply(130, &j);
+        let m = p.cause_of_loss(130, 50);
+        assert!(m.contains("30 samples on the plant's hold"), "{m}");
+        assert!(m.contains("1 commands clamped"), "{m}");
+        assert!(!m.contains("refused"), "{m}");
     }
 
     #[test]

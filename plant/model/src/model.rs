@@ -110,7 +110,7 @@ impl fmt::Display for ModelError {
             ModelError::GraspLost { finger, d_n } => write!(
                 f,
                 "grasp lost: the {} fingertip's normal deformation is {:.4} mm (must stay > 0); \
-                 the object slipped out. Lower the gains or the vision delay, or raise the thumb squeeze",
+                 the object slipped out",
                 FINGER_NAMES[finger],
                 d_n * 1e3
             ),

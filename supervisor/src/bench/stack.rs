@@ -49,7 +49,7 @@ use hdrhistogram::Histogram;
 use super::{BenchError, StackContext, StackRole, StackRow, StackRunner, STATE_BYTES};
 use crate::run::{run, RunOptions, RunOutcome};
 use hand_stack::child::wait_strategy;
-use hand_stack::config::Mode;
+use hand_stack::config::{Mode, RealtimeConfig};
 use hand_stack::config::StackConfig;
 
 /// The whole stack in real-time mode, for [`super::run_bench_with`].
@@ -83,15 +83,13 @@ impl RealtimeStack {
             RUN.fetch_add(1, Ordering::Relaxed)
         );
         let rt = &mut cfg.realtime;
-        if rt.plant_priority.is_none()
-            && rt.controller_priority.is_none()
-            && rt.vision_priority.is_none()
-            && rt.wait_strategy == hand_stack::config::WaitStrategy::Block
-        {
+        // The defaults get the bench's scheduling; a configuration of the
+        // user's is run as it is.
+        if *rt == hand_stack::config::RealtimeConfig::default() {
             let below = priority.saturating_sub(1).max(1);
-            rt.plant_priority = Some(priority);
-            rt.controller_priority = Some(below);
-            rt.vision_priority = Some(below);
+            rt.plant_priority = priority;
+            rt.controller_priority = below;
+            rt.vision_priority = below;
             rt.lock_memory = true;
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             if cores >= 2 && rt.plant_cpu.is_none() && rt.controller_cpu.is_none() {
@@ -183,9 +181,9 @@ fn layout_text(cfg: &StackConfig, strategy: WaitStrategy, out: &Path) -> String 
         "{} s in real time, wait strategy {}, plant {} / controller {} / vision {}, memory {}; report in {}",
         cfg.duration_s(),
         strategy_text(strategy),
-        prio(rt.plant_priority, rt.plant_cpu),
-        prio(rt.controller_priority, rt.controller_cpu),
-        prio(rt.vision_priority, rt.vision_cpu),
+        prio(RealtimeConfig::fifo(rt.plant_priority), rt.plant_cpu),
+        prio(RealtimeConfig::fifo(rt.controller_priority), rt.controller_cpu),
+        prio(RealtimeConfig::fifo(rt.vision_priority), rt.vision_cpu),
         if rt.lock_memory { "locked" } else { "not locked" },
         out.display(),
     )

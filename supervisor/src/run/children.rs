@@ -169,12 +169,9 @@ impl ChildProc {
     fn take_stdout_line(&mut self, line: &str) {
         if let Some(json) = line.strip_prefix(READY_PREFIX) {
             match serde_json::from_str::<ReadyReport>(json) {
-                Ok(r) => {
-                    for w in &r.rt.warnings {
-                        eprintln!("[{}] warning: {w}", self.name());
-                    }
-                    self.ready = Some(r);
-                }
+                // Its real-time warnings are said once for all children
+                // (`Children::warn_realtime`).
+                Ok(r) => self.ready = Some(r),
                 Err(e) => eprintln!("supervisor: unreadable READY line of {}: {e}", self.name()),
             }
         } else if let Some(json) = line.strip_prefix(DONE_PREFIX) {
@@ -390,6 +387,27 @@ impl Children {
     /// Whether every child has said `READY`.
     pub(super) fn all_ready(&self) -> bool {
         self.procs.iter().all(|c| c.ready.is_some())
+    }
+
+    /// Says, once for all children that said `READY`, what they asked of
+    /// the real-time set-up and did not get (the run goes on with ordinary
+    /// scheduling; `summary.json` has it per process).
+    pub(super) fn warn_realtime(&self) {
+        let short: Vec<(&str, &str)> = self
+            .procs
+            .iter()
+            .filter_map(|c| {
+                let w = c.ready.as_ref()?.rt.warnings.first()?;
+                Some((c.name(), w.as_str()))
+            })
+            .collect();
+        if let Some((_, first)) = short.first() {
+            let names: Vec<&str> = short.iter().map(|(n, _)| *n).collect();
+            eprintln!(
+                "supervisor: warning: the real-time set-up asked for was not all granted ({}): {first}; the run goes on, summary.json lists what each process got",
+                names.join(", ")
+            );
+        }
     }
 
     /// The children that have not said `READY`.

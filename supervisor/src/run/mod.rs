@@ -3,8 +3,10 @@
 //! The supervisor
 //!
 //! 1. refuses what cannot run before starting anything (configuration,
-//!    instance name, missing process binaries: [`RunError::Refused`], exit
-//!    code 2), cleans the iceoryx2 resources of dead processes, writes the
+//!    instance name, missing process binaries, another stack running with
+//!    this instance: [`RunError::Refused`], exit code 2; every process
+//!    takes its role's lock of the instance, `hand_bus::RoleLock`), cleans
+//!    the iceoryx2 resources of dead processes, writes the
 //!    effective configuration into the run directory, and opens its own
 //!    ports (it subscribes to state, estimate, command and the three
 //!    telemetry topics);
@@ -56,7 +58,7 @@
 
 use std::path::PathBuf;
 
-use hand_bus::{cleanup_stale_resources, monotonic_ns, Bus, BusError};
+use hand_bus::{cleanup_stale_resources, monotonic_ns, Bus, BusError, ProcessKind, RoleLock};
 use hand_stack::closed_loop::StartPoint;
 use hand_stack::config::{Mode, StackConfig};
 use hand_stack::signals;
@@ -118,6 +120,10 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     cfg.check_mode(mode)
         .map_err(|e| RunError::Refused(e.to_string()))?;
     let binaries = find_child_binaries().map_err(RunError::Refused)?;
+    // One stack per instance, before anything is touched (the run
+    // directory of the running one included): held to the end of the run.
+    let _lock = RoleLock::acquire(cfg.instance(), ProcessKind::Supervisor.as_str())
+        .map_err(|e| RunError::Refused(e.to_string()))?;
     signals::install_stop_handlers();
     clean_up_after_dead_processes()?;
     let start = StartPoint::new(cfg)?;

@@ -123,6 +123,7 @@ fn wait_until_ready(ports: &Ports, children: &mut Children, began_ns: u64) -> Op
             return Some(Halt::Interrupted(signals::last_signal()));
         }
         if children.all_ready() && ports.all_connected() {
+            children.warn_realtime();
             return None;
         }
         if Instant::now() >= deadline {

@@ -552,9 +552,9 @@ mod tests {
             m.contains("controller.stp_integrator_sign = 0.5") && m.contains("-1 or 1"),
             "{m}"
         );
-        let m = invalid_message("[realtime]\nplant_priority = 0\n");
+        let m = invalid_message("[realtime]\nplant_priority = 100\n");
         assert!(
-            m.contains("realtime.plant_priority = 0") && m.contains("1 to 99"),
+            m.contains("realtime.plant_priority = 100") && m.contains("0 to 99"),
             "{m}"
         );
         let m = invalid_message("[plant]\nwatchdog_ms = 0.5\n");

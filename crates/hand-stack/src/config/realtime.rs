@@ -1,5 +1,9 @@
 //! `[realtime]`: how the processes are scheduled and wait in real-time
-//! mode. Empty means ordinary scheduling, which needs no privileges.
+//! mode. By default the stack asks for SCHED_FIFO (the plant above vision
+//! and the controller, as ros2_control runs its loop at FIFO 50) and for
+//! locked memory; where the machine refuses, each process runs with
+//! ordinary scheduling and the run says so once. A priority of 0 asks for
+//! ordinary scheduling.
 
 use serde::{Deserialize, Serialize};
 
@@ -21,20 +25,17 @@ pub enum WaitStrategy {
     SpinThenBlock,
 }
 
-/// `[realtime]`: scheduling in real-time mode. Empty means "ordinary
-/// scheduling", which needs no privileges.
+/// `[realtime]`: scheduling in real-time mode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeConfig {
-    /// SCHED_FIFO priority of the plant, 1..=99; none: ordinary scheduling.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub plant_priority: Option<u8>,
-    /// SCHED_FIFO priority of the controller, 1..=99.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub controller_priority: Option<u8>,
-    /// SCHED_FIFO priority of vision, 1..=99.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub vision_priority: Option<u8>,
+    /// SCHED_FIFO priority of the plant, 1..=99; 0: ordinary scheduling.
+    /// Above the others': the plant holds the hand.
+    pub plant_priority: u8,
+    /// SCHED_FIFO priority of the controller, 1..=99; 0: ordinary.
+    pub controller_priority: u8,
+    /// SCHED_FIFO priority of vision, 1..=99; 0: ordinary.
+    pub vision_priority: u8,
     /// CPU the plant is pinned to; none: not pinned.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub plant_cpu: Option<u16>,
@@ -45,7 +46,7 @@ pub struct RealtimeConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub vision_cpu: Option<u16>,
     /// mlockall(MCL_CURRENT | MCL_FUTURE) so that no page fault lands in a
-    /// cycle.
+    /// cycle (where the machine permits).
     pub lock_memory: bool,
     /// How the processes wait.
     pub wait_strategy: WaitStrategy,
@@ -56,13 +57,13 @@ pub struct RealtimeConfig {
 impl Default for RealtimeConfig {
     fn default() -> Self {
         Self {
-            plant_priority: None,
-            controller_priority: None,
-            vision_priority: None,
+            plant_priority: 50,
+            controller_priority: 49,
+            vision_priority: 49,
             plant_cpu: None,
             controller_cpu: None,
             vision_cpu: None,
-            lock_memory: false,
+            lock_memory: true,
             wait_strategy: WaitStrategy::Block,
             spin_ns: 50_000,
         }
@@ -70,6 +71,11 @@ impl Default for RealtimeConfig {
 }
 
 impl RealtimeConfig {
+    /// A configured priority as asked of the system: `None` for 0.
+    pub fn fifo(priority: u8) -> Option<u8> {
+        (priority > 0).then_some(priority)
+    }
+
     /// Checks the priorities, the CPU indices and the spin time.
     pub fn validate(&self) -> Result<(), ConfigError> {
         for (field, p) in [
@@ -77,9 +83,13 @@ impl RealtimeConfig {
             ("realtime.controller_priority", self.controller_priority),
             ("realtime.vision_priority", self.vision_priority),
         ] {
-            if let Some(p) = p {
-                int_range(field, p.into(), 1, 99, "SCHED_FIFO priority")?;
-            }
+            int_range(
+                field,
+                p.into(),
+                0,
+                99,
+                "SCHED_FIFO priority; 0: ordinary scheduling",
+            )?;
         }
         for (field, c) in [
             ("realtime.plant_cpu", self.plant_cpu),
