@@ -302,3 +302,51 @@ fn inject_into_no_stack_says_so_and_exits_1() {
         "{msg}"
     );
 }
+
+/// Live delays are judged against the loop's predicted stability margin
+/// (π/(2K) ≈ 1471 ms for the paper's STP loop): above half of it accepted
+/// with a warning, beyond it refused; a NaN is refused and the report keeps
+/// every section (the request's values are written as null).
+#[test]
+fn live_delays_are_judged_against_the_stability_margin_and_nan_keeps_the_report() {
+    let _serial = serial();
+    let dir = TempDir::new("margin");
+    let out = dir.join("run");
+    let instance = unique_instance("margin");
+    let mut run = spawn_supervisor_piped(
+        &strs(&run_args(&out, "realtime", "2", None, &instance)),
+        &[],
+    );
+    run.line_containing("run started");
+
+    let warned = inject(&["--instance", &instance, "--delay-ms", "800"]);
+    assert_eq!(warned.status.code(), Some(0));
+    let w = String::from_utf8_lossy(&warned.stderr);
+    assert!(
+        w.contains("warning") && w.contains("above half the loop's predicted critical delay (1471 ms"),
+        "{w}"
+    );
+
+    let beyond = inject(&["--instance", &instance, "--delay-ms", "5000"]);
+    assert_eq!(beyond.status.code(), Some(2));
+    let why = String::from_utf8_lossy(&beyond.stderr);
+    assert!(
+        why.contains("delay_ms = 5000 is beyond the loop's predicted stability margin")
+            && why.contains("up to 1471 ms"),
+        "{why}"
+    );
+    assert!(why.contains("keeps delay 800 ms"), "{why}");
+
+    let nan = inject(&["--instance", &instance, "--delay-ms", "nan"]);
+    assert_eq!(nan.status.code(), Some(2));
+
+    assert_eq!(run.wait().code(), Some(0), "the real-time run failed");
+    let s = summary(&out);
+    let inj = s["injections"].as_array().expect("the injections survive a NaN");
+    assert_eq!(inj.len(), 3, "{inj:?}");
+    assert_eq!(inj[0]["accepted"], true);
+    assert_eq!(inj[1]["accepted"], false);
+    assert_eq!(inj[2]["accepted"], false);
+    assert!(inj[2]["delay_ms"].is_null(), "{}", inj[2]);
+    assert!(s["vision"]["frames_captured"].as_u64() > Some(0), "{}", s["vision"]);
+}

@@ -96,6 +96,9 @@ pub fn inject(opts: &InjectOptions) -> Result<InjectOutcome, BusError> {
         }
         return Ok(if reply.is_accepted() {
             InjectOutcome::Accepted(reply)
+        } else if reply.error_code == ControlReply::ERR_DELAY_BEYOND_MARGIN {
+            let refusal = TimingRefusal::beyond_margin(opts.delay_ms, reply.max_delay_ms);
+            InjectOutcome::Refused(reply, refusal)
         } else {
             let refusal = TimingRefusal::of_code(
                 reply.error_code,
@@ -106,6 +109,18 @@ pub fn inject(opts: &InjectOptions) -> Result<InjectOutcome, BusError> {
             InjectOutcome::Refused(reply, refusal)
         });
     }
+}
+
+/// The warning for an accepted delay above half the loop's predicted
+/// critical delay, if it is: the loop still holds, but rings.
+pub fn margin_warning(delay_ms: f64, r: &ControlReply) -> Option<String> {
+    let critical = r.predicted_critical_delay_ms;
+    (critical.is_finite() && delay_ms > critical / 2.0).then(|| {
+        format!(
+            "{delay_ms} ms is above half the loop's predicted critical delay ({critical:.0} ms, \
+             π/(2K)): expect overshoot and ringing, and a loss of stability from {critical:.0} ms"
+        )
+    })
 }
 
 /// The timing of a reply, for messages.

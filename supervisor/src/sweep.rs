@@ -49,7 +49,8 @@ use serde::Serialize;
 
 use crate::report::{RunDir, Summary};
 use crate::simulate::simulate;
-use critical::{predict, Bisection, BisectionOutcome, LoopPrediction};
+use critical::{Bisection, BisectionOutcome};
+use hand_stack::prediction::{predict, LoopPrediction};
 use hand_stack::config::{
     ConfigError, ControllerKind, StackConfig, StaircaseConfig, TrajectoryConfig,
 };

@@ -61,6 +61,7 @@ use hand_stack::child::{
 use hand_stack::config::{RealtimeConfig, EstimatorKind, Mode, StackConfig};
 use hand_stack::convert::estimate_sample;
 use hand_stack::faults::FaultProcess;
+use hand_stack::prediction::live_latency_limit;
 
 struct Ports {
     states: Subscriber<PlantState>,
@@ -143,7 +144,12 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
 
 /// Answers every pending `ControlRequest` at `now_ns` (see the module
 /// documentation).
-fn handle_control(ports: &Ports, camera: &mut Camera, now_ns: u64) -> Result<(), ChildError> {
+fn handle_control(
+    ports: &Ports,
+    camera: &mut Camera,
+    now_ns: u64,
+    predicted_critical_ms: f64,
+) -> Result<(), ChildError> {
     while let Some(req) = ports.control.receive()? {
         let result = camera.set_timing(
             now_ns,
@@ -159,8 +165,8 @@ fn handle_control(ports: &Ports, camera: &mut Camera, now_ns: u64) -> Result<(),
             delay_ms,
             jitter_ms,
             drop_probability,
-            max_delay_ms: f64::NAN,
-            predicted_critical_delay_ms: f64::NAN,
+            max_delay_ms: camera.live_latency_limit_ms(),
+            predicted_critical_delay_ms: predicted_critical_ms,
             accepted: u32::from(result.is_ok()),
             error_code: result.err().map_or(ControlReply::OK, |r| r.code),
         })?;
@@ -225,6 +231,8 @@ fn lockstep(
         Some(w) => Camera::restarted_at(cfg, w.end * cfg.control_period_ns()),
         None => Camera::new(cfg),
     };
+    let (limit_ms, predicted_ms) = live_latency_limit(cfg);
+    camera.limit_live_latency(limit_ms);
     let mut allocs = AllocWindow::default();
     let mut seq = 0u64;
     while let Some(state) = next_state(ports, strategy)? {
@@ -237,7 +245,7 @@ fn lockstep(
         }
         let wake = monotonic_ns();
         let t_ns = state.sim_time_ns;
-        handle_control(ports, &mut camera, t_ns)?;
+        handle_control(ports, &mut camera, t_ns, predicted_ms)?;
         let pose = [state.x_o, state.y_o, state.theta_o];
         let estimate = step_camera(ports, &mut camera, t_ns, pose)?;
         let delay_ms = camera.current_latency_ns() as f64 * 1e-6;
@@ -271,6 +279,8 @@ fn realtime(
 ) -> Result<Camera, ChildError> {
     let period = cfg.control_period_ns();
     let mut camera = Camera::starting_at(cfg, t0);
+    let (limit_ms, predicted_ms) = live_latency_limit(cfg);
+    camera.limit_live_latency(limit_ms);
     let mut cycle = PeriodicCycle::with_first_deadline(t0 + period / 2, period, MissedCycles::Skip);
     let mut allocs = AllocWindow::default();
     let mut truth: Option<(u64, [f64; 3])> = None;
@@ -287,7 +297,7 @@ fn realtime(
             }
             truth = Some((s.seq, [s.x_o, s.y_o, s.theta_o]));
         }
-        handle_control(ports, &mut camera, start.wake_ns)?;
+        handle_control(ports, &mut camera, start.wake_ns, predicted_ms)?;
         if let Some((state_seq, pose)) = truth {
             let estimate = step_camera(ports, &mut camera, start.wake_ns, pose)?;
             if let Some(e) = estimate.filter(|e| Some(e.frame_seq) != last_frame) {

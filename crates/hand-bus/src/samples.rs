@@ -524,6 +524,9 @@ impl ControlReply {
     pub const ERR_DROP_PROBABILITY: u32 = 3;
     /// The receiver cannot change this setting while running.
     pub const ERR_NOT_SUPPORTED: u32 = 4;
+    /// `delay_ms` is beyond what the receiver accepts live: the loop's
+    /// predicted stability margin (see [`ControlReply::max_delay_ms`]).
+    pub const ERR_DELAY_BEYOND_MARGIN: u32 = 5;
 
     /// True when the request was applied.
     pub const fn is_accepted(&self) -> bool {
@@ -538,6 +541,9 @@ impl ControlReply {
             Self::ERR_JITTER => "jitter_ms must be finite, >= 0 and within the receiver's limit",
             Self::ERR_DROP_PROBABILITY => "drop_probability must be finite and within [0, 1]",
             Self::ERR_NOT_SUPPORTED => "the receiver cannot change this setting while running",
+            Self::ERR_DELAY_BEYOND_MARGIN => {
+                "delay_ms is beyond the loop's predicted stability margin (max_delay_ms)"
+            }
             _ => "unknown error code",
         }
     }

@@ -42,12 +42,15 @@ use crate::config::{
 /// accepted, and the [`ControlReply`] error code that says so on the bus.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TimingRefusal {
-    /// `ControlReply::ERR_DELAY`, `ERR_JITTER` or `ERR_DROP_PROBABILITY`.
+    /// `ControlReply::ERR_DELAY`, `ERR_JITTER`, `ERR_DROP_PROBABILITY` or
+    /// `ERR_DELAY_BEYOND_MARGIN`.
     pub code: u32,
     /// `delay_ms`, `jitter_ms` or `drop_probability`.
     pub field: &'static str,
     /// The refused value.
     pub value: f64,
+    /// For `ERR_DELAY_BEYOND_MARGIN`: the largest delay accepted live, ms.
+    pub limit_ms: Option<f64>,
 }
 
 /// The reply's error code that refuses `field`.
@@ -82,6 +85,18 @@ impl TimingRefusal {
             code,
             field: field.change_name(),
             value,
+            limit_ms: None,
+        }
+    }
+
+    /// The refusal of a live delay beyond `limit_ms`, the loop's predicted
+    /// stability margin.
+    pub fn beyond_margin(delay_ms: f64, limit_ms: f64) -> Self {
+        Self {
+            code: ControlReply::ERR_DELAY_BEYOND_MARGIN,
+            field: TimingField::Latency.change_name(),
+            value: delay_ms,
+            limit_ms: Some(limit_ms),
         }
     }
 
@@ -97,19 +112,28 @@ impl From<TimingOutOfRange> for TimingRefusal {
             code: code_of(e.field),
             field: e.field.change_name(),
             value: e.value,
+            limit_ms: None,
         }
     }
 }
 
 impl std::fmt::Display for TimingRefusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} = {} is out of range; accepted: {}",
-            self.field,
-            self.value,
-            self.accepted()
-        )
+        match self.limit_ms {
+            Some(limit) => write!(
+                f,
+                "{} = {} is beyond the loop's predicted stability margin; accepted live: up to {limit:.0} ms \
+                 ([vision] max_inject_delay_ms; a longer delay takes a run of its own, e.g. `supervisor sweep`)",
+                self.field, self.value
+            ),
+            None => write!(
+                f,
+                "{} = {} is out of range; accepted: {}",
+                self.field,
+                self.value,
+                self.accepted()
+            ),
+        }
     }
 }
 
@@ -134,7 +158,9 @@ pub enum InjectionSource {
     Live,
 }
 
-/// One timing change, applied or refused, as the report lists it.
+/// One timing change, applied or refused, as the report lists it. The
+/// values asked for may be anything a request carries, NaN included: they
+/// are written as `null` when not finite, so that the report stays JSON.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InjectionRecord {
     /// When it was handled, s since the run's start (simulated in lockstep).
@@ -142,10 +168,13 @@ pub struct InjectionRecord {
     /// Scheduled or live.
     pub source: InjectionSource,
     /// Asked latency, ms.
+    #[serde(with = "finite_or_null")]
     pub delay_ms: f64,
     /// Asked jitter, ms.
+    #[serde(with = "finite_or_null")]
     pub jitter_ms: f64,
     /// Asked drop probability.
+    #[serde(with = "finite_or_null")]
     pub drop_probability: f64,
     /// Applied (from the next captured frame) or refused.
     pub accepted: bool,
@@ -155,6 +184,24 @@ pub struct InjectionRecord {
     /// The live request's number.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub request_seq: Option<u64>,
+}
+
+/// A number that may be NaN or infinite as JSON: `null` when not finite
+/// (JSON has no NaN), read back as NaN.
+mod finite_or_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
 }
 
 /// Room for this many changes before the log allocates (in a cycle).
@@ -285,6 +332,8 @@ pub struct Camera {
     plan: FaultPlan,
     /// The newest estimate not lost to a camera loss.
     last_kept: Option<Estimate>,
+    /// The largest latency a live change may ask for, ms.
+    live_limit_ms: f64,
     /// Frames delivered but lost to a camera loss.
     lost_to_faults: u64,
     image: Option<ImagePath>,
@@ -364,6 +413,7 @@ impl Camera {
             run_start_ns: epoch_ns,
             plan: cfg.fault_plan(),
             last_kept: None,
+            live_limit_ms: f64::INFINITY,
             lost_to_faults: 0,
             image,
             injections: Vec::with_capacity(schedule.len() + INJECTION_LOG_RESERVE),
@@ -456,7 +506,13 @@ impl Camera {
         source: InjectionSource,
         request_seq: Option<u64>,
     ) -> Result<(), TimingRefusal> {
-        let result = check_timing(delay_ms, jitter_ms, drop_probability).and_then(|()| {
+        let beyond = source == InjectionSource::Live && delay_ms > self.live_limit_ms;
+        let result = if beyond {
+            Err(TimingRefusal::beyond_margin(delay_ms, self.live_limit_ms))
+        } else {
+            check_timing(delay_ms, jitter_ms, drop_probability)
+        };
+        let result = result.and_then(|()| {
             self.delay
                 .set_timing(ms_to_ns(delay_ms), ms_to_ns(jitter_ms), drop_probability)
                 .map_err(|_| {
@@ -479,6 +535,18 @@ impl Camera {
             request_seq,
         });
         result
+    }
+
+    /// Refuses live changes of the latency beyond `limit_ms` (the loop's
+    /// predicted stability margin; scheduled changes are not limited: a
+    /// delay study needs them beyond it).
+    pub fn limit_live_latency(&mut self, limit_ms: f64) {
+        self.live_limit_ms = limit_ms;
+    }
+
+    /// The largest latency a live change may ask for, ms.
+    pub fn live_latency_limit_ms(&self) -> f64 {
+        self.live_limit_ms
     }
 
     /// The timing in force for the next frame: (latency ms, jitter ms, drop

@@ -23,4 +23,5 @@ pub mod episodes;
 pub mod faults;
 pub mod hold;
 pub mod in_process;
+pub mod prediction;
 pub mod signals;

@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use clap::Args;
-use supervisor::inject::{inject, timing_text, InjectOptions, InjectOutcome};
+use supervisor::inject::{inject, margin_warning, timing_text, InjectOptions, InjectOutcome};
 
 use super::REFUSED;
 
@@ -50,6 +50,9 @@ pub fn handle(args: InjectArgs) -> ExitCode {
                 opts.instance,
                 timing_text(&r)
             );
+            if let Some(w) = margin_warning(opts.delay_ms, &r) {
+                eprintln!("supervisor: warning: {w}");
+            }
             ExitCode::SUCCESS
         }
         Ok(InjectOutcome::Refused(r, why)) => {

@@ -1,11 +1,8 @@
 //! The critical delay: where a controller stops being stable, found by
-//! bisection on the delay, and what linear theory predicts for it.
+//! bisection on the delay (linear theory's prediction of it is
+//! `hand_stack::prediction`).
 
 use serde::Serialize;
-
-use hand_model::{integral_static_gain, stp_static_gain, GraspError, GraspSetpoints};
-use hand_stack::closed_loop::StartPoint;
-use hand_stack::config::{ControllerKind, JitterDistribution, StackConfig};
 
 /// The bisection's state for one controller: every result so far, and
 /// from them the bracket [largest stable delay, smallest unstable delay].
@@ -202,109 +199,6 @@ pub fn bisect_with<E>(
             search.record(d, s);
         }
     }
-}
-
-/// Linear theory for one controller at the configured grasp.
-///
-/// Both controllers integrate the vision error: dX/dt = K_I (θ_o^d − θ_o),
-/// where X is θ₁₁^d (STP) or the integral torque (Eq. 12), and the hand
-/// answers X with θ_o = G·X at low frequency, G being the static gain of
-/// the model at the grasp. With the estimate delayed by τ the loop is
-/// dθ_o/dt = −K θ_o(t − τ) + …, K = K_I·|G|, whose characteristic equation
-/// s + K e^{−sτ} = 0 has its roots cross the imaginary axis at s = ±jK
-/// when Kτ = π/2: instability from τ = π/(2K), oscillating with the period
-/// 2π/K = 4τ. The hand's own dynamics add a little phase lag, so the
-/// measured boundary is expected a little below.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct LoopPrediction {
-    /// `stp` or `integral`.
-    pub controller: String,
-    /// G: dθ_o/dθ₁₁^d (STP, rad/rad) or dθ_o/dX (integral, rad/(N·m)),
-    /// from the plant model at the grasp.
-    pub static_gain: f64,
-    /// Its unit.
-    pub static_gain_unit: String,
-    /// K_I of the configuration.
-    pub ki: f64,
-    /// Its unit.
-    pub ki_unit: String,
-    /// K = K_I·|G|, s⁻¹.
-    pub loop_gain_per_s: f64,
-    /// π/(2K): the total loop delay at which linear theory puts the
-    /// boundary, ms.
-    pub critical_delay_ms: f64,
-    /// What the camera adds on average to the configured latency, ms: half
-    /// of (frame period − control period) for the sample-and-hold of a
-    /// camera slower than the loop (0 with the default 1 kHz camera, which
-    /// captures every control sample, so the delay is exactly the latency),
-    /// plus the mean of the jitter.
-    pub camera_extra_delay_ms: f64,
-    /// The latency setting at which theory predicts the boundary:
-    /// `critical_delay_ms − camera_extra_delay_ms`, ms. This is what the
-    /// measured critical delay (a latency setting) is compared with.
-    pub critical_latency_ms: f64,
-    /// 2π/K, the period of the oscillation at the boundary, s.
-    pub oscillation_period_s: f64,
-}
-
-/// [`LoopPrediction`] for `kind` on `cfg` (whose camera and gains count;
-/// its controller kind is replaced by `kind`).
-pub fn predict(cfg: &StackConfig, kind: ControllerKind) -> Result<LoopPrediction, GraspError> {
-    let mut cfg = cfg.clone();
-    cfg.controller.kind = kind;
-    let start = StartPoint::new(&cfg)?;
-    let (gain, gain_unit, ki, ki_unit) = match kind {
-        ControllerKind::Stp => {
-            let g = cfg.stp_gains();
-            let sp = GraspSetpoints {
-                kp_index: g.kp_index,
-                kp_thumb: g.kp_thumb,
-                thumb_squeeze: cfg.thumb_squeeze_rad(),
-            };
-            (
-                stp_static_gain(&start.hand, &sp, &start.grasp)?,
-                "rad/rad (dθ_o/dθ11^d)",
-                g.ki,
-                "1/s",
-            )
-        }
-        ControllerKind::Integral => (
-            integral_static_gain(&start.hand, &start.grasp)?,
-            "rad/(N·m) (dθ_o/dX)",
-            cfg.integral_gains().ki,
-            "N·m/(rad·s)",
-        ),
-    };
-    let k = ki.abs() * gain.abs();
-    let critical_delay_ms = std::f64::consts::FRAC_PI_2 / k * 1e3;
-    let extra = camera_extra_delay_ms(&cfg);
-    Ok(LoopPrediction {
-        controller: kind.as_str().to_string(),
-        static_gain: gain,
-        static_gain_unit: gain_unit.to_string(),
-        ki,
-        ki_unit: ki_unit.to_string(),
-        loop_gain_per_s: k,
-        critical_delay_ms,
-        camera_extra_delay_ms: extra,
-        critical_latency_ms: critical_delay_ms - extra,
-        oscillation_period_s: std::f64::consts::TAU / k,
-    })
-}
-
-/// The camera's mean delay beyond its latency setting, ms (see
-/// [`LoopPrediction::camera_extra_delay_ms`]).
-pub fn camera_extra_delay_ms(cfg: &StackConfig) -> f64 {
-    let v = cfg.vision.resolved();
-    let frame_ms = 1e3 / v.frame_rate_hz;
-    let control_ms = cfg.plant.control_period_ms;
-    let hold = ((frame_ms - control_ms) / 2.0).max(0.0);
-    let jitter_mean = match v.jitter_distribution {
-        JitterDistribution::Uniform => v.jitter_ms / 2.0,
-        JitterDistribution::Normal => v.jitter_ms * (2.0 / std::f64::consts::PI).sqrt(),
-        JitterDistribution::Exponential => v.jitter_ms,
-    };
-    hold + jitter_mean
 }
 
 #[cfg(test)]

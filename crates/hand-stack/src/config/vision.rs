@@ -66,6 +66,12 @@ pub struct VisionConfig {
     /// (`[[vision.delay_schedule]]`): the deterministic twin of `supervisor
     /// inject`, applied through the same path.
     pub delay_schedule: Vec<DelayChange>,
+    /// The largest latency `supervisor inject` may set live, ms. Absent:
+    /// the latency at which linear theory predicts the loop to lose
+    /// stability, π/(2K) (`hand_stack::prediction`); a live injection above
+    /// half of that is accepted with a warning.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_inject_delay_ms: Option<f64>,
 }
 
 /// Accepted maximum of `vision.latency_ms`, of a scheduled `delay_ms` and of
@@ -206,6 +212,7 @@ impl Default for VisionConfig {
             estimator: EstimatorKind::Truth,
             image: ImageSettings::default(),
             delay_schedule: Vec::new(),
+            max_inject_delay_ms: None,
         }
     }
 }
@@ -383,6 +390,15 @@ impl VisionConfig {
         )?;
         check_timing(r.latency_ms, r.jitter_ms, r.drop_probability)
             .map_err(|e| e.at(e.field.vision_path()))?;
+        if let Some(max) = self.max_inject_delay_ms {
+            range(
+                "vision.max_inject_delay_ms",
+                max,
+                0.0,
+                MAX_LATENCY_MS,
+                "ms",
+            )?;
+        }
         range(
             "vision.noise_std_deg",
             r.noise_std_deg,
