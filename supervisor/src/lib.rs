@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod fault_driver;
+pub mod files;
 pub mod hardware;
 pub mod histogram;
 pub mod inject;

@@ -27,7 +27,7 @@ pub enum PlotError {
     #[error("cannot draw the plot: {0}")]
     Draw(String),
     /// The file could not be written.
-    #[error("cannot write the plot {}: {source}", path.display())]
+    #[error("{source}")]
     Write {
         /// Where the plot was to go.
         path: std::path::PathBuf,
@@ -373,7 +373,7 @@ fn dash(svg: String) -> String {
 }
 
 fn write_svg(path: &Path, svg: &str) -> Result<(), PlotError> {
-    std::fs::write(path, svg).map_err(|source| PlotError::Write {
+    crate::files::write_new(path, svg.as_bytes()).map_err(|source| PlotError::Write {
         path: path.to_path_buf(),
         source,
     })

@@ -9,7 +9,7 @@
 //! bit for bit through their CSV files.
 
 use std::fs::File;
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
 use control_laws::Trajectory;
@@ -108,33 +108,63 @@ pub fn timeseries_row(r: &SampleRecord, theta_o_desired: f64) -> TimeseriesRow {
     }
 }
 
-/// Streams rows to `timeseries.csv` through a `BufWriter`; nothing is held
-/// in memory.
+/// Streams rows to `timeseries.csv`: rows are formatted into a batch,
+/// and a batch reaches the file whole (when it grows past
+/// [`TimeseriesWriter::BATCH_BYTES`] or at [`TimeseriesWriter::flush`]).
+/// The file so ends on a whole row: a supervisor killed mid-run leaves
+/// none cut in half, and after a failed write (a full disk) the file is cut
+/// back to the last whole batch ([`TimeseriesWriter::cut_to_whole_rows`]).
 pub struct TimeseriesWriter<W: Write> {
-    out: BufWriter<W>,
+    inner: W,
     sample_period_ns: u64,
+    /// Rows formatted, not yet in the file.
+    batch: String,
+    rows_in_batch: u64,
+    /// Bytes and rows known to be in the file.
+    bytes_written: u64,
+    rows_written: u64,
 }
 
 impl TimeseriesWriter<File> {
-    /// Creates (truncates) `path` and writes the header.
+    /// Creates `path` anew and writes the header.
     pub fn create(path: &Path, sample_period_ns: u64) -> io::Result<Self> {
-        let file = File::create(path).map_err(|e| {
-            io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display()))
-        })?;
-        Self::new(file, sample_period_ns)
+        Self::new(crate::files::create_new(path)?, sample_period_ns)
+    }
+
+    /// After a failed write: drops the batch, and cuts the file back to its
+    /// last whole row (the bytes of a partly written batch go).
+    pub fn cut_to_whole_rows(&mut self) -> io::Result<()> {
+        self.batch.clear();
+        self.rows_in_batch = 0;
+        self.inner.set_len(self.bytes_written)
     }
 }
 
 impl<W: Write> TimeseriesWriter<W> {
+    /// A batch larger than this is handed to the file as the next row
+    /// comes.
+    pub const BATCH_BYTES: usize = 64 * 1024;
+
     /// Wraps `inner` and writes the header. `sample_period_ns` turns a
     /// sample index into the time column.
     pub fn new(inner: W, sample_period_ns: u64) -> io::Result<Self> {
-        let mut out = BufWriter::new(inner);
-        writeln!(out, "{TIMESERIES_HEADER}")?;
-        Ok(Self {
-            out,
+        let mut w = Self {
+            inner,
             sample_period_ns,
-        })
+            batch: String::with_capacity(Self::BATCH_BYTES + 512),
+            rows_in_batch: 0,
+            bytes_written: 0,
+            rows_written: 0,
+        };
+        w.batch.push_str(TIMESERIES_HEADER);
+        w.batch.push('\n');
+        w.flush()?;
+        Ok(w)
+    }
+
+    /// The rows known to be in the file.
+    pub fn rows_written(&self) -> u64 {
+        self.rows_written
     }
 
     /// Writes sample `index`. The time column is `index · period`, written
@@ -144,8 +174,12 @@ impl<W: Write> TimeseriesWriter<W> {
         let t = exact_seconds(index.saturating_mul(self.sample_period_ns));
         let deg = f64::to_degrees;
         let mm = |m: f64| m * 1e3;
+        use std::fmt::Write as _;
+        if self.batch.len() > Self::BATCH_BYTES {
+            self.flush()?;
+        }
         writeln!(
-            self.out,
+            self.batch,
             "{t},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             deg(row.theta_o),
             deg(row.theta_o_desired),
@@ -165,12 +199,32 @@ impl<W: Write> TimeseriesWriter<W> {
             row.vision_delay_ms,
             row.estimate_age_ms,
         )
+        .expect("formatting into a String cannot fail");
+        self.rows_in_batch += 1;
+        Ok(())
     }
 
-    /// Flushes and returns the inner writer. Call it: a `BufWriter` dropped
-    /// without a flush loses its last rows' write errors.
-    pub fn finish(self) -> io::Result<W> {
-        self.out.into_inner().map_err(|e| e.into_error())
+    /// Hands the batch to the file: a supervisor killed after this leaves
+    /// these rows behind, and a full disk is known now. After an error the
+    /// batch stays (see [`TimeseriesWriter::cut_to_whole_rows`]).
+    pub fn flush(&mut self) -> io::Result<()> {
+        if self.batch.is_empty() {
+            return Ok(());
+        }
+        self.inner.write_all(self.batch.as_bytes())?;
+        self.inner.flush()?;
+        self.bytes_written += self.batch.len() as u64;
+        self.rows_written += self.rows_in_batch;
+        self.batch.clear();
+        self.rows_in_batch = 0;
+        Ok(())
+    }
+
+    /// Writes the last batch and returns the inner writer. Call it: rows
+    /// still in the batch are otherwise lost.
+    pub fn finish(mut self) -> io::Result<W> {
+        self.flush()?;
+        Ok(self.inner)
     }
 }
 
@@ -268,8 +322,7 @@ impl Summary {
 
     /// Writes `summary.json`.
     pub fn write_json(&self, path: &Path) -> io::Result<()> {
-        std::fs::write(path, self.to_json_string())
-            .map_err(|e| io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display())))
+        crate::files::write_new(path, self.to_json_string().as_bytes())
     }
 }
 
@@ -554,14 +607,12 @@ pub struct RunDir {
 }
 
 impl RunDir {
-    /// Creates the directory (and its parents) if needed.
+    /// Makes `dir` ready for the report of one run
+    /// ([`prepare_report_dir`](crate::files::prepare_report_dir)): created
+    /// if needed, refused (an `InvalidInput` error) if it cannot hold one,
+    /// an earlier report's files removed.
     pub fn create(dir: &Path) -> io::Result<RunDir> {
-        std::fs::create_dir_all(dir).map_err(|e| {
-            io::Error::new(
-                e.kind(),
-                format!("cannot create the run directory {}: {e}", dir.display()),
-            )
-        })?;
+        crate::files::prepare_report_dir(dir)?;
         Ok(RunDir {
             dir: dir.to_path_buf(),
         })
@@ -595,8 +646,7 @@ impl RunDir {
             "# Effective configuration of this run: every field, defaults included.\n{}",
             config.to_toml_string()
         );
-        std::fs::write(&path, text)
-            .map_err(|e| io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display())))
+        crate::files::write_new(&path, text.as_bytes())
     }
 }
 

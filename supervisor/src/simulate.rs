@@ -19,6 +19,9 @@ use std::time::Instant;
 /// Why a simulation could not run or could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// `--out` cannot hold a report (exit code 2: nothing ran).
+    #[error("{0}")]
+    OutDir(std::io::Error),
     /// No initial grasp exists for this configuration.
     #[error("{0}")]
     Grasp(#[from] GraspError),
@@ -45,7 +48,7 @@ pub struct SimulateReport {
 /// writes the run's files into `out`: `timeseries.csv`, `summary.json`,
 /// `fig3.svg`, `config.toml`.
 pub fn simulate(cfg: &StackConfig, out: &Path) -> Result<SimulateReport, SimError> {
-    let dir = RunDir::create(out)?;
+    let dir = RunDir::create(out).map_err(SimError::OutDir)?;
     dir.write_config(cfg)?;
     let start = StartPoint::new(cfg)?;
     let mut run = InProcessLoop::new(cfg, &start);

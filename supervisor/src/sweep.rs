@@ -273,7 +273,7 @@ impl PointRunner for LockstepRunner {
             std::fs::remove_file(&summary)?;
         }
         let config = out_dir.join("point.toml");
-        std::fs::write(&config, cfg.to_toml_string())?;
+        crate::files::write_new(&config, cfg.to_toml_string().as_bytes())?;
         let output = std::process::Command::new(&self.exe)
             .args(["run", "--mode", "lockstep", "--instance", instance])
             .arg("--config")
@@ -973,8 +973,7 @@ fn write_json(path: &Path, value: &serde_json::Value) -> std::io::Result<()> {
 
 /// Writes `text` to `path`, saying which file could not be written.
 fn write_text(path: &Path, text: &str) -> std::io::Result<()> {
-    std::fs::write(path, text)
-        .map_err(|e| std::io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display())))
+    crate::files::write_new(path, text.as_bytes())
 }
 
 /// `sweep.csv`: [`SWEEP_CSV_HEADER`] and one row per point, numbers with

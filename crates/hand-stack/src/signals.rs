@@ -15,8 +15,15 @@ extern "C" fn on_signal(signal: libc::c_int) {
     STOP.store(true, Ordering::Relaxed);
 }
 
-/// Installs the handler for SIGINT and SIGTERM.
+/// Installs the handler for SIGINT and SIGTERM, and ignores SIGXFSZ: a
+/// file grown past the file-size limit is then a write error the process
+/// reports (and stops on, as on a full disk) rather than a core dump that
+/// takes the rest of the report with it.
 pub fn install_stop_handlers() {
+    // SAFETY: SIG_IGN is a valid disposition for SIGXFSZ.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     for signal in [libc::SIGINT, libc::SIGTERM] {
         // SAFETY: a zeroed sigaction is a valid "no flags, empty mask"
         // value; the handler is an `extern "C" fn(c_int)` that only touches

@@ -13,7 +13,6 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
@@ -344,11 +343,13 @@ pub(super) fn write_all(
 ) -> Result<(), BenchError> {
     let json = serde_json::to_string_pretty(report)?;
     let path = dir.join("bench.json");
-    std::fs::write(&path, json + "\n").map_err(io_err(format!("writing {}", path.display())))?;
+    crate::files::write_new(&path, (json + "\n").as_bytes())
+        .map_err(io_err(format!("writing {}", path.display())))?;
 
     for m in measured {
         let path = dir.join(format!("{}.hgrm", m.row.id));
-        let f = File::create(&path).map_err(io_err(format!("creating {}", path.display())))?;
+        let f = crate::files::create_new(&path)
+            .map_err(io_err(format!("creating {}", path.display())))?;
         write_hgrm(&m.hist, BufWriter::new(f), 1000.0)
             .map_err(io_err(format!("writing {}", path.display())))?;
     }
@@ -370,7 +371,7 @@ pub(super) fn write_all(
     )?;
 
     let path = dir.join("bench.md");
-    std::fs::write(&path, markdown(report))
+    crate::files::write_new(&path, markdown(report).as_bytes())
         .map_err(io_err(format!("writing {}", path.display())))?;
     Ok(())
 }

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use supervisor::simulate::simulate;
+use supervisor::simulate::{simulate, SimError};
 
-use super::{load_config, ControllerArg, Overrides};
+use super::{load_config, ControllerArg, Overrides, REFUSED};
 
 /// The arguments of `supervisor simulate`.
 #[derive(Args)]
@@ -41,7 +41,10 @@ pub fn handle(args: SimulateArgs) -> ExitCode {
         Ok(r) => r,
         Err(e) => {
             eprintln!("supervisor: {e}");
-            return ExitCode::FAILURE;
+            return match e {
+                SimError::OutDir(_) => ExitCode::from(REFUSED),
+                _ => ExitCode::FAILURE,
+            };
         }
     };
     let s = &report.summary;

@@ -131,7 +131,8 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let bus = Bus::open(instance, "supervisor")?;
     let ports = Ports::open(&bus, cfg)?;
 
-    let dir = RunDir::create(&opts.out)?;
+    // Refused before anything starts: the directory cannot hold a report.
+    let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
     dir.write_config(cfg)?;
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     let mut rec = Recorder::new(cfg, mode, writer);
@@ -140,7 +141,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let (mut children, failed_start) =
         Children::start(&binaries, &dir.config_toml(), instance, mode);
     children.announce(instance, mode);
-    let (end, last_rows) = phases::run_phases(
+    let end = phases::run_phases(
         cfg,
         &ports,
         &mut rec,
@@ -148,9 +149,17 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
         failed_start,
         setup_began,
     );
-    let outcome = report::write_report(cfg, &start, &dir, rec, &children, end)?;
-    last_rows?;
-    Ok(outcome)
+    // A full disk stopped the run: the report says how far it got, and
+    // the run fails with the one message that says what to do.
+    let write_failure = rec.write_failure.clone();
+    let outcome = report::write_report(cfg, &start, &dir, rec, &children, end);
+    match (write_failure, outcome) {
+        (None, outcome) => Ok(outcome?),
+        (Some(why), Ok(_)) => Err(RunError::Io(std::io::Error::other(why))),
+        (Some(why), Err(e)) => Err(RunError::Io(std::io::Error::other(format!(
+            "{why}; the rest of the report could not be written either: {e}"
+        )))),
+    }
 }
 
 /// Removes the iceoryx2 resources that dead processes left, saying so.

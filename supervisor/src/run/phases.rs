@@ -48,6 +48,9 @@ pub(super) struct RunEnd {
 enum Halt {
     Failed(ChildFailure),
     Interrupted(i32),
+    /// `timeseries.csv` could not be written (see
+    /// [`Recorder::write_failure`]).
+    WriteFailed,
 }
 
 /// Takes the children through set-up, start, recording and stop.
@@ -55,9 +58,9 @@ enum Halt {
 /// (the others are then only stopped); `setup_began_ns`: when the first was
 /// started.
 ///
-/// Returns how the run ended, and apart from it the result of writing the
-/// last rows: a row that cannot be written (a full disk) must not cost the
-/// rest of the report.
+/// Returns how the run ended; a row that could not be written (a full
+/// disk) is in [`Recorder::write_failure`], and must not cost the rest of
+/// the report.
 pub(super) fn run_phases(
     cfg: &StackConfig,
     ports: &Ports,
@@ -65,7 +68,7 @@ pub(super) fn run_phases(
     children: &mut Children,
     failed_start: Option<ChildFailure>,
     setup_began_ns: u64,
-) -> (RunEnd, std::io::Result<u64>) {
+) -> RunEnd {
     let mut wall = Instant::now();
     let mut t0 = 0;
     let halt = match failed_start {
@@ -81,11 +84,11 @@ pub(super) fn run_phases(
         }
     };
     let wall_s = wall.elapsed().as_secs_f64();
-    let last_rows = stop(cfg, ports, rec, children);
+    stop(cfg, ports, rec, children);
     let (failure, interrupted) = match halt {
-        None => (None, None),
         Some(Halt::Failed(f)) => (Some(f), None),
         Some(Halt::Interrupted(sig)) => (None, Some(sig)),
+        Some(Halt::WriteFailed) | None => (None, None),
     };
     // A child that crashed while being stopped is still a failure.
     let failure = failure.or_else(|| children.crashed(t0));
@@ -94,7 +97,7 @@ pub(super) fn run_phases(
         interrupted,
         wall_s,
     };
-    (end, last_rows)
+    end
 }
 
 /// Takes every sample that arrived into the recorder; a child whose
@@ -179,8 +182,9 @@ fn record(
         if let Err(e) = take_samples(ports, rec, children) {
             eprintln!("supervisor: {e}");
         }
-        if let Err(e) = rec.write_rows() {
-            eprintln!("supervisor: writing the timeseries failed: {e}");
+        let _ = rec.write_rows();
+        if rec.write_failure.is_some() {
+            break Some(Halt::WriteFailed);
         }
         if mode == Mode::Lockstep && rec.next_row > acked {
             acked = rec.next_row;
@@ -336,7 +340,7 @@ fn stop(
     ports: &Ports,
     rec: &mut Recorder,
     children: &mut Children,
-) -> std::io::Result<u64> {
+) {
     // In real time the plant holds the hand: once the controller is gone it
     // must reach its safe output, and that is recorded.
     let plant_patience = (rec.mode == Mode::Realtime)
@@ -346,10 +350,6 @@ fn stop(
         rec.at_safe_output()
     });
     let _ = take_samples(ports, rec, children);
-    let rows = rec.write_rows();
-    if let Err(e) = &rows {
-        eprintln!("supervisor: the last rows could not be written: {e}");
-    }
+    let _ = rec.write_rows();
     children.handle_events();
-    rows
 }

@@ -130,6 +130,9 @@ pub(super) struct Recorder {
     last_state_seq: Option<u64>,
     /// Plant states that never arrived.
     pub(super) state_gaps: u64,
+    /// Why `timeseries.csv` could not be written, once it could not: the
+    /// run then stops, and no row is tried again.
+    pub(super) write_failure: Option<String>,
 }
 
 impl Recorder {
@@ -165,6 +168,7 @@ impl Recorder {
             drives_stopped_seq: None,
             last_state_seq: None,
             state_gaps: 0,
+            write_failure: None,
         }
     }
 
@@ -231,8 +235,14 @@ impl Recorder {
     }
 
     /// Writes the rows of the records taken: they come in sample order
-    /// from the one plant, each once. Returns how many were written.
+    /// from the one plant, each once, and reach the file before this
+    /// returns. Returns how many were written; the first failure is kept in
+    /// [`Recorder::write_failure`] and nothing more is written after it.
     pub(super) fn write_rows(&mut self) -> std::io::Result<u64> {
+        if self.write_failure.is_some() {
+            self.records.clear();
+            return Ok(0);
+        }
         let mut written = 0;
         while let Some(r) = self.records.pop_front() {
             let k = r.state.seq;
@@ -244,16 +254,33 @@ impl Recorder {
             let t_s = record.t_ns as f64 * 1e-9;
             let row = timeseries_row(&record, self.trajectory.desired(t_s));
             if let Err(e) = self.writer.write_row(k, &row) {
-                // The row stays to be written again, should the caller try.
-                self.records.push_front(r);
-                return Err(e);
+                return Err(self.failed(e));
             }
             self.summary.push(&row);
             self.rows.push(row);
             self.next_row = k + 1;
             written += 1;
         }
+        if written > 0 {
+            self.writer.flush().map_err(|e| self.failed(e))?;
+        }
         Ok(written)
+    }
+
+    /// Keeps the first write failure, and says what it cost.
+    fn failed(&mut self, e: std::io::Error) -> std::io::Error {
+        self.records.clear();
+        let cut = match self.writer.cut_to_whole_rows() {
+            Ok(()) => String::new(),
+            Err(c) => format!(" (and its last row may be cut: {c})"),
+        };
+        let why = format!(
+            "writing timeseries.csv failed after {} rows ({e}){cut}; the run was stopped \
+             (the children in order, the plant last); free space on that file system, or give --out another, and run again",
+            self.writer.rows_written()
+        );
+        self.write_failure = Some(why.clone());
+        std::io::Error::new(e.kind(), why)
     }
 
     /// Takes child `index`'s record of one cycle, if the cycle belongs to

@@ -82,6 +82,8 @@ struct RowCounts {
     written: u64,
     next_row: u64,
     plant_state_gaps: u64,
+    /// Why `timeseries.csv` stops early, if it does.
+    write_failure: Option<String>,
 }
 
 /// Writes the report of the run `cfg` started from `start` into `dir`, from
@@ -108,9 +110,15 @@ pub(super) fn write_report(
         grasp_lost_seq,
         samples,
         state_gaps,
+        write_failure,
         ..
     } = rec;
-    writer.finish()?;
+    // After a write failure the file's end is lost anyway; the rest of the
+    // report is still worth writing.
+    let finished = writer.finish();
+    if write_failure.is_none() {
+        finished?;
+    }
     watchdog.close();
     let plant_done = children.done(PLANT);
     let stopped = stop_reason(plant_done, drives_stopped_at_s);
@@ -159,6 +167,7 @@ pub(super) fn write_report(
         written: summary.samples,
         next_row,
         plant_state_gaps: state_gaps,
+        write_failure,
     };
     insert(
         &mut summary,
@@ -263,15 +272,6 @@ fn camera_sections(children: &Children) -> Vec<(&'static str, Value)> {
 fn write_histograms(dir: &Path, mode: Mode, named: &[(&str, &Histogram<u64>)]) -> io::Result<()> {
     std::fs::create_dir_all(dir)
         .map_err(|e| io::Error::new(e.kind(), format!("cannot create {}: {e}", dir.display())))?;
-    // A previous run into the same directory may have left histograms
-    // this run does not write (lockstep has no wake-up latencies).
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for e in entries.flatten() {
-            if e.path().extension().is_some_and(|x| x == "hgrm") {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
     let non_empty: Vec<(&str, &Histogram<u64>)> = named
         .iter()
         .filter(|(_, h)| !h.is_empty())
@@ -279,9 +279,7 @@ fn write_histograms(dir: &Path, mode: Mode, named: &[(&str, &Histogram<u64>)]) -
         .collect();
     for (name, h) in &non_empty {
         let path = dir.join(format!("{name}.hgrm"));
-        let file = std::fs::File::create(&path).map_err(|e| {
-            io::Error::new(e.kind(), format!("cannot create {}: {e}", path.display()))
-        })?;
+        let file = crate::files::create_new(&path)?;
         write_hgrm(h, io::BufWriter::new(file), 1000.0)?;
     }
     if !non_empty.is_empty() {
@@ -383,6 +381,7 @@ fn run_section(
         "rows_missing": rows.expected.saturating_sub(rows.written),
         "next_row": rows.next_row,
         "plant_state_gaps": rows.plant_state_gaps,
+        "timeseries_write_failure": rows.write_failure,
         "realtime_scheduling_granted": all_granted && children.len() == 3,
         "interrupted": end.interrupted.map(signals::signal_name),
         "failure": end.failure,

@@ -29,7 +29,7 @@ const LOG_FLOOR_FRACTION: f64 = 1e-4;
 /// Writes the plot of `points` (any order) to `path`.
 pub fn plot_sweep(points: &[PointMetrics], path: &Path) -> Result<(), PlotError> {
     let svg = sweep_svg(points)?;
-    std::fs::write(path, svg).map_err(|source| PlotError::Write {
+    crate::files::write_new(path, svg.as_bytes()).map_err(|source| PlotError::Write {
         path: path.to_path_buf(),
         source,
     })

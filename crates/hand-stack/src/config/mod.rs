@@ -103,6 +103,39 @@ pub struct StackConfig {
     pub faults: Vec<Fault>,
 }
 
+/// A configuration file is text of a few kilobytes; anything past this is
+/// not one (a device, a log given by mistake).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// Reads a configuration file: a regular file of at most
+/// [`MAX_CONFIG_BYTES`]. A FIFO, a device or a directory is refused at
+/// once: opened without blocking and looked at before a byte is read, so a
+/// `--config` pointing at one neither hangs nor reads forever.
+fn read_config_text(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)?;
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file; give a TOML file such as the report's config.toml",
+        ));
+    }
+    let mut text = String::new();
+    file.take(MAX_CONFIG_BYTES + 1).read_to_string(&mut text)?;
+    if text.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("larger than {MAX_CONFIG_BYTES} bytes, too large to be a configuration"),
+        ));
+    }
+    Ok(text)
+}
+
 impl StackConfig {
     /// Reads and validates `stack.toml`; `None` gives the defaults, which
     /// are the paper's experiment.
@@ -112,7 +145,7 @@ impl StackConfig {
             config.validate()?;
             return Ok(config);
         };
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = read_config_text(path).map_err(|source| ConfigError::Read {
             path: path.to_path_buf(),
             source,
         })?;
@@ -668,5 +701,25 @@ mod tests {
         assert!(matches!(e, ConfigError::Read { .. }));
         assert!(e.to_string().contains("/nonexistent/stack.toml"), "{e}");
         assert_eq!(ConfigError::EXIT_CODE, 2);
+    }
+
+    #[test]
+    fn a_device_a_fifo_or_a_huge_file_is_refused_without_hanging() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("config.fifo");
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+        assert!(made.success());
+        let huge = dir.path().join("huge.toml");
+        std::fs::write(&huge, "#".repeat(MAX_CONFIG_BYTES as usize + 1)).unwrap();
+        for (path, says) in [
+            (Path::new("/dev/zero"), "not a regular file"),
+            (fifo.as_path(), "not a regular file"),
+            (dir.path(), "not a regular file"),
+            (huge.as_path(), "too large"),
+        ] {
+            let e = StackConfig::load(Some(path)).unwrap_err();
+            assert!(matches!(e, ConfigError::Read { .. }), "{e}");
+            assert!(e.to_string().contains(says), "{}: {e}", path.display());
+        }
     }
 }
