@@ -323,7 +323,8 @@ fn live_delays_are_judged_against_the_stability_margin_and_nan_keeps_the_report(
     assert_eq!(warned.status.code(), Some(0));
     let w = String::from_utf8_lossy(&warned.stderr);
     assert!(
-        w.contains("warning") && w.contains("above half the loop's predicted critical delay (1471 ms"),
+        w.contains("warning")
+            && w.contains("above half the loop's predicted critical delay (1471 ms"),
         "{w}"
     );
 
@@ -342,11 +343,17 @@ fn live_delays_are_judged_against_the_stability_margin_and_nan_keeps_the_report(
 
     assert_eq!(run.wait().code(), Some(0), "the real-time run failed");
     let s = summary(&out);
-    let inj = s["injections"].as_array().expect("the injections survive a NaN");
+    let inj = s["injections"]
+        .as_array()
+        .expect("the injections survive a NaN");
     assert_eq!(inj.len(), 3, "{inj:?}");
     assert_eq!(inj[0]["accepted"], true);
     assert_eq!(inj[1]["accepted"], false);
     assert_eq!(inj[2]["accepted"], false);
     assert!(inj[2]["delay_ms"].is_null(), "{}", inj[2]);
-    assert!(s["vision"]["frames_captured"].as_u64() > Some(0), "{}", s["vision"]);
+    assert!(
+        s["vision"]["frames_captured"].as_u64() > Some(0),
+        "{}",
+        s["vision"]
+    );
 }

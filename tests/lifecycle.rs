@@ -210,7 +210,11 @@ fn a_second_stack_on_a_running_instance_is_refused_and_the_first_goes_on() {
     assert_eq!(second.code(), Some(2), "{}", second.stderr);
     let expected = format!("its supervisor is process {}", first.pid());
     assert!(second.stderr.contains(&expected), "{}", second.stderr);
-    assert!(!second.stderr.contains("started plant"), "{}", second.stderr);
+    assert!(
+        !second.stderr.contains("started plant"),
+        "{}",
+        second.stderr
+    );
 
     // A second plant on its own: refused too, naming the running plant.
     let config = write_config(&dir, "stack.toml", "");
@@ -227,7 +231,11 @@ fn a_second_stack_on_a_running_instance_is_refused_and_the_first_goes_on() {
         "{stderr}"
     );
 
-    assert_eq!(first.wait().code(), Some(0), "the first stack was disturbed");
+    assert_eq!(
+        first.wait().code(),
+        Some(0),
+        "the first stack was disturbed"
+    );
     let s = summary(&first_out);
     assert_eq!(s["grasp_lost"], false);
     assert_eq!(s["run"]["rows_missing"], 0);

@@ -13,7 +13,11 @@ fn assert_whole_consecutive_rows(rows: &[Vec<f64>]) {
     let width = supervisor::report::TIMESERIES_HEADER.split(',').count();
     for (k, r) in rows.iter().enumerate() {
         assert_eq!(r.len(), width, "row {k} is cut: {r:?}");
-        assert!((r[0] - k as f64 * PERIOD_S).abs() < 1e-9, "row {k} at t = {}", r[0]);
+        assert!(
+            (r[0] - k as f64 * PERIOD_S).abs() < 1e-9,
+            "row {k} at t = {}",
+            r[0]
+        );
     }
 }
 
@@ -28,7 +32,10 @@ fn a_reused_report_directory_holds_only_the_new_report() {
     let dir = TempDir::new("reuse");
     let out = dir.join("report");
     let instance = unique_instance("reuse");
-    let first = run_supervisor(&strs(&run_args(&out, "realtime", "0.5", None, &instance)), &[]);
+    let first = run_supervisor(
+        &strs(&run_args(&out, "realtime", "0.5", None, &instance)),
+        &[],
+    );
     assert_eq!(first.code(), Some(0), "{}", first.stderr);
     assert!(out.join("histograms/plant_wakeup.hgrm").exists());
     std::fs::write(out.join("notes.txt"), "mine").unwrap();
@@ -37,14 +44,23 @@ fn a_reused_report_directory_holds_only_the_new_report() {
     std::fs::remove_file(out.join("summary.json")).unwrap();
     std::os::unix::fs::symlink(&victim, out.join("summary.json")).unwrap();
 
-    let second = run_supervisor(&strs(&run_args(&out, "lockstep", "0.2", None, &instance)), &[]);
+    let second = run_supervisor(
+        &strs(&run_args(&out, "lockstep", "0.2", None, &instance)),
+        &[],
+    );
     assert_eq!(second.code(), Some(0), "{}", second.stderr);
     let rows = timeseries(&out);
     assert_eq!(rows.len(), 200);
     assert_whole_consecutive_rows(&rows);
     assert_eq!(summary(&out)["run"]["mode"], "lockstep");
-    assert!(!out.join("histograms/plant_wakeup.hgrm").exists(), "a stale histogram was left");
-    assert_eq!(std::fs::read_to_string(out.join("notes.txt")).unwrap(), "mine");
+    assert!(
+        !out.join("histograms/plant_wakeup.hgrm").exists(),
+        "a stale histogram was left"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("notes.txt")).unwrap(),
+        "mine"
+    );
     assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
 }
 
@@ -55,12 +71,24 @@ fn an_out_that_is_a_file_is_refused_and_kept() {
     let dir = TempDir::new("outfile");
     let out = dir.join("not-a-dir");
     std::fs::write(&out, "keep me").unwrap();
-    let r = run_supervisor(&strs(&run_args(&out, "lockstep", "0.2", None, "outfile")), &[]);
+    let r = run_supervisor(
+        &strs(&run_args(&out, "lockstep", "0.2", None, "outfile")),
+        &[],
+    );
     assert_eq!(r.code(), Some(2), "{}", r.stderr);
     assert!(r.stderr.contains("is not a directory"), "{}", r.stderr);
     assert!(!r.stderr.contains("started plant"), "{}", r.stderr);
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "keep me");
-    let s = run_supervisor(&["simulate", "--out", out.to_str().unwrap(), "--duration", "0.1"], &[]);
+    let s = run_supervisor(
+        &[
+            "simulate",
+            "--out",
+            out.to_str().unwrap(),
+            "--duration",
+            "0.1",
+        ],
+        &[],
+    );
     assert_eq!(s.code(), Some(2), "{}", s.stderr);
     assert!(s.stderr.contains("is not a directory"), "{}", s.stderr);
 }
@@ -73,13 +101,19 @@ fn a_killed_supervisor_leaves_whole_rows() {
     let dir = TempDir::new("killed");
     let out = dir.join("report");
     let instance = unique_instance("killed");
-    let mut sup = spawn_supervisor_piped(&strs(&run_args(&out, "lockstep", "600", None, &instance)), &[]);
+    let mut sup = spawn_supervisor_piped(
+        &strs(&run_args(&out, "lockstep", "600", None, &instance)),
+        &[],
+    );
     sup.line_containing("run started");
     let csv = out.join("timeseries.csv");
     let deadline = std::time::Instant::now() + PATIENCE;
     // Until rows reach the file (a loaded machine may take a while).
     while std::fs::metadata(&csv).map_or(0, |m| m.len()) < 20_000 {
-        assert!(std::time::Instant::now() < deadline, "no rows reached the file");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no rows reached the file"
+        );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     // SAFETY: our own child.
@@ -124,16 +158,28 @@ fn a_full_file_system_stops_the_run_with_one_message() {
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
     let limit = std::fs::metadata(&csv).unwrap().len() + 40_000;
-    let lim = libc::rlimit { rlim_cur: limit, rlim_max: libc::RLIM_INFINITY };
+    let lim = libc::rlimit {
+        rlim_cur: limit,
+        rlim_max: libc::RLIM_INFINITY,
+    };
     // SAFETY: lowering the soft file-size limit of our own child.
     let set = unsafe { libc::prlimit(pid, libc::RLIMIT_FSIZE, &lim, std::ptr::null_mut()) };
     assert_eq!(set, 0, "prlimit: {}", std::io::Error::last_os_error());
-    let output = child.wait_with_output().expect("waiting for the supervisor");
+    let output = child
+        .wait_with_output()
+        .expect("waiting for the supervisor");
     let stderr = String::from_utf8_lossy(&output.stderr);
     eprintln!("{stderr}");
     assert_eq!(output.status.code(), Some(1), "{stderr}");
-    assert_eq!(stderr.matches("writing timeseries.csv failed").count(), 1, "{stderr}");
-    assert!(stderr.contains("free space on that file system"), "{stderr}");
+    assert_eq!(
+        stderr.matches("writing timeseries.csv failed").count(),
+        1,
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("free space on that file system"),
+        "{stderr}"
+    );
     for p in pids {
         assert!(!process_alive(p), "child {p} outlived the run");
     }
@@ -141,7 +187,9 @@ fn a_full_file_system_stops_the_run_with_one_message() {
     assert!(rows.len() >= 50, "{} rows", rows.len());
     assert_whole_consecutive_rows(&rows);
     let s = summary(&out);
-    let why = s["run"]["timeseries_write_failure"].as_str().expect("the failure in the summary");
+    let why = s["run"]["timeseries_write_failure"]
+        .as_str()
+        .expect("the failure in the summary");
     assert!(why.contains("File too large"), "{why}");
 }
 
@@ -151,10 +199,17 @@ fn a_full_file_system_stops_the_run_with_one_message() {
 fn a_config_that_is_not_a_file_is_refused() {
     let dir = TempDir::new("cfgdev");
     let fifo = dir.join("config.fifo");
-    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
     let out = dir.join("report");
     for config in [std::path::Path::new("/dev/zero"), fifo.as_path()] {
-        let r = run_supervisor(&strs(&run_args(&out, "lockstep", "0.2", Some(config), "cfgdev")), &[]);
+        let r = run_supervisor(
+            &strs(&run_args(&out, "lockstep", "0.2", Some(config), "cfgdev")),
+            &[],
+        );
         assert_eq!(r.code(), Some(2), "{}", r.stderr);
         assert!(r.stderr.contains("not a regular file"), "{}", r.stderr);
         assert!(!out.exists());

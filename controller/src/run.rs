@@ -51,7 +51,7 @@ use hand_stack::child::{
     READY_PREFIX,
 };
 use hand_stack::closed_loop::{CommandInfo, ControllerSim, StartPoint};
-use hand_stack::config::{RealtimeConfig, Mode, StackConfig};
+use hand_stack::config::{Mode, RealtimeConfig, StackConfig};
 use hand_stack::convert::{command_sample, estimate_at_use, joint_reading};
 use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
 

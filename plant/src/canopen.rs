@@ -72,7 +72,7 @@ use hand_stack::child::{
     READY_PREFIX,
 };
 use hand_stack::closed_loop::{JointReading, StartPoint};
-use hand_stack::config::{RealtimeConfig, Mode, StackConfig};
+use hand_stack::config::{Mode, RealtimeConfig, StackConfig};
 use hand_stack::faults::FaultPlan;
 use hand_stack::hold::{initial_command, Applied};
 

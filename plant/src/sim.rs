@@ -47,7 +47,7 @@ use hand_stack::child::{
     LOCKSTEP_WINDOW, READY_PREFIX,
 };
 use hand_stack::closed_loop::{JointReading, PlantSim, StartPoint};
-use hand_stack::config::{RealtimeConfig, Mode, StackConfig};
+use hand_stack::config::{Mode, RealtimeConfig, StackConfig};
 use hand_stack::convert::state_from_observation;
 use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
 

@@ -30,7 +30,8 @@ const HISTOGRAM_FILES: &[&str] = &["hgrm", "svg"];
 
 /// Creates `path` anew for writing (see the module documentation).
 pub fn create_new(path: &Path) -> io::Result<File> {
-    let failed = |e: io::Error| io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display()));
+    let failed =
+        |e: io::Error| io::Error::new(e.kind(), format!("cannot write {}: {e}", path.display()));
     match std::fs::remove_file(path) {
         Ok(()) => {}
         Err(e) if e.kind() == io::ErrorKind::NotFound => {}
@@ -131,7 +132,10 @@ mod tests {
         assert!(!dir.join("timeseries.csv").exists());
         assert!(!dir.join("summary.json").exists());
         assert!(!dir.join("histograms").exists());
-        assert_eq!(std::fs::read_to_string(dir.join("notes.txt")).unwrap(), "mine");
+        assert_eq!(
+            std::fs::read_to_string(dir.join("notes.txt")).unwrap(),
+            "mine"
+        );
         assert!(!dir.join(".hand-stack-write-probe").exists());
     }
 
@@ -141,8 +145,13 @@ mod tests {
         let file = d.path().join("a-file");
         std::fs::write(&file, "x").unwrap();
         let e = prepare_report_dir(&file).unwrap_err().to_string();
-        assert!(e.contains("is not a directory") && e.contains("give a directory"), "{e}");
-        let e = prepare_report_dir(&file.join("below")).unwrap_err().to_string();
+        assert!(
+            e.contains("is not a directory") && e.contains("give a directory"),
+            "{e}"
+        );
+        let e = prepare_report_dir(&file.join("below"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cannot be used"), "{e}");
     }
 
@@ -156,6 +165,9 @@ mod tests {
         write_new(&report, b"{}").unwrap();
         assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
         assert_eq!(std::fs::read_to_string(&report).unwrap(), "{}");
-        assert!(!std::fs::symlink_metadata(&report).unwrap().file_type().is_symlink());
+        assert!(!std::fs::symlink_metadata(&report)
+            .unwrap()
+            .file_type()
+            .is_symlink());
     }
 }

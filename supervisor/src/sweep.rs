@@ -50,10 +50,10 @@ use serde::Serialize;
 use crate::report::{RunDir, Summary};
 use crate::simulate::simulate;
 use critical::{Bisection, BisectionOutcome};
-use hand_stack::prediction::{predict, LoopPrediction};
 use hand_stack::config::{
     ConfigError, ControllerKind, StackConfig, StaircaseConfig, TrajectoryConfig,
 };
+use hand_stack::prediction::{predict, LoopPrediction};
 use metrics::{
     classify, overshoot_deg, read_trace, settling_time_s, Stability, StabilityCriteria, StepInput,
 };

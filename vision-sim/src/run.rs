@@ -58,7 +58,7 @@ use hand_stack::child::{
     wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
     VisionCounters, READY_PREFIX,
 };
-use hand_stack::config::{RealtimeConfig, EstimatorKind, Mode, StackConfig};
+use hand_stack::config::{EstimatorKind, Mode, RealtimeConfig, StackConfig};
 use hand_stack::convert::estimate_sample;
 use hand_stack::faults::FaultProcess;
 use hand_stack::prediction::live_latency_limit;

@@ -476,3 +476,36 @@ fn frames_are_written_and_read_in_place() {
     let too_big = publisher.publish_frame(0, 0, 641, 480, |_| Ok::<(), BusError>(()));
     assert!(too_big.unwrap_err().to_string().contains("does not fit"));
 }
+
+/// A wait whose time out is under a microsecond returns (timed out): a
+/// time out truncated to zero is taken by the kernel as "no time out" (the
+/// plant froze for a whole controller stop on iceoryx2's socket time out).
+/// With nobody publishing, such a wait would block for ever; the thread
+/// turns a hang into a failure.
+#[test]
+fn a_wait_of_less_than_a_microsecond_times_out() {
+    let (done, finished) = std::sync::mpsc::channel();
+    let instance = unique_instance("submicro");
+    std::thread::spawn(move || {
+        let bus = Bus::open(&instance, "plant").unwrap();
+        let sub = bus.subscriber(&bus.names().plant_state()).unwrap();
+        // Time outs from 0 to 20 µs in 25 ns steps: whatever this
+        // machine's cost of the check before the wait, some of them leave
+        // less than a microsecond to wait when the wait begins.
+        let outcomes: Vec<WaitOutcome> = (0..800u64)
+            .map(|i| {
+                sub.wait(WaitStrategy::Block, Duration::from_nanos(i * 25))
+                    .unwrap()
+            })
+            .collect();
+        done.send(outcomes).unwrap();
+    });
+    let outcomes = finished
+        .recv_timeout(Duration::from_secs(60))
+        .expect("a sub-microsecond wait blocked instead of timing out");
+    assert_eq!(outcomes.len(), 800);
+    assert!(
+        outcomes.iter().all(|o| *o == WaitOutcome::TimedOut),
+        "{outcomes:?}"
+    );
+}

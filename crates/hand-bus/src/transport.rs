@@ -730,10 +730,18 @@ impl<T: BusSample> Subscriber<T> {
             if now >= deadline_ns {
                 return Ok(WaitOutcome::TimedOut);
             }
-            let remaining = Duration::from_nanos(deadline_ns - now);
-            match listener.timed_wait(|_| {}, remaining) {
-                Ok(_) => {}
-                Err(ListenerWaitError::InterruptSignal) => return Ok(WaitOutcome::Interrupted),
+            match wait_readable(listener, deadline_ns - now) {
+                Ok(false) => {}
+                // Notified: take the notifications (without blocking), so
+                // the next wait sleeps until the next one.
+                Ok(true) => match listener.try_wait(|_| {}) {
+                    Ok(_) => {}
+                    Err(ListenerWaitError::InterruptSignal) => return Ok(WaitOutcome::Interrupted),
+                    Err(e) => return Err(self.err("taking the notifications", e.to_string())),
+                },
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {
+                    return Ok(WaitOutcome::Interrupted)
+                }
                 Err(e) => return Err(self.err("waiting on the event", e.to_string())),
             }
         }
@@ -747,6 +755,38 @@ impl<T: BusSample> Subscriber<T> {
     /// The service name.
     pub fn service_name(&self) -> &str {
         &self.service
+    }
+}
+
+/// Waits until `listener` has a notification or `timeout_ns` has passed;
+/// `Ok(true)` when notified. `ppoll` on the listener's descriptor, not the
+/// listener's own `timed_wait`: that one times out through the socket's
+/// `SO_RCVTIMEO`, which the kernel counts in scheduler ticks (4 ms at
+/// HZ = 250), so a wait of 0.3 ms for a late command lasted up to 4 ms and
+/// the plant missed its deadlines; and a time out under 1 µs, truncated to
+/// zero, meant *none*: the plant, waiting out the last 0.4 µs of a cycle
+/// while the controller was stopped, froze for the whole 470 ms of the
+/// stop. `ppoll` sleeps on a high-resolution timer, to the nanosecond.
+fn wait_readable(listener: &Listener<ipc::Service>, timeout_ns: u64) -> std::io::Result<bool> {
+    use iceoryx2_bb_posix::file_descriptor::FileDescriptorBased;
+    // SAFETY: the descriptor belongs to `listener`, which outlives this
+    // call; it is only polled, never closed or read here.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut poll = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let timeout = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+    let ready = unsafe { libc::ppoll(&mut poll, 1, &timeout, core::ptr::null()) };
+    match ready {
+        -1 => Err(std::io::Error::last_os_error()),
+        0 => Ok(false),
+        _ => Ok(true),
     }
 }
 

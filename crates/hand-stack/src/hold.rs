@@ -528,7 +528,10 @@ mod tests {
             p.apply(k, &j);
         }
         let m = p.cause_of_loss(99, 50);
-        assert!(m.contains("fresh and as sent") && m.contains("control law"), "{m}");
+        assert!(
+            m.contains("fresh and as sent") && m.contains("control law"),
+            "{m}"
+        );
         for k in 100..130 {
             p.apply(k, &j);
         }

@@ -118,11 +118,14 @@ pub fn camera_extra_delay_ms(cfg: &StackConfig) -> f64 {
 /// (the whole accepted range if the model gives none).
 pub fn live_latency_limit(cfg: &StackConfig) -> (f64, f64) {
     let predicted = predict(cfg, cfg.controller_kind()).map_or(f64::NAN, |p| p.critical_latency_ms);
-    let limit = cfg.vision.max_inject_delay_ms.unwrap_or(if predicted.is_finite() {
-        predicted
-    } else {
-        MAX_LATENCY_MS
-    });
+    let limit = cfg
+        .vision
+        .max_inject_delay_ms
+        .unwrap_or(if predicted.is_finite() {
+            predicted
+        } else {
+            MAX_LATENCY_MS
+        });
     (limit, predicted)
 }
 
@@ -138,7 +141,10 @@ mod tests {
         assert!((stp.critical_delay_ms - 1471.0).abs() < 1.0, "{stp:?}");
         assert_eq!(stp.camera_extra_delay_ms, 0.0);
         let integral = predict(&cfg, ControllerKind::Integral).unwrap();
-        assert!((integral.critical_delay_ms - 1406.0).abs() < 1.0, "{integral:?}");
+        assert!(
+            (integral.critical_delay_ms - 1406.0).abs() < 1.0,
+            "{integral:?}"
+        );
         assert!((stp.oscillation_period_s - 4.0 * stp.critical_delay_ms * 1e-3).abs() < 1e-9);
     }
 
@@ -158,6 +164,9 @@ mod tests {
         cfg.vision.frame_rate_hz = Some(30.0);
         cfg.vision.jitter_ms = Some(4.0);
         let extra = camera_extra_delay_ms(&cfg);
-        assert!((extra - ((1000.0 / 30.0 - 1.0) / 2.0 + 2.0)).abs() < 1e-12, "{extra}");
+        assert!(
+            (extra - ((1000.0 / 30.0 - 1.0) / 2.0 + 2.0)).abs() < 1e-12,
+            "{extra}"
+        );
     }
 }

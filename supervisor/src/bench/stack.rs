@@ -49,8 +49,8 @@ use hdrhistogram::Histogram;
 use super::{BenchError, StackContext, StackRole, StackRow, StackRunner, STATE_BYTES};
 use crate::run::{run, RunOptions, RunOutcome};
 use hand_stack::child::wait_strategy;
-use hand_stack::config::{Mode, RealtimeConfig};
 use hand_stack::config::StackConfig;
+use hand_stack::config::{Mode, RealtimeConfig};
 
 /// The whole stack in real-time mode, for [`super::run_bench_with`].
 #[derive(Debug, Clone)]

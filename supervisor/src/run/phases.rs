@@ -92,12 +92,11 @@ pub(super) fn run_phases(
     };
     // A child that crashed while being stopped is still a failure.
     let failure = failure.or_else(|| children.crashed(t0));
-    let end = RunEnd {
+    RunEnd {
         failure,
         interrupted,
         wall_s,
-    };
-    end
+    }
 }
 
 /// Takes every sample that arrived into the recorder; a child whose
@@ -335,12 +334,7 @@ fn index_of(process: FaultProcess) -> usize {
 
 /// Stops the children in order, still recording (the plant's last
 /// states), then writes the rows that are complete.
-fn stop(
-    cfg: &StackConfig,
-    ports: &Ports,
-    rec: &mut Recorder,
-    children: &mut Children,
-) {
+fn stop(cfg: &StackConfig, ports: &Ports, rec: &mut Recorder, children: &mut Children) {
     // In real time the plant holds the hand: once the controller is gone it
     // must reach its safe output, and that is recorded.
     let plant_patience = (rec.mode == Mode::Realtime)

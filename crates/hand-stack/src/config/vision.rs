@@ -391,13 +391,7 @@ impl VisionConfig {
         check_timing(r.latency_ms, r.jitter_ms, r.drop_probability)
             .map_err(|e| e.at(e.field.vision_path()))?;
         if let Some(max) = self.max_inject_delay_ms {
-            range(
-                "vision.max_inject_delay_ms",
-                max,
-                0.0,
-                MAX_LATENCY_MS,
-                "ms",
-            )?;
+            range("vision.max_inject_delay_ms", max, 0.0, MAX_LATENCY_MS, "ms")?;
         }
         range(
             "vision.noise_std_deg",
