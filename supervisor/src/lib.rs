@@ -5,6 +5,7 @@
 //! command line and calls these.
 
 pub mod bench;
+pub mod campaign;
 pub mod fault_driver;
 pub mod files;
 pub mod hardware;

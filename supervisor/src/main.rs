@@ -41,6 +41,12 @@ enum Command {
     /// two processes: writes bench.json, bench.md, <case>.hgrm, latency.svg
     /// and cycle.svg into DIR.
     Bench(cli::bench::BenchArgs),
+    /// The fault campaign: real-time runs with a process stopped, killed,
+    /// the camera lost, the CPU loaded, a second stack started; writes
+    /// DIR/faults.md (the table), DIR/faults.json and each case's report
+    /// under DIR/cases/. Exit code 0: every case kept its grasp and its
+    /// limits; 1: one did not (see faults.md); 2: refused.
+    Faults(cli::faults::FaultsArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,5 +56,6 @@ fn main() -> ExitCode {
         Command::Sweep(args) => cli::sweep::handle(args),
         Command::Inject(args) => cli::inject::handle(args),
         Command::Bench(args) => cli::bench::handle(args),
+        Command::Faults(args) => cli::faults::handle(args),
     }
 }

@@ -57,6 +57,26 @@ impl RestartPolicy {
     }
 }
 
+/// When a restarted `process` that died at `died_at_s` was back in the
+/// loop, from the rows of the run: the first sample at or after its death
+/// that applied a fresh command (the controller's answer) and, for vision,
+/// one computed from a frame exposed after the death (a new frame). `None`
+/// if it never came back within the rows. Its difference to `died_at_s`
+/// is the restart's downtime, death to first accepted command.
+pub fn back_in_loop_at_s(
+    process: FaultProcess,
+    died_at_s: f64,
+    rows: &[crate::report::TimeseriesRow],
+) -> Option<f64> {
+    rows.iter()
+        .filter(|r| r.t_s >= died_at_s && r.theta_o_measured.is_finite())
+        .find(|r| match process {
+            FaultProcess::Vision => r.t_s - r.estimate_age_ms * 1e-3 >= died_at_s,
+            _ => true,
+        })
+        .map(|r| r.t_s)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -85,5 +105,25 @@ mod tests {
         let mut p = RestartPolicy::new(OnChildFailure::Stop, 5, 60 * S);
         let e = p.allow(FaultProcess::Controller, S).unwrap_err();
         assert!(e.contains("on_child_failure"), "{e}");
+    }
+
+    #[test]
+    fn back_in_the_loop_is_the_first_fresh_answer_after_the_death() {
+        let row = |t_s: f64, fresh: bool, age_ms: f64| crate::report::TimeseriesRow {
+            t_s,
+            theta_o_measured: if fresh { 0.1 } else { f64::NAN },
+            estimate_age_ms: age_ms,
+            ..Default::default()
+        };
+        let rows = [
+            row(1.000, true, 100.0),
+            row(1.001, false, f64::NAN),
+            row(1.002, true, 102.0), // an answer from the frame of 0.900 s
+            row(1.003, true, 2.0),   // from a frame of 1.001 s
+        ];
+        let back = |p, died| back_in_loop_at_s(p, died, &rows);
+        assert_eq!(back(FaultProcess::Controller, 1.0005), Some(1.002));
+        assert_eq!(back(FaultProcess::Vision, 1.0005), Some(1.003));
+        assert_eq!(back(FaultProcess::Controller, 2.0), None);
     }
 }

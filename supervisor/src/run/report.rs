@@ -10,19 +10,22 @@ use std::path::{Path, PathBuf};
 use hand_stack::child::{DoneReport, ReadyReport, RtStatus};
 use hand_stack::closed_loop::{StartPoint, TORQUE_LIMIT_NM};
 use hand_stack::config::{Mode, StackConfig};
+use hand_stack::faults::FaultProcess;
 use hand_stack::signals;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use super::children::{exit_text, ChildFailure, Children, CONTROLLER, PLANT, VISION};
+use super::children::{exit_text, ChildFailure, Children, Restart, CONTROLLER, PLANT, VISION};
 use super::phases::RunEnd;
 use super::recorder::{ProcessStats, Recorder};
 use crate::histogram::{write_hgrm, HistStats};
 use crate::plot::{plot_fig3, plot_percentiles};
 use crate::report::{
-    faults_section, hold_section, initial_grasp_section, stale_section, HoldReport, RunDir, Summary,
+    faults_section, hold_section, initial_grasp_section, stale_section, HoldReport, RunDir,
+    Summary, TimeseriesRow,
 };
+use crate::restart::back_in_loop_at_s;
 
 /// What a finished run produced.
 #[derive(Debug, Clone)]
@@ -137,7 +140,7 @@ pub(super) fn write_report(
     for (name, value) in camera_sections(children) {
         insert(&mut summary, name, value)?;
     }
-    for (name, value) in safety_sections(cfg, children) {
+    for (name, value) in safety_sections(cfg, children, &rows) {
         insert(&mut summary, name, value)?;
     }
     if let Some(e) = &stopped {
@@ -226,7 +229,11 @@ fn stop_reason(
 /// The plant's hold, the controller's stale estimates and the fault
 /// schedule, as `simulate` reports them (from the `DONE` lines of the
 /// plant and of the controller's last incarnation).
-fn safety_sections(cfg: &StackConfig, children: &Children) -> Vec<(&'static str, Value)> {
+fn safety_sections(
+    cfg: &StackConfig,
+    children: &Children,
+    rows: &[TimeseriesRow],
+) -> Vec<(&'static str, Value)> {
     let period_ns = cfg.control_period_ns();
     let plant = children.done(PLANT).cloned().unwrap_or_default();
     let hold = HoldReport {
@@ -253,9 +260,29 @@ fn safety_sections(cfg: &StackConfig, children: &Children) -> Vec<(&'static str,
             ),
         ),
         ("faults", faults_section(cfg)),
-        ("restarts", json!(children.restarts)),
+        ("restarts", restarts_section(&children.restarts, rows)),
         ("silences", json!(children.silences)),
     ]
+}
+
+/// Each restart, with when the restarted process was back in the loop and
+/// its downtime (death to first accepted command), from the rows.
+fn restarts_section(restarts: &[Restart], rows: &[TimeseriesRow]) -> Value {
+    let entries: Vec<Value> = restarts
+        .iter()
+        .map(|r| {
+            let process = match r.process.as_str() {
+                "vision" => FaultProcess::Vision,
+                _ => FaultProcess::Controller,
+            };
+            let back = back_in_loop_at_s(process, r.died_at_s, rows);
+            let mut v = json!(r);
+            v["back_in_loop_at_s"] = json!(back);
+            v["downtime_ms"] = json!(back.map(|b| (b - r.died_at_s) * 1e3));
+            v
+        })
+        .collect();
+    Value::Array(entries)
 }
 
 /// The camera's changes and image path, as `simulate` reports them.

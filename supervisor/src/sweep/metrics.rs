@@ -16,6 +16,8 @@ use serde::Serialize;
 pub struct TraceSample {
     /// Time of the sample, s.
     pub t_s: f64,
+    /// θ_o, degrees.
+    pub theta_o_deg: f64,
     /// e = θ_o − θ_o^d, degrees.
     pub error_deg: f64,
     /// The smaller of the two fingertips' normal deformations d_n, mm: the
@@ -80,6 +82,7 @@ pub fn parse_trace(text: &str) -> Result<Vec<TraceSample>, String> {
         };
         out.push(TraceSample {
             t_s: get(t)?,
+            theta_o_deg: get(th)?,
             error_deg: get(th)? - get(thd)?,
             min_d_n_mm: get(d1)?.min(get(d2)?),
         });
@@ -459,6 +462,7 @@ mod tests {
                 let t = k as f64 * 0.01;
                 TraceSample {
                     t_s: t,
+                    theta_o_deg: f(t),
                     error_deg: f(t),
                     min_d_n_mm: 1.0,
                 }
