@@ -74,6 +74,8 @@ pub struct RunFacts<'a> {
 pub struct References<'a> {
     /// The undisturbed real-time run's `summary.json`.
     pub undisturbed: &'a Value,
+    /// Its trace.
+    pub undisturbed_trace: &'a [TraceSample],
     /// `simulate`'s trace of the same configuration.
     pub simulate: &'a [TraceSample],
 }
@@ -96,6 +98,9 @@ pub struct CaseResult {
     pub max_move_during_fault_deg: Option<f64>,
     /// What it may be.
     pub move_limit_deg: Option<f64>,
+    /// How far θ_o moved over the same window in the undisturbed run,
+    /// degrees: just after a step the loop moves anyway.
+    pub undisturbed_move_deg: Option<f64>,
     /// Every segment of the trajectory.
     pub segments: Vec<SegmentCheck>,
     /// The largest |θ_o − θ_o of `simulate`| over the last seconds of the
@@ -165,6 +170,7 @@ pub fn judge(case: &Case, run: RunFacts<'_>, refs: &References<'_>) -> CaseResul
         fault_window_s: window,
         max_move_during_fault_deg: max_move,
         move_limit_deg: case.move_limit_deg,
+        undisturbed_move_deg: window.and_then(|w| max_move_deg(refs.undisturbed_trace, w)),
         segments,
         max_deviation_from_simulate_deg: deviation,
         held_samples: s["hold"]["held_samples"].as_u64().unwrap_or(0),
@@ -429,6 +435,7 @@ mod tests {
         let undisturbed = json!({"max_abs_error_last_second_of_each_step_deg": [0.0, 0.01]});
         let refs = References {
             undisturbed: &undisturbed,
+            undisturbed_trace: &trace,
             simulate: &trace,
         };
         let run = RunFacts {
@@ -439,6 +446,7 @@ mod tests {
         };
         let r = judge(&case, run, &refs);
         assert_eq!(r.max_move_during_fault_deg, Some(0.5));
+        assert_eq!(r.undisturbed_move_deg, Some(0.5));
         assert_eq!(r.longest_hold_ms, 500.0);
         assert_eq!(r.silences, 1);
         assert_eq!(

@@ -128,15 +128,18 @@ pub fn run_campaign(
     let matrix = cases::matrix(opts.quick, &points);
     let total = matrix.len();
     let mut undisturbed = Value::Null;
+    let mut undisturbed_trace = Vec::new();
     let mut results = Vec::with_capacity(total);
     for (i, case) in matrix.iter().enumerate() {
         let dir = opts.out.join("cases").join(&case.name);
         let (facts, trace) = run_case(opts, &base, case, &dir)?;
         if case.name == BASELINE {
             undisturbed = facts.summary.clone();
+            undisturbed_trace.clone_from(&trace);
         }
         let refs = References {
             undisturbed: &undisturbed,
+            undisturbed_trace: &undisturbed_trace,
             simulate: &reference,
         };
         let run = RunFacts {
@@ -155,7 +158,10 @@ pub fn run_campaign(
 }
 
 /// Makes `dir` ready (as a run's report directory is), and removes an
-/// earlier campaign's own files.
+/// earlier campaign's own files: `faults.json`, `faults.md`, and its cases
+/// (the folders under `cases/` that hold a `case.toml`), so that a quick
+/// campaign after a full one does not leave the full one's cases beside
+/// its own. Anything else is left alone.
 fn prepare(dir: &Path) -> Result<(), CampaignError> {
     crate::files::prepare_report_dir(dir).map_err(|e| CampaignError::Refused(e.to_string()))?;
     for name in CAMPAIGN_ENTRIES {
@@ -163,6 +169,17 @@ fn prepare(dir: &Path) -> Result<(), CampaignError> {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => return Err(e.into()),
+        }
+    }
+    let Ok(cases) = std::fs::read_dir(dir.join("cases")) else {
+        return Ok(());
+    };
+    for entry in cases {
+        let path = entry?.path();
+        let ours = std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir())
+            && path.join("case.toml").is_file();
+        if ours {
+            std::fs::remove_dir_all(&path)?;
         }
     }
     Ok(())

@@ -49,13 +49,16 @@ pub fn markdown(cfg: &StackConfig, results: &[CaseResult]) -> String {
     let _ = writeln!(md, "{passed} of {} cases kept everything.\n", results.len());
     let _ = writeln!(
         md,
-        "| case | grasp | max θ_o move during the fault (limit) | worst judged segment: error / limit | longest hold | stale-estimate episodes | restarts: downtime | rows lost | exit | verdict |"
+        "| case | grasp | max θ_o move during the fault (limit; the undisturbed run's over the same window) | worst judged segment: error / limit | longest hold | stale-estimate episodes | restarts: downtime | rows lost | exit | verdict |"
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for r in results {
+        let undisturbed = r
+            .undisturbed_move_deg
+            .map_or(String::new(), |u| format!("; undisturbed {u:.3}°"));
         let moved = match (r.max_move_during_fault_deg, r.move_limit_deg) {
-            (Some(m), Some(l)) => format!("{m:.3}° ({l}°)"),
-            (Some(m), None) => format!("{m:.3}°"),
+            (Some(m), Some(l)) => format!("{m:.3}° ({l}°{undisturbed})"),
+            (Some(m), None) => format!("{m:.3}° ({undisturbed})"),
             _ => "–".into(),
         };
         let worst = r
@@ -121,6 +124,7 @@ mod tests {
             fault_window_s: Some([8.0, 8.15]),
             max_move_during_fault_deg: Some(0.0123),
             move_limit_deg: Some(0.5),
+            undisturbed_move_deg: Some(0.0101),
             segments: vec![SegmentCheck {
                 segment_s: [11.0, 16.0],
                 last_second_error_deg: Some(0.04),
@@ -153,7 +157,7 @@ mod tests {
         let md = markdown(&StackConfig::default(), &[ok, lost]);
         assert!(md.contains("1 of 2 cases kept everything"), "{md}");
         assert!(md.contains(
-            "| controller-kill-at-8s | kept | 0.012° (0.5°) | 0.040° / 0.060° | 150 ms | 0 | controller 150 ms | 0 | 0 | pass |"
+            "| controller-kill-at-8s | kept | 0.012° (0.5°; undisturbed 0.010°) | 0.040° / 0.060° | 150 ms | 0 | controller 150 ms | 0 | 0 | pass |"
         ), "{md}");
         assert!(
             md.contains("| plant-stall-100ms-at-8s | **lost** |"),
