@@ -13,16 +13,8 @@
 //! - the run completes with exit 0, and the report lists the episodes.
 
 use stack_tests::*;
-
-/// The staircase segments: (start, end) s of each constant level of the
-/// default trajectory over 21 s.
-const SEGMENTS: [(f64, f64); 5] = [
-    (0.0, 1.0),
-    (1.0, 6.0),
-    (6.0, 11.0),
-    (11.0, 16.0),
-    (16.0, 21.0),
-];
+use supervisor::campaign::judge::{max_move_deg, segment_checks};
+use supervisor::sweep::metrics::read_trace;
 
 /// One fault of the schedule, as TOML.
 fn fault(at_s: f64, process: &str, kind: &str, duration_ms: f64) -> String {
@@ -31,81 +23,52 @@ fn fault(at_s: f64, process: &str, kind: &str, duration_ms: f64) -> String {
     )
 }
 
-/// The largest |θ_o(t) − θ_o(at)| over the samples of [at, at + d), deg.
-fn largest_move_during(rows: &[Vec<f64>], at_s: f64, duration_ms: f64) -> f64 {
-    let (t, theta) = (column("t_s"), column("theta_o_deg"));
-    let start = rows
-        .iter()
-        .find(|r| r[t] >= at_s - 1e-9)
-        .expect("the fault lies in the run")[theta];
-    rows.iter()
-        .filter(|r| r[t] >= at_s - 1e-9 && r[t] < at_s + duration_ms * 1e-3 - 1e-9)
-        .map(|r| (r[theta] - start).abs())
-        .fold(0.0, f64::max)
+/// A 21 s run with `config` (its faults) as the lockstep stack and in
+/// `simulate` (with `extra` arguments for both): both succeed and agree
+/// byte for byte.
+fn faulted(tag: &str, config: &str, extra: &[&str]) -> Twin {
+    let twin = lockstep_and_simulate(tag, Some(config), "21", extra);
+    twin.assert_both_succeeded();
+    twin.assert_identical(21_000);
+    twin
 }
 
-/// Checks a run with one fault against the promises of the module
-/// documentation, given the undisturbed run of the same configuration.
-fn assert_rejoins(
-    faulty: &std::path::Path,
-    undisturbed: &std::path::Path,
-    at_s: f64,
-    duration_ms: f64,
-) {
-    let (f, u) = (summary(faulty), summary(undisturbed));
-    let errors = |s: &serde_json::Value| -> Vec<f64> {
-        s["max_abs_error_last_second_of_each_step_deg"]
-            .as_array()
-            .expect("segment errors")
-            .iter()
-            .map(|e| e.as_f64().expect("every segment reached"))
-            .collect()
-    };
-    let (fe, ue) = (errors(&f), errors(&u));
-    let fault_end = at_s + duration_ms * 1e-3;
-    for (i, &(start, end)) in SEGMENTS.iter().enumerate() {
-        let last_four = (end - 4.0).max(start);
-        let free = fault_end <= last_four || at_s >= end;
-        if free {
-            let limit = (2.0 * ue[i]).max(0.05);
-            assert!(
-                fe[i] <= limit,
-                "segment {i} ({start}-{end} s): last-second error {} deg, undisturbed {} deg, limit {limit}",
-                fe[i],
-                ue[i]
-            );
+/// The promises of the module documentation for a fault over [at, at + d):
+/// θ_o moved at most `limit_deg` during it, the grasp kept, and every
+/// judged segment's last-second error within its limit (the campaign's
+/// judgement, `supervisor::campaign::judge`, against the undisturbed run
+/// of the same configuration).
+fn assert_kept(twin: &Twin, at_s: f64, duration_ms: f64, limit_deg: f64, extra: &[&str]) {
+    let window = [at_s, at_s + duration_ms * 1e-3 - 1e-6];
+    let trace = read_trace(&twin.run.join("timeseries.csv")).expect("the run's trace");
+    let moved = max_move_deg(&trace, window).expect("the fault lies in the run");
+    assert!(
+        moved <= limit_deg,
+        "θ_o moved {moved} deg during the fault (limit {limit_deg})"
+    );
+    let (faulty, undisturbed) = (summary(&twin.run), summary(&twin.undisturbed("21", extra)));
+    assert_eq!(faulty["grasp_lost"], false, "the grasp was lost");
+    for seg in segment_checks(&faulty, &undisturbed, Some(window)) {
+        if seg.judged {
+            let e = seg.last_second_error_deg.expect("every segment reached");
+            assert!(e <= seg.limit_deg, "{seg:?}");
         }
     }
-    assert_eq!(f["grasp_lost"], false, "the grasp was lost");
 }
 
 #[test]
 fn a_stalled_controller_costs_a_hold_not_the_object() {
     for (at_s, duration_ms) in [(9.0, 500.0), (12.0, 2000.0)] {
         let tag = format!("c-stall-{duration_ms}");
-        let twin = lockstep_and_simulate(
-            &tag,
-            Some(&fault(at_s, "controller", "stall", duration_ms)),
-            "21",
-            &[],
-        );
-        twin.assert_both_succeeded();
-        twin.assert_identical(21_000);
-        let moved = largest_move_during(&timeseries(&twin.run), at_s, duration_ms);
-        assert!(moved <= 0.3, "θ_o moved {moved} deg during the stall");
-        assert_rejoins(&twin.run, &twin.undisturbed("21", &[]), at_s, duration_ms);
+        let twin = faulted(&tag, &fault(at_s, "controller", "stall", duration_ms), &[]);
+        assert_kept(&twin, at_s, duration_ms, 0.3, &[]);
         // The plant held for exactly the stall, and says so.
-        let hold = &summary(&twin.run)["hold"];
-        let episodes = hold["episodes"].as_array().expect("hold episodes");
-        let e = episodes
-            .iter()
-            .find(|e| e["start_s"].as_f64() == Some(at_s))
-            .unwrap_or_else(|| panic!("no hold episode at {at_s} s in {hold}"));
+        let e = hold_episode_at(&twin.run, at_s);
         assert_eq!(e["samples"].as_f64(), Some(duration_ms), "{e}");
         assert_eq!(e["cause"], "late");
         assert_eq!(
             summary(&twin.sim)["hold"],
-            *hold,
+            summary(&twin.run)["hold"],
             "simulate reports the same hold"
         );
     }
@@ -126,20 +89,12 @@ fn hold_episode_at(report: &std::path::Path, at_s: f64) -> serde_json::Value {
 #[test]
 fn a_killed_controller_is_restarted_and_resumes_from_what_the_plant_holds() {
     let (at_s, downtime_ms) = (9.0, 100.0);
-    let twin = lockstep_and_simulate(
+    let twin = faulted(
         "c-kill",
-        Some(&fault(at_s, "controller", "kill", downtime_ms)),
-        "21",
+        &fault(at_s, "controller", "kill", downtime_ms),
         &[],
     );
-    twin.assert_both_succeeded();
-    twin.assert_identical(21_000);
-    let moved = largest_move_during(&timeseries(&twin.run), at_s, downtime_ms);
-    assert!(
-        moved <= 0.5,
-        "θ_o moved {moved} deg while the controller was down"
-    );
-    assert_rejoins(&twin.run, &twin.undisturbed("21", &[]), at_s, downtime_ms);
+    assert_kept(&twin, at_s, downtime_ms, 0.5, &[]);
     let s = summary(&twin.run);
     let restarts = s["restarts"].as_array().expect("restarts");
     assert_eq!(restarts.len(), 1, "{restarts:?}");
@@ -147,26 +102,22 @@ fn a_killed_controller_is_restarted_and_resumes_from_what_the_plant_holds() {
     assert_eq!(restarts[0]["how"], "killed by SIGKILL");
     // Down from its last command before 9 s to its first after 9.1 s.
     assert_eq!(hold_episode_at(&twin.run, at_s)["samples"], 100);
+    // Back with its first command at 9.1 s: the downtime counts from the
+    // sample the stack had reached when the supervisor saw the death.
+    let back = restarts[0]["back_in_loop_at_s"].as_f64().unwrap();
+    assert!((back - 9.1).abs() < 1e-9, "{back}");
+    let died = restarts[0]["died_at_run_s"].as_f64().unwrap();
+    assert!((9.0..9.1).contains(&died), "{died}");
+    let downtime = restarts[0]["downtime_ms"].as_f64().unwrap();
+    assert!((downtime - (back - died) * 1e3).abs() < 1e-9, "{downtime}");
     assert_eq!(s["run"]["failure"], serde_json::Value::Null);
 }
 
 #[test]
 fn a_stalled_camera_holds_the_integrator_on_its_stale_estimate() {
     let (at_s, duration_ms) = (7.0, 2000.0);
-    let twin = lockstep_and_simulate(
-        "v-stall",
-        Some(&fault(at_s, "vision", "stall", duration_ms)),
-        "21",
-        &[],
-    );
-    twin.assert_both_succeeded();
-    twin.assert_identical(21_000);
-    let moved = largest_move_during(&timeseries(&twin.run), at_s, duration_ms);
-    assert!(
-        moved <= 0.3,
-        "θ_o moved {moved} deg while the camera was silent"
-    );
-    assert_rejoins(&twin.run, &twin.undisturbed("21", &[]), at_s, duration_ms);
+    let twin = faulted("v-stall", &fault(at_s, "vision", "stall", duration_ms), &[]);
+    assert_kept(&twin, at_s, duration_ms, 0.3, &[]);
     // The ideal camera's bound is 13 ms: the integrator holds from 7.013 s
     // to the first fresh estimate at 9 s.
     let stale = &summary(&twin.run)["stale_estimates"];
@@ -177,16 +128,8 @@ fn a_stalled_camera_holds_the_integrator_on_its_stale_estimate() {
 #[test]
 fn a_killed_camera_is_restarted_with_a_new_camera() {
     let (at_s, downtime_ms) = (7.0, 300.0);
-    let twin = lockstep_and_simulate(
-        "v-kill",
-        Some(&fault(at_s, "vision", "kill", downtime_ms)),
-        "21",
-        &[],
-    );
-    twin.assert_both_succeeded();
-    twin.assert_identical(21_000);
-    let moved = largest_move_during(&timeseries(&twin.run), at_s, downtime_ms);
-    assert!(moved <= 0.5, "θ_o moved {moved} deg while vision was down");
+    let twin = faulted("v-kill", &fault(at_s, "vision", "kill", downtime_ms), &[]);
+    assert_kept(&twin, at_s, downtime_ms, 0.5, &[]);
     let s = summary(&twin.run);
     let restarts = s["restarts"].as_array().expect("restarts");
     assert_eq!(restarts.len(), 1, "{restarts:?}");
@@ -200,10 +143,9 @@ fn a_camera_loss_with_a_real_camera_holds_the_integrator() {
         "[vision]\npreset = \"camera30\"\n{}",
         fault(at_s, "vision", "camera_loss", duration_ms)
     );
-    let twin = lockstep_and_simulate("v-loss", Some(&config), "21", &[]);
-    twin.assert_both_succeeded();
-    twin.assert_identical(21_000);
-    let moved = largest_move_during(&timeseries(&twin.run), at_s, duration_ms);
+    let twin = faulted("v-loss", &config, &[]);
+    let trace = read_trace(&twin.run.join("timeseries.csv")).unwrap();
+    let moved = max_move_deg(&trace, [at_s, at_s + duration_ms * 1e-3]).unwrap();
     assert!(moved <= 0.3, "θ_o moved {moved} deg during the camera loss");
     let stale = &summary(&twin.run)["stale_estimates"];
     assert!(stale["samples"].as_u64().unwrap() > 0, "{stale}");
@@ -213,18 +155,14 @@ fn a_camera_loss_with_a_real_camera_holds_the_integrator() {
 fn the_integral_controller_holds_its_last_torques() {
     let (at_s, duration_ms) = (9.0, 500.0);
     let extra = ["--controller", "integral"];
-    let twin = lockstep_and_simulate(
+    let twin = faulted(
         "i-stall",
-        Some(&fault(at_s, "controller", "stall", duration_ms)),
-        "21",
+        &fault(at_s, "controller", "stall", duration_ms),
         &extra,
     );
-    twin.assert_both_succeeded();
-    twin.assert_identical(21_000);
-    let rows = timeseries(&twin.run);
-    let moved = largest_move_during(&rows, at_s, duration_ms);
-    assert!(moved <= 0.3, "θ_o moved {moved} deg during the stall");
+    assert_kept(&twin, at_s, duration_ms, 0.3, &extra);
     // The hold is the last torques, unchanged through the stall.
+    let rows = timeseries(&twin.run);
     let (t, u12) = (column("t_s"), column("u_12_nm"));
     let during: Vec<f64> = rows
         .iter()
@@ -235,29 +173,12 @@ fn the_integral_controller_holds_its_last_torques() {
         during.windows(2).all(|w| w[0] == w[1]),
         "u12 changed while held"
     );
-    assert_rejoins(
-        &twin.run,
-        &twin.undisturbed("21", &extra),
-        at_s,
-        duration_ms,
-    );
 }
 
 #[test]
 fn a_stalled_plant_holds_and_catches_up() {
     let (at_s, duration_ms) = (9.0, 100.0);
-    let twin = lockstep_and_simulate(
-        "p-stall",
-        Some(&fault(at_s, "plant", "stall", duration_ms)),
-        "21",
-        &[],
-    );
-    twin.assert_both_succeeded();
-    twin.assert_identical(21_000);
-    let moved = largest_move_during(&timeseries(&twin.run), at_s, duration_ms);
-    assert!(
-        moved <= 1.0,
-        "θ_o moved {moved} deg while the plant was stalled"
-    );
+    let twin = faulted("p-stall", &fault(at_s, "plant", "stall", duration_ms), &[]);
+    assert_kept(&twin, at_s, duration_ms, 1.0, &[]);
     assert_eq!(hold_episode_at(&twin.run, at_s)["samples"], 100);
 }

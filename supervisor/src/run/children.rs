@@ -272,8 +272,13 @@ pub struct Restart {
     /// How the previous one ended (`killed by signal (SIGKILL)`, `exited
     /// with code 101`).
     pub how: String,
-    /// When it died, s since the run's start.
+    /// When it died, s since the run's start (wall clock).
     pub died_at_s: f64,
+    /// When it died by the plant's clock, s: the time of the newest plant
+    /// state then (in real time within a sample of `died_at_s`; in
+    /// lockstep the simulated time the stack had reached). The rows'
+    /// clock: the downtime is measured from it.
+    pub died_at_run_s: f64,
     /// When it was started again, s.
     pub restarted_at_s: f64,
     /// When the new one said `READY`, s.
@@ -504,9 +509,9 @@ impl Children {
         }
     }
 
-    /// Child `index` died during the run: it is to be started again no
-    /// earlier than `not_before_ns`.
-    pub(super) fn plan_restart(&mut self, index: usize, not_before_ns: u64) {
+    /// Child `index` died during the run, at `run_time_s` by the plant's
+    /// clock: it is to be started again no earlier than `not_before_ns`.
+    pub(super) fn plan_restart(&mut self, index: usize, not_before_ns: u64, run_time_s: f64) {
         let died_at_s = self.seconds(self.procs[index].exited_at_ns);
         let c = &mut self.procs[index];
         let how = exit_text(c.status().as_ref());
@@ -520,6 +525,7 @@ impl Children {
             restart: c.restart + 1,
             how,
             died_at_s,
+            died_at_run_s: run_time_s,
             restarted_at_s: f64::NAN,
             ready_at_s: None,
             stderr_tail: c.stderr_tail(),

@@ -298,7 +298,9 @@ impl Watch {
                 return Some(Some(Halt::Failed(failure)));
             }
             match self.policy.allow(PROCESS_OF[i], now) {
-                Ok(()) => children.plan_restart(i, self.not_before_ns[i].max(now)),
+                Ok(()) => {
+                    children.plan_restart(i, self.not_before_ns[i].max(now), rec.run_time_s())
+                }
                 Err(why) => {
                     let mut failure = failure;
                     failure.what = format!("{} (not restarted: {why})", failure.what);

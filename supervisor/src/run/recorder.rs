@@ -177,6 +177,13 @@ impl Recorder {
         seq as f64 * self.period_ns as f64 * 1e-9
     }
 
+    /// The run's time by the plant: the time of the newest state taken, s
+    /// (0 before the first). In real time within a sample of the wall
+    /// clock; in lockstep the simulated time the stack has reached.
+    pub(super) fn run_time_s(&self) -> f64 {
+        self.last_state_seq.map_or(0.0, |k| self.seconds_at(k))
+    }
+
     /// Whether the run is over by what the plant said: every row written,
     /// the grasp lost (and every row before it written), or every drive
     /// stopped (nothing more to control).

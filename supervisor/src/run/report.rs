@@ -275,10 +275,10 @@ fn restarts_section(restarts: &[Restart], rows: &[TimeseriesRow]) -> Value {
                 "vision" => FaultProcess::Vision,
                 _ => FaultProcess::Controller,
             };
-            let back = back_in_loop_at_s(process, r.died_at_s, rows);
+            let back = back_in_loop_at_s(process, r.died_at_run_s, rows);
             let mut v = json!(r);
             v["back_in_loop_at_s"] = json!(back);
-            v["downtime_ms"] = json!(back.map(|b| (b - r.died_at_s) * 1e3));
+            v["downtime_ms"] = json!(back.map(|b| (b - r.died_at_run_s) * 1e3));
             v
         })
         .collect();
