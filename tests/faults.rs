@@ -182,3 +182,20 @@ fn a_stalled_plant_holds_and_catches_up() {
     assert_kept(&twin, at_s, duration_ms, 1.0, &[]);
     assert_eq!(hold_episode_at(&twin.run, at_s)["samples"], 100);
 }
+
+/// Six long stalls in one run: through each the plant goes on without
+/// the controller, which falls behind and takes states and vision's
+/// samples from buffers that overflow at different samples; at every
+/// stall's end it must answer the plant, not wait for a sample of vision
+/// it took already (a deadlock once seen in CI, about one run in six under
+/// load before the fix). The run completes, byte-identical to `simulate`.
+#[test]
+fn a_controller_lagging_through_long_stalls_answers_at_their_end() {
+    let schedule: String = (0..6)
+        .map(|i| fault(1.5 + 3.0 * i as f64, "controller", "stall", 1500.0))
+        .collect();
+    let twin = faulted("c-lag", &schedule, &[]);
+    let s = summary(&twin.run);
+    assert_eq!(s["grasp_lost"], false);
+    assert_eq!(s["run"]["rows_missing"], 0);
+}

@@ -165,12 +165,21 @@ fn command_for(
 /// Lockstep: waits for vision's sample for state `k` (vision answers every
 /// state it takes; a later one means this process lagged while stalled or
 /// down) and makes it the newest estimate unless vision withheld it. Does
-/// not wait while the schedule has vision down at `k`. `false` on stop.
+/// not wait while the schedule has vision down at `k`, nor when a sample
+/// for `k` or later was taken already (`seen`: the newest state vision's
+/// samples answered): lagging through a stall, this process takes the
+/// states and vision's samples from two buffers that overflow at different
+/// samples, so it can take vision's answer to the stall's last state while
+/// still on an earlier one, and must not then wait for it again: the plant
+/// waits for this process's answer to that state, and vision has nothing
+/// more to send (a deadlock at the stall's end, seen in CI). `false` on
+/// stop.
 fn estimate_for(
     ports: &Ports,
     plan: &FaultPlan,
     k: u64,
     newest: &mut Option<VisionEstimate>,
+    seen: &mut Option<u64>,
     strategy: hand_bus::WaitStrategy,
 ) -> Result<bool, ChildError> {
     if matches!(
@@ -180,8 +189,12 @@ fn estimate_for(
         return Ok(true);
     }
     loop {
+        if seen.is_some_and(|s| s >= k) {
+            return Ok(true);
+        }
         while let Some(e) = ports.estimates.receive()? {
             if e.answers_state_seq >= k {
+                *seen = Some(e.answers_state_seq);
                 if !e.is_withheld() {
                     *newest = Some(e);
                 }
@@ -210,6 +223,7 @@ fn lockstep(
     let mut allocs = AllocWindow::default();
     let mut seq = 0u64;
     let mut newest: Option<VisionEstimate> = None;
+    let mut seen: Option<u64> = None;
     let mut resumed = false;
     while let Some(state) = next_state(&ports.states, strategy)? {
         let k = state.seq;
@@ -221,7 +235,7 @@ fn lockstep(
         }
         // The estimate first: vision answers every state it takes, whether
         // this process is stalled or not.
-        if !estimate_for(ports, &plan, k, &mut newest, strategy)? {
+        if !estimate_for(ports, &plan, k, &mut newest, &mut seen, strategy)? {
             break;
         }
         if !plan.runs(FaultProcess::Controller, k) {

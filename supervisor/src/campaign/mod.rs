@@ -6,14 +6,16 @@
 //! the case's `[[faults]]` in its configuration (`case.toml`) and its
 //! stderr in `stderr.log`; runs `simulate` of the same configuration
 //! without faults into `DIR/simulate/`; [judges](judge::judge) every case
-//! against the undisturbed run and `simulate`; and writes `DIR/faults.json`
-//! and `DIR/faults.md` (the table the README shows).
+//! against the undisturbed run and `simulate`; and writes `DIR/faults.json`,
+//! `DIR/faults.md` (the table the README shows) and `DIR/faults.svg` (each
+//! case's move during its fault against its limit).
 //!
 //! Everything here is timing on a real machine: the figures belong in
 //! the campaign's report, not in assertions of a test.
 
 pub mod cases;
 pub mod judge;
+pub mod plot;
 pub mod report;
 
 use std::io::{BufRead, BufReader};
@@ -30,7 +32,7 @@ use cases::{Case, Load, BASELINE};
 use judge::{judge, CaseResult, References, RunFacts, SecondStack};
 
 /// Files of an earlier campaign, removed before a new one writes.
-const CAMPAIGN_ENTRIES: &[&str] = &["faults.json", "faults.md"];
+const CAMPAIGN_ENTRIES: &[&str] = &["faults.json", "faults.md", "faults.svg"];
 
 /// The staircase points the faults strike at, s: just after the first
 /// step (the loop moving), in the middle of a hold, just after the last
@@ -154,6 +156,9 @@ pub fn run_campaign(
     }
     let markdown = opts.out.join("faults.md");
     report::write(&opts.out, &base, opts.quick, &results)?;
+    if let Err(e) = plot::plot_campaign(&results, &opts.out.join("faults.svg")) {
+        eprintln!("supervisor: faults.svg was not drawn: {e}");
+    }
     Ok(CampaignReport { results, markdown })
 }
 
