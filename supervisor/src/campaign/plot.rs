@@ -46,7 +46,8 @@ pub fn campaign_svg(results: &[CaseResult]) -> Result<String, PlotError> {
     let x_max = judged
         .iter()
         .map(|(_, m, u)| m.max(*u))
-        .fold(1.2_f64, f64::max);
+        .fold(1.2_f64, f64::max)
+        * 1.05;
     let mut svg = String::new();
     {
         let height = 120 + 22 * n as u32;
