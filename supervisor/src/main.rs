@@ -43,9 +43,10 @@ enum Command {
     Bench(cli::bench::BenchArgs),
     /// The fault campaign: real-time runs with a process stopped, killed,
     /// the camera lost, the CPU loaded, a second stack started; writes
-    /// DIR/faults.md (the table), DIR/faults.json, DIR/faults.svg and each case's report
-    /// under DIR/cases/. Exit code 0: every case kept its grasp and its
-    /// limits; 1: one did not (see faults.md); 2: refused.
+    /// DIR/faults.md (the table), DIR/faults.json, DIR/faults.svg and
+    /// each case's report under DIR/cases/. Exit code 0: every case kept
+    /// its grasp and its limits; 1: one did not (see faults.md); 2:
+    /// refused.
     Faults(cli::faults::FaultsArgs),
 }
 
