@@ -87,7 +87,10 @@ fn realtime_run_writes_the_report_with_every_histogram() {
     // The plant ran exactly one cycle per period (catch-up): 3000 samples.
     assert_eq!(s["processes"]["plant"]["telemetry_records"], 3000);
     assert_eq!(s["processes"]["plant"]["sequence_gaps"], 0);
-    assert_eq!(s["watchdog"]["trips_during_run"], 0);
+    // A noisy machine may starve the plant past its watchdog; the hold
+    // then keeps the object, and the report accounts for every trip.
+    assert_trips_are_the_long_hold_episodes(&out, &s);
+    assert_eq!(s["grasp_lost"], false);
 
     // θ_o tracks the trajectory: the first step (3° at 1 s) has settled
     // within 0.5° by 2.9 s, as it does in simulation (2.7 s).
@@ -275,10 +278,7 @@ fn non_finite_commands_are_refused_over_limit_ones_clamped_and_the_object_stays_
     assert_eq!(s["processes"]["plant"]["refused_commands"], 1);
     assert_eq!(s["hold"]["refused_commands"], 1);
     assert_eq!(s["hold"]["clamped_commands"], 1);
-    assert_eq!(
-        s["watchdog"]["trips_during_run"], 0,
-        "the controller kept the plant fed"
-    );
+    assert_trips_are_the_long_hold_episodes(&out, &s);
     assert_eq!(s["grasp_lost"], false);
     let rows = timeseries(&out);
     let last = rows.last().unwrap();

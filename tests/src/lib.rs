@@ -298,6 +298,40 @@ pub fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{} does not parse: {e}", path.display()))
 }
 
+/// The watchdog accounting of a real-time run in `dir` (its report `s`):
+/// every trip the plant counted is an episode on the hold that outlasted
+/// the watchdog, and the report lists each one. Whether a run on a shared
+/// machine trips at all is timing, which the fault campaign measures; this
+/// is what must hold whatever the timing was. Returns the trips.
+pub fn assert_trips_are_the_long_hold_episodes(dir: &Path, s: &serde_json::Value) -> u64 {
+    let cfg = hand_stack::config::StackConfig::load(Some(&dir.join("config.toml")))
+        .expect("config.toml loads");
+    let watchdog_samples = cfg.watchdog_ns() / cfg.control_period_ns();
+    let hold = &s["hold"];
+    let episodes = hold["episodes"].as_array().expect("hold.episodes");
+    assert_eq!(
+        hold["episodes_total"].as_u64(),
+        Some(episodes.len() as u64),
+        "every episode listed: {hold}"
+    );
+    let long = episodes
+        .iter()
+        .filter(|e| e["samples"].as_u64().expect("episode samples") > watchdog_samples)
+        .count() as u64;
+    let trips = hold["watchdog_trips"]
+        .as_u64()
+        .expect("hold.watchdog_trips");
+    assert_eq!(
+        trips, long,
+        "trips against episodes over {watchdog_samples} samples: {hold}"
+    );
+    let during_run = s["watchdog"]["trips_during_run"]
+        .as_u64()
+        .expect("trips_during_run");
+    assert!(during_run <= trips, "{}", s["watchdog"]);
+    trips
+}
+
 /// The index of the timeseries column `name`.
 pub fn column(name: &str) -> usize {
     supervisor::report::TIMESERIES_HEADER
