@@ -123,6 +123,36 @@ impl DriveState {
     }
 }
 
+/// The operation modes of the bits of 0x6502 (supported drive modes), as
+/// CiA 402 numbers them (bit 4 is reserved; bits 16..31 are the
+/// manufacturer's).
+const SUPPORTED_MODE_BITS: [(u32, &str); 9] = [
+    (0, "profile position"),
+    (1, "velocity"),
+    (2, "profile velocity"),
+    (3, "profile torque"),
+    (5, "homing"),
+    (6, "interpolated position"),
+    (7, "cyclic synchronous position"),
+    (8, "cyclic synchronous velocity"),
+    (9, "cyclic synchronous torque"),
+];
+
+/// The modes a 0x6502 value offers, in words ("none" when it offers no
+/// standard mode), so that a refusal says what the drive can do.
+pub fn supported_modes_text(bits: u32) -> String {
+    let names: Vec<&str> = SUPPORTED_MODE_BITS
+        .iter()
+        .filter(|(b, _)| bits & (1 << b) != 0)
+        .map(|(_, n)| *n)
+        .collect();
+    if names.is_empty() {
+        "none of the standard modes".into()
+    } else {
+        names.join(", ")
+    }
+}
+
 impl fmt::Display for DriveState {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -167,6 +197,17 @@ mod tests {
         ] {
             assert_eq!(DriveState::from_statusword(s.statusword_bits() | 0x0200), s);
         }
+    }
+
+    #[test]
+    fn supported_modes_are_named_by_their_0x6502_bits() {
+        assert_eq!(supported_modes_text(0x0080), "cyclic synchronous position");
+        assert_eq!(
+            supported_modes_text(0x0385),
+            "profile position, profile velocity, cyclic synchronous position, cyclic synchronous velocity, cyclic synchronous torque"
+        );
+        // Bit 4 is reserved and bits 16.. are the manufacturer's.
+        assert_eq!(supported_modes_text(0x0001_0010), "none of the standard modes");
     }
 
     #[test]

@@ -34,7 +34,7 @@
 // Index loops over joints, motors and pairs read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use super::cia402::{cw, DriveState};
+use super::cia402::{cw, supported_modes_text, DriveState};
 use super::emcy::Emergency;
 use super::nmt::{self, NmtCommand, NmtState};
 use super::pdo::{self, Rpdo1, Tpdo1};
@@ -459,10 +459,35 @@ pub struct DriveStatus {
     /// Emergency messages it sent.
     pub emergencies: u32,
     last_heartbeat: Option<Instant>,
+    /// A heartbeat came after the last NMT command broadcast.
+    heard_since_nmt: bool,
     fresh: bool,
 }
 
 impl DriveStatus {
+    /// What the drive was left in, as the report says it: its CiA 402
+    /// state with the statusword it comes from, and its NMT state, heard
+    /// in a heartbeat after `commanded` (the last NMT command broadcast),
+    /// or else that command and the state last heard. E.g. `node 3: Switch
+    /// on disabled (statusword 0x0240), NMT Stopped`.
+    pub fn left_in(&self, commanded: Option<NmtCommand>) -> String {
+        let cia402 = match self.state {
+            DriveState::Unknown if self.statusword == 0 => {
+                "no statusword received".to_string()
+            }
+            s => format!("{s} (statusword 0x{:04X})", self.statusword),
+        };
+        let heard = self.nmt.map_or("nothing", nmt_state_name);
+        let nmt = match commanded {
+            Some(c) if !self.heard_since_nmt => format!(
+                "NMT {} sent, not confirmed by a heartbeat (last heard: {heard})",
+                nmt_command_name(c)
+            ),
+            _ => format!("NMT {heard}"),
+        };
+        format!("node {}: {cia402}, {nmt}", self.node)
+    }
+
     fn new(node: u8) -> Self {
         DriveStatus {
             node,
@@ -476,6 +501,7 @@ impl DriveStatus {
             missed_tpdos: 0,
             emergencies: 0,
             last_heartbeat: None,
+            heard_since_nmt: false,
             fresh: false,
         }
     }
@@ -538,8 +564,8 @@ pub enum CanopenError {
         /// The problem.
         what: String,
     },
-    /// A drive is not the expected product.
-    #[error("drive node {node}: object {object} is 0x{found:08X}, expected 0x{expected:08X}; wrong drive on this node id, or set CanopenConfig::identity for this product")]
+    /// A drive answered, but is not the expected product.
+    #[error("drive node {node} answered, but is not the configured product: its {object} is 0x{found:08X}{}, expected 0x{expected:08X}{}; put the intended drive on node {node}, or, if this is the drive to run, configure the identity it reports", vendor_note(*object, *found), vendor_note(*object, *expected))]
     Identity {
         /// The drive.
         node: u8,
@@ -550,8 +576,8 @@ pub enum CanopenError {
         /// Found value.
         found: u32,
     },
-    /// A drive lacks cyclic synchronous torque mode.
-    #[error("drive node {node}: object 0x6502 (supported drive modes) is 0x{supported:08X}, without bit 9 (cyclic synchronous torque, mode 10); this drive or its firmware cannot run the torque loop")]
+    /// A drive answered, but lacks cyclic synchronous torque mode.
+    #[error("drive node {node} answered, but cannot run the torque loop: its 0x6502 (supported drive modes) is 0x{supported:08X} ({}), expected bit 9 set (cyclic synchronous torque, mode 10); use a drive, or a firmware version, that offers cyclic synchronous torque", supported_modes_text(*supported))]
     ModeUnsupported {
         /// The drive.
         node: u8,
@@ -595,6 +621,40 @@ pub enum CanopenError {
     Stopped(StopReason),
 }
 
+/// An NMT state in words, as CiA 301 names it.
+fn nmt_state_name(s: NmtState) -> &'static str {
+    match s {
+        NmtState::BootUp => "Boot-up",
+        NmtState::Stopped => "Stopped",
+        NmtState::Operational => "Operational",
+        NmtState::PreOperational => "Pre-operational",
+    }
+}
+
+/// An NMT command in words.
+fn nmt_command_name(c: NmtCommand) -> &'static str {
+    match c {
+        NmtCommand::Start => "start",
+        NmtCommand::Stop => "stop",
+        NmtCommand::PreOperational => "enter pre-operational",
+        NmtCommand::ResetNode => "reset node",
+        NmtCommand::ResetCommunication => "reset communication",
+    }
+}
+
+/// The maker behind a vendor id of 0x1018:1, where known, for the refusal
+/// of a wrong identity (" (Maxon)"); empty for other objects and ids.
+fn vendor_note(object: &str, id: u32) -> &'static str {
+    if !object.starts_with("0x1018:1") {
+        return "";
+    }
+    match id {
+        EMULATOR_VENDOR_ID => " (the drive emulator)",
+        0x0000_00FB => " (Maxon)",
+        _ => "",
+    }
+}
+
 /// The hardware plant: the master, the tendon mapping, and the drives'
 /// state. See the module documentation.
 pub struct CanopenPlant<T: CanTransport = Box<dyn CanTransport>> {
@@ -611,6 +671,11 @@ pub struct CanopenPlant<T: CanTransport = Box<dyn CanTransport>> {
     next_heartbeat: Instant,
     syncs: u64,
     shut_down: bool,
+    /// NMT start went out: the drives may be Operational and act on PDOs.
+    /// Before it, a stop needs no SYNC nor RPDO, only NMT stop.
+    nmt_started: bool,
+    /// The last NMT command broadcast to every node.
+    nmt_sent: Option<NmtCommand>,
     truth: Assembler,
 }
 
@@ -673,6 +738,8 @@ impl<T: CanTransport> CanopenPlant<T> {
             next_heartbeat: Instant::now(),
             syncs: 0,
             shut_down: false,
+            nmt_started: false,
+            nmt_sent: None,
             truth: Assembler::default(),
             cfg,
         };
@@ -691,8 +758,7 @@ impl<T: CanTransport> CanopenPlant<T> {
             for d in &mut self.drives {
                 d.nmt = None;
             }
-            self.bus
-                .send(&nmt::command_frame(NmtCommand::ResetNode, 0))?;
+            self.send_nmt(NmtCommand::ResetNode)?;
             let deadline = Instant::now() + self.cfg.boot_timeout;
             while self.drives.iter().any(|d| d.nmt.is_none()) {
                 if Instant::now() >= deadline {
@@ -708,11 +774,17 @@ impl<T: CanTransport> CanopenPlant<T> {
                 }
                 self.pump(Duration::from_millis(10))?;
             }
+        } else {
+            // Drives left NMT Stopped (by a previous run's shutdown) serve
+            // no SDO (CiA 301): bring them to Pre-operational first. A
+            // drive already there ignores it.
+            self.send_nmt(NmtCommand::PreOperational)?;
         }
         for k in 0..MOTORS {
             self.configure(k)?;
         }
-        self.bus.send(&nmt::command_frame(NmtCommand::Start, 0))?;
+        self.nmt_started = true;
+        self.send_nmt(NmtCommand::Start)?;
         let deadline = Instant::now() + self.cfg.boot_timeout;
         while let Some(d) = self
             .drives
@@ -1046,6 +1118,17 @@ impl<T: CanTransport> CanopenPlant<T> {
         }
     }
 
+    /// Broadcasts NMT command `cmd` to every node, remembered for the
+    /// report of the states the drives were left in.
+    fn send_nmt(&mut self, cmd: NmtCommand) -> Result<(), CanopenError> {
+        self.bus.send(&nmt::command_frame(cmd, 0))?;
+        self.nmt_sent = Some(cmd);
+        for d in &mut self.drives {
+            d.heard_since_nmt = false;
+        }
+        Ok(())
+    }
+
     fn heartbeat_if_due(&mut self) -> Result<(), CanopenError> {
         let now = Instant::now();
         if now >= self.next_heartbeat {
@@ -1094,6 +1177,7 @@ impl<T: CanTransport> CanopenPlant<T> {
         } else if let Some((node, state)) = nmt::parse_heartbeat(f) {
             if let Some(k) = self.drive_index(node) {
                 self.drives[k].nmt = Some(state);
+                self.drives[k].heard_since_nmt = true;
                 self.drives[k].last_heartbeat = Some(now);
                 if self.operating && state != NmtState::Operational {
                     self.latch(StopReason::NmtState { node, state });
@@ -1442,7 +1526,11 @@ impl<T: CanTransport> CanopenPlant<T> {
 
     /// Orderly shutdown: shutdown, then disable voltage (each confirmed by
     /// the statusword, best effort within the state timeout), then NMT
-    /// stop to every node. Also run on drop.
+    /// stop to every node, and their heartbeats awaited (at most the
+    /// drive heartbeat timeout) so that [`CanopenPlant::end_states`] says
+    /// what they were left in. Before NMT start (a start-up refused during
+    /// the SDO configuration) the drives are Pre-operational and act on no
+    /// PDO: only NMT stop goes out, no SYNC nor RPDO. Also run on drop.
     pub fn shutdown(&mut self) -> Result<(), CanopenError> {
         if self.shut_down {
             return Ok(());
@@ -1450,6 +1538,9 @@ impl<T: CanTransport> CanopenPlant<T> {
         self.shut_down = true;
         self.operating = false;
         self.targets = [0; MOTORS];
+        if !self.nmt_started {
+            return self.send_nmt(NmtCommand::Stop);
+        }
         for (word, done) in [
             (
                 cw::SHUTDOWN,
@@ -1474,8 +1565,41 @@ impl<T: CanTransport> CanopenPlant<T> {
                 }
             }
         }
-        self.bus.send(&nmt::command_frame(NmtCommand::Stop, 0))?;
+        self.send_nmt(NmtCommand::Stop)?;
+        self.await_nmt_state(NmtState::Stopped)
+    }
+
+    /// Handles frames until every drive's heartbeat says `state`, for at
+    /// most the drive heartbeat timeout (a drive that stays silent keeps
+    /// its last state heard).
+    fn await_nmt_state(&mut self, state: NmtState) -> Result<(), CanopenError> {
+        let deadline = Instant::now() + self.cfg.drive_heartbeat_timeout;
+        while self
+            .drives
+            .iter()
+            .any(|d| !(d.heard_since_nmt && d.nmt == Some(state)))
+            && Instant::now() < deadline
+        {
+            let wait = deadline.saturating_duration_since(Instant::now());
+            self.pump(wait)?;
+        }
         Ok(())
+    }
+
+    /// The last NMT command broadcast to every node, if any.
+    pub fn nmt_sent(&self) -> Option<NmtCommand> {
+        self.nmt_sent
+    }
+
+    /// What each drive was left in, motors 1..8, from its last statusword
+    /// and heartbeat and the last NMT command sent (see
+    /// [`DriveStatus::left_in`]); after [`CanopenPlant::shutdown`], the
+    /// states the drives were really left in.
+    pub fn end_states(&self) -> Vec<String> {
+        self.drives
+            .iter()
+            .map(|d| d.left_in(self.nmt_sent))
+            .collect()
     }
 }
 
@@ -1624,6 +1748,11 @@ mod tests {
         for j in 0..JOINTS {
             assert!((r.angles[j] - s.joint_angles[j]).abs() < 1e-3);
         }
+        for (k, text) in p.end_states().iter().enumerate() {
+            let want = format!("node {}: Operation enabled (statusword 0x", k + 1);
+            assert!(text.starts_with(&want), "{text}");
+            assert!(text.ends_with("NMT Operational"), "{text}");
+        }
         p.shutdown().unwrap();
         let emu = p.transport().inner.emulator();
         assert!(emu
@@ -1634,6 +1763,88 @@ mod tests {
             .nmt_states()
             .iter()
             .all(|&(_, s)| s == NmtState::Stopped));
+        // What the report says is what the drives were left in: their last
+        // statusword and the heartbeat after NMT stop.
+        assert_eq!(p.nmt_sent(), Some(NmtCommand::Stop));
+        for (k, text) in p.end_states().iter().enumerate() {
+            let d = &p.drives()[k];
+            assert_eq!(d.state, DriveState::SwitchOnDisabled);
+            assert_eq!(
+                *text,
+                format!(
+                    "node {}: Switch on disabled (statusword 0x{:04X}), NMT Stopped",
+                    k + 1,
+                    d.statusword
+                )
+            );
+        }
+    }
+
+    #[test]
+    fn an_unconfirmed_nmt_command_is_reported_as_sent_with_the_state_last_heard() {
+        let mut d = DriveStatus::new(4);
+        assert_eq!(d.left_in(None), "node 4: no statusword received, NMT nothing");
+        d.statusword = 0x0237;
+        d.state = DriveState::from_statusword(d.statusword);
+        d.nmt = Some(NmtState::Operational);
+        d.heard_since_nmt = false;
+        assert_eq!(
+            d.left_in(Some(NmtCommand::Stop)),
+            "node 4: Operation enabled (statusword 0x0237), NMT stop sent, not confirmed by a heartbeat (last heard: Operational)"
+        );
+        d.heard_since_nmt = true;
+        d.nmt = Some(NmtState::Stopped);
+        assert_eq!(
+            d.left_in(Some(NmtCommand::Stop)),
+            "node 4: Operation enabled (statusword 0x0237), NMT Stopped"
+        );
+    }
+
+    /// A start-up against `emu` that must fail: the error and every frame
+    /// the master sent, its drop (the stop after the refusal) included.
+    fn refused_start(emu: EmuConfig, s: &PaperStart) -> (CanopenError, Vec<CanFrame>) {
+        let sent = Arc::new(Mutex::new(Vec::new()));
+        let bus = Recording {
+            inner: EmulatorBus::new(Emulator::new(emu).unwrap()),
+            sent: sent.clone(),
+        };
+        let e = CanopenPlant::with_transport(config(s), bus).unwrap_err();
+        let frames = sent.lock().unwrap().clone();
+        (e, frames)
+    }
+
+    /// SYNCs and RPDO1s among `frames`.
+    fn syncs_and_rpdos(frames: &[CanFrame]) -> (usize, usize) {
+        let syncs = frames.iter().filter(|f| **f == pdo::sync_frame()).count();
+        let rpdos = frames
+            .iter()
+            .filter(|f| f.cob_id().is_some_and(|id| (0x201..=0x27F).contains(&id)))
+            .count();
+        (syncs, rpdos)
+    }
+
+    #[test]
+    fn a_refused_start_up_stops_the_drives_with_nmt_stop_and_no_pdo() {
+        let s = start();
+        let mut emu = EmuConfig::paper(&s);
+        emu.overrides.push(NodeOverride {
+            node: 3,
+            vendor_id: None,
+            supported_modes: Some(1 << 8),
+        });
+        let (e, sent) = refused_start(emu, &s);
+        assert!(matches!(e, CanopenError::ModeUnsupported { node: 3, .. }), "{e}");
+        // Drives still Pre-operational act on no PDO: none went out, and
+        // the stop is NMT stop, the last frame but the master's heartbeat.
+        assert_eq!(syncs_and_rpdos(&sent), (0, 0));
+        let last = sent.iter().rev().find(|f| f.cob_id() != Some(0x77F)).unwrap();
+        assert_eq!(*last, nmt::command_frame(NmtCommand::Stop, 0));
+        assert_eq!(
+            sent.iter()
+                .filter(|f| **f == nmt::command_frame(NmtCommand::Start, 0))
+                .count(),
+            0
+        );
     }
 
     #[test]
@@ -1645,7 +1856,8 @@ mod tests {
             vendor_id: Some(0xFB),
             supported_modes: None,
         });
-        let e = plant_with(emu, &s).unwrap_err();
+        let (e, sent) = refused_start(emu, &s);
+        assert_eq!(syncs_and_rpdos(&sent), (0, 0));
         assert!(
             matches!(
                 e,
@@ -1657,9 +1869,11 @@ mod tests {
             ),
             "{e}"
         );
-        assert!(
-            e.to_string().contains("node 5") && e.to_string().contains("0x1018:1"),
-            "{e}"
+        assert_eq!(
+            e.to_string(),
+            "drive node 5 answered, but is not the configured product: its 0x1018:1 (vendor id) \
+             is 0x000000FB (Maxon), expected 0x48414E44 (the drive emulator); put the intended \
+             drive on node 5, or, if this is the drive to run, configure the identity it reports"
         );
         let mut emu = EmuConfig::paper(&s);
         emu.overrides.push(NodeOverride {
@@ -1667,7 +1881,7 @@ mod tests {
             vendor_id: None,
             supported_modes: Some(1 << 7),
         });
-        let e = plant_with(emu, &s).unwrap_err();
+        let (e, _) = refused_start(emu, &s);
         assert!(
             matches!(
                 e,
@@ -1678,7 +1892,13 @@ mod tests {
             ),
             "{e}"
         );
-        assert!(e.to_string().contains("0x6502"), "{e}");
+        let text = e.to_string();
+        assert!(
+            text.starts_with("drive node 2 answered, but cannot run the torque loop")
+                && text.contains("0x6502 (supported drive modes) is 0x00000080 (cyclic synchronous position)")
+                && text.contains("expected bit 9 set (cyclic synchronous torque, mode 10)"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -1748,6 +1968,60 @@ mod tests {
         assert!(states(&p)
             .iter()
             .all(|&s| s == DriveState::OperationEnabled));
+    }
+
+    /// One emulator that several masters use in turn, as a bus outlives
+    /// the runs on it.
+    #[derive(Clone)]
+    struct SharedBus(Arc<Mutex<EmulatorBus>>);
+
+    impl CanTransport for SharedBus {
+        fn send(&mut self, f: &CanFrame) -> Result<(), TransportError> {
+            self.0.lock().unwrap().send(f)
+        }
+        fn recv_timeout(&mut self, t: Duration) -> Result<Option<CanFrame>, TransportError> {
+            self.0.lock().unwrap().recv_timeout(t)
+        }
+        fn try_recv(&mut self) -> Result<Option<CanFrame>, TransportError> {
+            self.0.lock().unwrap().try_recv()
+        }
+    }
+
+    #[test]
+    fn without_a_node_reset_a_faulted_drive_needs_the_operators_fault_reset() {
+        let s = start();
+        let mut emu = EmuConfig::paper(&s);
+        emu.overcurrent = Some(Overcurrent {
+            node: 6,
+            at_s: 0.02,
+        });
+        let bus = SharedBus(Arc::new(Mutex::new(EmulatorBus::new(
+            Emulator::new(emu).unwrap(),
+        ))));
+        let mut p = CanopenPlant::with_transport(config(&s), bus.clone()).unwrap();
+        while p.stop_reason().is_none() {
+            p.cycle(s.hold_torques).unwrap();
+        }
+        p.shutdown().unwrap();
+        assert!(p.end_states()[5].starts_with("node 6: Fault (statusword 0x"));
+        assert!(p.end_states()[5].ends_with("NMT Stopped"));
+        drop(p);
+        // The next start without NMT reset: the drives, NMT Stopped, are
+        // brought to Pre-operational for their SDO configuration, and the
+        // faulted one refuses start-up without the operator's order.
+        let mut cfg = config(&s);
+        cfg.reset_nodes_at_start = false;
+        let e = CanopenPlant::with_transport(cfg.clone(), bus.clone()).unwrap_err();
+        assert!(
+            matches!(e, CanopenError::DriveFault { node: 6, error_code: emcy_codes::OVERCURRENT }),
+            "{e}"
+        );
+        cfg.clear_faults_at_start = true;
+        let p = CanopenPlant::with_transport(cfg, bus.clone()).unwrap();
+        assert!(p
+            .drives()
+            .iter()
+            .all(|d| d.state == DriveState::OperationEnabled));
     }
 
     #[test]
