@@ -62,7 +62,9 @@ use hand_bus::{
     monotonic_ns, Bus, MissedCycles, PeriodicCycle, PlantRecord, PlantState, ProcessKind,
     Publisher, Subscriber, TelemetryPublisher, TorqueCommand, NOT_MEASURED,
 };
-use hand_io::{flags, CanopenPlant, JointReadings};
+use hand_io::cannelloni::CannelloniTransport;
+use hand_io::canopen::master::{CanopenConfig, StopReason};
+use hand_io::{flags, CanTransport, CanopenError, CanopenPlant, JointReadings};
 use hand_model::JointTorques;
 use hand_stack::alloc::AllocWindow;
 use hand_stack::child::CanopenDone;
@@ -183,13 +185,8 @@ fn connect_drives(
         1.0 / can_cfg.cycle_period.as_secs_f64(),
         100.0 * load.load
     );
-    let drives = CanopenPlant::connect(can_cfg.clone()).map_err(|e| {
-        let hint = match &can_cfg.bus {
-            hand_io::Bus::Cannelloni { remote, .. } if remote.ip().is_loopback() => format!(
-                " (nothing answering at {remote}? `supervisor run --backend canopen --start-emulator` starts the drive emulator)"
-            ),
-            _ => String::new(),
-        };
+    let drives = open_drives(&can_cfg).map_err(|e| {
+        let hint = start_failure_hint(&e, &can_cfg.bus);
         ChildError::Drives(format!("the drives did not start: {e}{hint}"))
     })?;
     let report = CanopenDone {
@@ -210,6 +207,55 @@ fn connect_drives(
         report.enabled_at_start
     );
     Ok((drives, report))
+}
+
+/// Opens the bus, saying on stderr which addresses it uses (the port bound
+/// included), and brings the drives up.
+fn open_drives(cfg: &CanopenConfig) -> Result<CanopenPlant, CanopenError> {
+    match &cfg.bus {
+        hand_io::Bus::Cannelloni { local, remote } => {
+            let transport = CannelloniTransport::bind(*local, Some(*remote))?;
+            let bound = transport.local_addr()?;
+            let reach = if bound.ip().is_loopback() && remote.ip().is_loopback() {
+                "loopback only"
+            } else {
+                "off loopback: plant.canopen.allow_remote = true"
+            };
+            eprintln!(
+                "plant: the CAN bus is cannelloni UDP from {bound} to the gateway {remote} ({reach})"
+            );
+            let transport: Box<dyn CanTransport> = Box::new(transport);
+            CanopenPlant::with_transport(cfg.clone(), transport)
+        }
+        hand_io::Bus::SocketCan { .. } => CanopenPlant::connect(cfg.clone()),
+    }
+}
+
+/// What the operator can do about a failed start-up, beyond the master's
+/// message: silence on loopback is most likely no emulator; a drive that
+/// answered with another identity is named in the configuration's terms;
+/// a faulted one needs the operator's fault reset.
+fn start_failure_hint(e: &CanopenError, bus: &hand_io::Bus) -> String {
+    match e {
+        CanopenError::Timeout { .. } => match bus {
+            hand_io::Bus::Cannelloni { remote, .. } if remote.ip().is_loopback() => format!(
+                " (nothing answering at {remote}? `supervisor run --backend canopen --start-emulator` starts the drive emulator)"
+            ),
+            _ => String::new(),
+        },
+        CanopenError::Identity { object, found, .. } => {
+            let key = if object.starts_with("0x1018:1") {
+                "vendor_id"
+            } else {
+                "product_code"
+            };
+            format!(
+                " (if it is: plant.canopen.{key} = 0x{found:08X} in the configuration's [plant.canopen])"
+            )
+        }
+        CanopenError::DriveFault { .. } => " (the operator's fault reset is `supervisor run --clear-faults`, once the cause is found and removed)".into(),
+        _ => String::new(),
+    }
 }
 
 /// Keeps cycling the drives with `hold` until the run starts (or a stop
@@ -244,17 +290,24 @@ fn shut_down(drives: &mut CanopenPlant, report: &mut CanopenDone) {
     report.emergencies = drives.emergencies().iter().map(|e| e.to_string()).collect();
     if let Some(r) = drives.stop_reason() {
         report.stop_reason.get_or_insert_with(|| r.to_string());
-        report.stop_node = r.node();
+        note_stop(report, r);
     }
-    report.drive_states_at_end = drives
-        .drives()
-        .iter()
-        .map(|d| format!("node {}: {}", d.node, d.state))
-        .collect();
+    report.drive_states_before_shutdown = drives.end_states();
     if let Err(e) = drives.shutdown() {
         eprintln!("plant: the orderly shutdown of the drives failed: {e}");
         report.shutdown_error = Some(e.to_string());
     }
+    // After the shutdown: what the drives were really left in.
+    report.drive_states_at_end = drives.end_states();
+}
+
+/// The drive and the emergency code of a stop, into the report.
+fn note_stop(report: &mut CanopenDone, reason: &StopReason) {
+    report.stop_node = reason.node();
+    report.stop_emergency_code = match reason {
+        StopReason::Emergency(e) => Some(e.code),
+        _ => None,
+    };
 }
 
 /// State k from the master's readings: what the drives measure, NaN for
@@ -440,7 +493,60 @@ fn note_drive_flags(
         if let Some(reason) = drives.stop_reason() {
             eprintln!("plant: every drive is in quick stop: {reason}");
             report.stop_reason = Some(reason.to_string());
-            report.stop_node = reason.node();
+            note_stop(report, reason);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::net::SocketAddr;
+
+    fn cannelloni(remote: &str) -> hand_io::Bus {
+        hand_io::Bus::Cannelloni {
+            local: "127.0.0.1:0".parse().unwrap(),
+            remote: remote.parse::<SocketAddr>().unwrap(),
+        }
+    }
+
+    #[test]
+    fn a_drive_that_answered_is_not_taken_for_silence() {
+        let bus = cannelloni("127.0.0.1:20000");
+        let silent = CanopenError::Timeout {
+            node: 1,
+            what: "NMT reset node".into(),
+        };
+        assert!(start_failure_hint(&silent, &bus).contains("nothing answering at 127.0.0.1:20000"));
+        let wrong = CanopenError::Identity {
+            node: 5,
+            object: "0x1018:1 (vendor id)",
+            expected: 0x4841_4E44,
+            found: 0xFB,
+        };
+        let hint = start_failure_hint(&wrong, &bus);
+        assert_eq!(
+            hint,
+            " (if it is: plant.canopen.vendor_id = 0x000000FB in the configuration's [plant.canopen])"
+        );
+        let product = CanopenError::Identity {
+            node: 5,
+            object: "0x1018:2 (product code)",
+            expected: 0x402,
+            found: 0x1234,
+        };
+        assert!(start_failure_hint(&product, &bus).contains("plant.canopen.product_code = 0x00001234"));
+        let modes = CanopenError::ModeUnsupported {
+            node: 2,
+            supported: 0x80,
+        };
+        assert_eq!(start_failure_hint(&modes, &bus), "");
+        let faulted = CanopenError::DriveFault {
+            node: 3,
+            error_code: 0x2310,
+        };
+        assert!(start_failure_hint(&faulted, &bus).contains("supervisor run --clear-faults"));
+        // Off loopback the silence has other causes than a missing emulator.
+        assert_eq!(start_failure_hint(&silent, &cannelloni("10.0.0.2:20000")), "");
     }
 }

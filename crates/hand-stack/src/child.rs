@@ -222,13 +222,21 @@ pub struct CanopenDone {
     pub stop_reason: Option<String>,
     /// The drive concerned, if one.
     pub stop_node: Option<u8>,
+    /// The error code of the emergency message that stopped the drives,
+    /// if one did.
+    pub stop_emergency_code: Option<u16>,
     /// Cycle (state seq) at which the stop was first reported.
     pub stopped_at_state: Option<u64>,
     /// The `hand_io::flags` bits seen in any cycle of the run, OR-ed.
     pub flags_seen: u32,
     /// Every emergency message received, as text.
     pub emergencies: Vec<String>,
-    /// Each drive's CiA 402 state at the end of the loop.
+    /// Each drive's CiA 402 state at the end of the loop, before the
+    /// orderly shutdown (a stop's quick stop shows here).
+    pub drive_states_before_shutdown: Vec<String>,
+    /// What each drive was left in after the orderly shutdown: CiA 402
+    /// state with its last statusword, and NMT state (heard, or the command
+    /// sent).
     pub drive_states_at_end: Vec<String>,
     /// The orderly shutdown (disable, NMT stop) failed with this.
     pub shutdown_error: Option<String>,

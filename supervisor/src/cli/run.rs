@@ -67,6 +67,16 @@ struct DriveArgs {
         allow_hyphen_values = true
     )]
     emulator_args: Option<String>,
+    /// The operator's fault reset at start-up: a drive found in Fault is
+    /// reset (controlword bit 7) and enabled, instead of refusing the start
+    /// (plant.canopen.clear_faults_at_start = true, recorded in the run's
+    /// config.toml). Use it after a run ended in a drive fault (an EMCY),
+    /// once its cause is found and removed; never to get past a fault you
+    /// have not understood. Drives that an NMT reset clears
+    /// (plant.canopen.reset_nodes_at_start, on by default) rarely need it.
+    /// canopen backend only.
+    #[arg(long)]
+    clear_faults: bool,
 }
 
 impl DriveArgs {
@@ -93,6 +103,14 @@ impl DriveArgs {
         if let Some(addr) = self.drive_udp {
             cfg.plant.canopen.transport = CanTransportKind::Cannelloni;
             cfg.plant.canopen.remote_udp = addr.to_string();
+        }
+        if self.clear_faults {
+            if cfg.plant.backend != PlantBackend::Canopen {
+                return Err(refused(
+                    "--clear-faults resets the motor drives' faults: it needs the canopen backend (--backend canopen, --drive-udp or --start-emulator)".into(),
+                ));
+            }
+            cfg.plant.canopen.clear_faults_at_start = true;
         }
         cfg.validate().map_err(|e| refused(e.to_string()))?;
         cfg.check_mode(mode).map_err(|e| refused(e.to_string()))?;

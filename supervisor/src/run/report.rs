@@ -7,7 +7,7 @@
 use std::io;
 use std::path::{Path, PathBuf};
 
-use hand_stack::child::{DoneReport, ReadyReport, RtStatus};
+use hand_stack::child::{CanopenDone, DoneReport, ReadyReport, RtStatus};
 use hand_stack::closed_loop::{StartPoint, TORQUE_LIMIT_NM};
 use hand_stack::config::{Mode, StackConfig};
 use hand_stack::faults::FaultProcess;
@@ -172,10 +172,14 @@ pub(super) fn write_report(
         plant_state_gaps: state_gaps,
         write_failure,
     };
+    let drive_stop = plant_done
+        .and_then(|d| d.canopen.as_ref())
+        .zip(drives_stopped_at_s)
+        .map(|(c, t)| drive_stop_failure(c, t));
     insert(
         &mut summary,
         "run",
-        run_section(cfg, mode, &counts, children, &end),
+        run_section(cfg, mode, &counts, children, &end, drive_stop),
     )?;
     summary.write_json(&dir.summary_json())?;
     if rows.is_empty() {
@@ -389,13 +393,33 @@ fn processes_section(children: &Children, procs: &[ProcessStats; 3]) -> Value {
     Value::Object(processes)
 }
 
-/// The `run` section: how the run went as a whole.
+/// The run's failure when the drives' safety stop ended it (every drive in
+/// quick stop at `at_s`): the plant's reason, the drive, and the emergency
+/// code where an EMCY caused it. Shaped as a child's failure (`process`,
+/// `what`, `at_s`), with no exit code or signal: the plant did not die.
+fn drive_stop_failure(canopen: &CanopenDone, at_s: f64) -> Value {
+    json!({
+        "process": "plant",
+        "what": "stopped every drive (quick stop)",
+        "exit_code": null,
+        "signal": null,
+        "at_s": at_s,
+        "reason": canopen.stop_reason.as_deref().unwrap_or("the plant did not report why"),
+        "node": canopen.stop_node,
+        "emergency_code": canopen.stop_emergency_code.map(|c| format!("0x{c:04X}")),
+    })
+}
+
+/// The `run` section: how the run went as a whole; `drive_stop`: the
+/// failure of a run the drives' safety stop ended, used where no child
+/// failed.
 fn run_section(
     cfg: &StackConfig,
     mode: Mode,
     rows: &RowCounts,
     children: &Children,
     end: &RunEnd,
+    drive_stop: Option<Value>,
 ) -> Value {
     let all_granted = children
         .iter()
@@ -411,7 +435,7 @@ fn run_section(
         "timeseries_write_failure": rows.write_failure,
         "realtime_scheduling_granted": all_granted && children.len() == 3,
         "interrupted": end.interrupted.map(signals::signal_name),
-        "failure": end.failure,
+        "failure": end.failure.as_ref().map(|f| json!(f)).or(drive_stop),
         "torque_limit_nm": TORQUE_LIMIT_NM,
     })
 }
@@ -419,6 +443,33 @@ fn run_section(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_emergency_stop_is_the_runs_failure_naming_drive_and_code() {
+        let c = CanopenDone {
+            stop_reason: Some("EMCY from node 3: 0x2310 continuous overcurrent".into()),
+            stop_node: Some(3),
+            stop_emergency_code: Some(0x2310),
+            ..Default::default()
+        };
+        let f = drive_stop_failure(&c, 1.25);
+        assert_eq!(f["process"], "plant");
+        assert_eq!(f["node"], 3);
+        assert_eq!(f["emergency_code"], "0x2310");
+        assert_eq!(f["at_s"], 1.25);
+        assert_eq!(
+            f["reason"],
+            "EMCY from node 3: 0x2310 continuous overcurrent"
+        );
+        let silent = CanopenDone {
+            stop_reason: Some("drive node 4 sent no heartbeat for 120 ms".into()),
+            stop_node: Some(4),
+            ..Default::default()
+        };
+        let f = drive_stop_failure(&silent, 0.5);
+        assert!(f["emergency_code"].is_null());
+        assert_eq!(f["node"], 4);
+    }
 
     #[test]
     fn exit_code_says_how_the_run_ended() {

@@ -82,6 +82,11 @@ pub struct CanopenTable {
     pub local_udp: String,
     /// cannelloni: the gateway's (or the emulator's) UDP address.
     pub remote_udp: String,
+    /// cannelloni: accept a `local_udp` or `remote_udp` off loopback. The
+    /// bus then travels the network unauthenticated (cannelloni has no
+    /// security): anyone who reaches the port can command the drives. Set
+    /// it only for a gateway on a network of its own.
+    pub allow_remote: bool,
     /// socketcan: the interface, e.g. `can0`.
     pub interface: String,
     /// Node id of the drive of motors 1..8 (Fig. 5 order), 1..=127.
@@ -140,6 +145,7 @@ impl Default for CanopenTable {
             transport: CanTransportKind::Cannelloni,
             local_udp: "127.0.0.1:0".into(),
             remote_udp: "127.0.0.1:20000".into(),
+            allow_remote: false,
             interface: "can0".into(),
             node_ids: [1, 2, 3, 4, 5, 6, 7, 8],
             master_node_id: 127,
@@ -256,6 +262,32 @@ impl CanopenTable {
         })
     }
 
+    /// A cannelloni address off loopback is refused unless `allow_remote`
+    /// says so: an unspecified local address (`0.0.0.0`) listens on every
+    /// interface, and any remote one sends the bus over the network.
+    fn check_loopback(&self, bus: &Bus) -> Result<(), ConfigError> {
+        let Bus::Cannelloni { local, remote } = bus else {
+            return Ok(());
+        };
+        if self.allow_remote {
+            return Ok(());
+        }
+        for (field, addr) in [
+            ("plant.canopen.local_udp", local),
+            ("plant.canopen.remote_udp", remote),
+        ] {
+            if !addr.ip().is_loopback() {
+                return Err(ConfigError::invalid(
+                    field,
+                    format!("{:?}", addr.to_string()),
+                    "is off loopback: the drives' bus would travel the network, where anyone who reaches the port can command the drives",
+                    "a loopback address (127.0.0.1:PORT); for a CAN gateway on a network of its own, set plant.canopen.allow_remote = true",
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The bus of this table.
     pub fn bus(&self) -> Result<Bus, ConfigError> {
         Ok(match self.transport {
@@ -325,6 +357,7 @@ impl CanopenTable {
             "kbit/s, classic CAN",
         )?;
         let c = self.to_config([0.0; JOINTS], [0.0; JOINTS])?;
+        self.check_loopback(&c.bus)?;
         self.validate_bus_load(&c)?;
         #[rustfmt::skip]
         let timing: &[RangeRow] = &[
@@ -506,6 +539,35 @@ mod tests {
             refusal(|t| t.boot_timeout_ms = f64::INFINITY).to_string(),
             "invalid configuration: plant.canopen.boot_timeout_ms = inf is not a finite number; accepted: 1 to 600000 (ms)"
         );
+    }
+
+    #[test]
+    fn an_address_off_loopback_needs_allow_remote() {
+        let e = refusal(|t| t.local_udp = "0.0.0.0:0".into());
+        assert_eq!(e.field(), Some("plant.canopen.local_udp"));
+        let text = e.to_string();
+        assert!(
+            text.contains("\"0.0.0.0:0\" is off loopback")
+                && text.contains("set plant.canopen.allow_remote = true"),
+            "{text}"
+        );
+        let e = refusal(|t| t.remote_udp = "192.168.1.20:20000".into());
+        assert_eq!(e.field(), Some("plant.canopen.remote_udp"));
+        let gateway = CanopenTable {
+            local_udp: "0.0.0.0:0".into(),
+            remote_udp: "192.168.1.20:20000".into(),
+            allow_remote: true,
+            ..CanopenTable::default()
+        };
+        gateway.validate().unwrap();
+        // SocketCAN has no UDP address to check.
+        CanopenTable {
+            transport: CanTransportKind::Socketcan,
+            local_udp: "0.0.0.0:0".into(),
+            ..CanopenTable::default()
+        }
+        .validate()
+        .unwrap();
     }
 
     #[test]
