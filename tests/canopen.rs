@@ -1,7 +1,10 @@
 //! The stack with the hardware backend (`canopen`) against the real
 //! `drive-emu` binary over cannelloni UDP on loopback, in real time: the
-//! grasp held through the CiA 402 master, and an emulated overcurrent
-//! taking every drive to quick stop and ending the run.
+//! grasp held through the CiA 402 master; an emulated overcurrent taking
+//! every drive to quick stop, ending the run as its failure, and the
+//! operator's fault reset (`--clear-faults`) the next start needs; a drive
+//! of another identity refused with what it answered; an address off
+//! loopback refused before anything starts.
 //!
 //! `drive-emu` belongs to the hand-io package, and cargo builds another
 //! package's binaries only for that package's own tests: these tests look
@@ -34,9 +37,20 @@ const FAULTS: u32 = flags::TPDO_MISSING
     | flags::OPERATOR_STOP;
 
 fn canopen_args(out: &Path, instance: &str, duration: &str) -> Vec<String> {
-    let mut a = run_args(out, "realtime", duration, Some(&config()), instance);
+    canopen_args_with(out, instance, duration, &config())
+}
+
+fn canopen_args_with(out: &Path, instance: &str, duration: &str, cfg: &Path) -> Vec<String> {
+    let mut a = run_args(out, "realtime", duration, Some(cfg), instance);
     a.retain(|x| x != "--mode" && x != "realtime");
     a
+}
+
+/// The shipped configuration with `lines` added to its `[plant.canopen]`
+/// (its last table), written into `dir`.
+fn config_with(dir: &TempDir, name: &str, lines: &str) -> PathBuf {
+    let shipped = std::fs::read_to_string(config()).expect("the shipped configuration");
+    write_config(dir, name, &format!("{shipped}\n{lines}\n"))
 }
 
 #[test]
@@ -79,13 +93,35 @@ fn the_stack_holds_the_grasp_through_canopen_against_the_emulator() {
         "fault flags in the plant states: {seen:#x}"
     );
     assert!(c["ground_truth_sets"].as_u64().unwrap() > 0, "{c}");
-    for d in c["drive_states_at_end"].as_array().unwrap() {
+    for d in c["drive_states_before_shutdown"].as_array().unwrap() {
+        let d = d.as_str().unwrap();
         assert!(
-            d.as_str().unwrap().ends_with("Operation enabled"),
+            d.contains(": Operation enabled (statusword 0x") && d.ends_with("NMT Operational"),
             "{d} (before the shutdown)"
         );
     }
+    // After the orderly shutdown, what the drives were really left in.
+    let at_end = c["drive_states_at_end"].as_array().unwrap();
+    assert_eq!(at_end.len(), 8);
+    for d in at_end {
+        let d = d.as_str().unwrap();
+        assert!(
+            d.contains(": Switch on disabled (statusword 0x") && d.ends_with(", NMT Stopped"),
+            "{d} (after the shutdown)"
+        );
+    }
     assert!(c["syncs_in_run"].as_u64().unwrap() > 0);
+    // The plant said which addresses the bus uses, the bound port included.
+    let bus_line = run
+        .stderr
+        .lines()
+        .find(|l| l.contains("plant: the CAN bus is cannelloni UDP from 127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no bus address line in\n{}", run.stderr));
+    assert!(
+        bus_line.ends_with(&format!("to the gateway {remote} (loopback only)"))
+            && !bus_line.contains("127.0.0.1:0 "),
+        "{bus_line}"
+    );
 
     // The grasp holds, and θ_o (the emulated hand's) follows the target:
     // still before the step at 1 s, moving toward 3° after it.
@@ -133,11 +169,20 @@ fn the_stack_holds_the_grasp_through_canopen_against_the_emulator() {
 fn an_overcurrent_stops_every_drive_and_the_run() {
     let _serial = serial();
     // The emulator, started here with an overcurrent of node 3 one second
-    // after the drives were enabled, found with --drive-udp.
+    // after the drives were enabled, found with --drive-udp. The same
+    // drives serve three runs: the plant binds one port in each, which the
+    // emulator is given as its peer (it answers only its peer).
+    let plant_port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .expect("a free UDP port")
+        .port();
+    let plant_udp = format!("127.0.0.1:{plant_port}");
     let mut emu = Command::new(binary("drive-emu"))
         .args([
             "--listen",
             "127.0.0.1:0",
+            "--peer",
+            &plant_udp,
             "--duration-s",
             "120",
             "--overcurrent-node",
@@ -166,8 +211,10 @@ fn an_overcurrent_stops_every_drive_and_the_run() {
     let dir = TempDir::new("can-oc");
     let out = dir.join("report");
     let instance = unique_instance("can-oc");
-    let mut args = canopen_args(&out, &instance, "5");
-    args.extend(["--drive-udp".into(), addr]);
+    let local = format!("local_udp = \"{plant_udp}\"");
+    let first = config_with(&dir, "first.toml", &local);
+    let mut args = canopen_args_with(&out, &instance, "5", &first);
+    args.extend(["--drive-udp".into(), addr.clone()]);
     let run = run_supervisor(&strs(&args), &[]);
     assert_eq!(run.code(), Some(1), "{}", run.stderr);
     assert!(
@@ -182,7 +229,18 @@ fn an_overcurrent_stops_every_drive_and_the_run() {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let s = summary(&out);
-    assert!(s["run"]["failure"].is_null(), "a safety stop, not a crash");
+    // The safety stop is the run's failure: which drive, which EMCY.
+    let failure = &s["run"]["failure"];
+    assert_eq!(failure["process"], "plant", "{failure}");
+    assert_eq!(failure["node"], 3, "{failure}");
+    assert_eq!(failure["emergency_code"], "0x2310", "{failure}");
+    assert!(failure["exit_code"].is_null(), "a safety stop, not a crash");
+    let reason = failure["reason"].as_str().unwrap();
+    assert!(reason.contains("EMCY from node 3: 0x2310"), "{reason}");
+    assert_eq!(
+        failure["at_s"], s["canopen"]["drives_stopped_at_s"],
+        "{failure}"
+    );
     let stopped = s["stopped"].as_str().unwrap();
     assert!(
         stopped.contains("quick stop") && stopped.contains("node 3") && stopped.contains("0x2310"),
@@ -206,18 +264,120 @@ fn an_overcurrent_stops_every_drive_and_the_run() {
         "{c}"
     );
     // Every drive stopped: the faulted one in Fault, the others in quick
-    // stop, as the master left them.
-    for d in c["drive_states_at_end"].as_array().unwrap() {
-        let d = d.as_str().unwrap();
-        let want = if d.starts_with("node 3:") {
-            "Fault"
+    // stop, as the master held them; then the orderly shutdown left the
+    // others in Switch on disabled, and every one NMT Stopped.
+    let before = c["drive_states_before_shutdown"].as_array().unwrap();
+    let at_end = c["drive_states_at_end"].as_array().unwrap();
+    assert_eq!((before.len(), at_end.len()), (8, 8));
+    for (b, e) in before.iter().zip(at_end) {
+        let (b, e) = (b.as_str().unwrap(), e.as_str().unwrap());
+        let (want_before, want_end) = if b.starts_with("node 3:") {
+            ("Fault", "Fault")
         } else {
-            "Quick stop active"
+            ("Quick stop active", "Switch on disabled")
         };
-        assert!(d.ends_with(want), "{d}");
+        assert!(
+            b.contains(&format!(": {want_before} (statusword 0x")),
+            "{b}"
+        );
+        assert!(
+            e.contains(&format!(": {want_end} (statusword 0x")) && e.ends_with(", NMT Stopped"),
+            "{e}"
+        );
     }
     // The run ended at the stop, well before its 5 s.
     let rows = timeseries(&out);
     let t_end = rows.last().map_or(0.0, |r| r[column("t_s")]);
     assert!(t_end < 4.5, "rows up to {t_end} s");
+
+    // The next start on the same drives, without the NMT reset that would
+    // clear the fault: refused, naming the faulted drive and the
+    // operator's fault reset.
+    let no_reset = config_with(
+        &dir,
+        "no-reset.toml",
+        &format!("{local}\nreset_nodes_at_start = false"),
+    );
+    let refused_out = dir.join("refused");
+    let mut args = canopen_args_with(&refused_out, &instance, "1", &no_reset);
+    args.extend(["--drive-udp".into(), addr.clone()]);
+    let run = run_supervisor(&strs(&args), &[]);
+    assert_eq!(run.code(), Some(1), "{}", run.stderr);
+    assert!(
+        run.stderr.contains(
+            "drive node 3 is in Fault (error code 0x603F = 0x2310: continuous overcurrent"
+        ) && run.stderr.contains(
+            "start with the operator's fault reset (clear_faults_at_start) \
+             (on the command line: `supervisor run --clear-faults`)"
+        ),
+        "{}",
+        run.stderr
+    );
+    // With the operator's fault reset it starts, and the run's
+    // configuration records the order.
+    let cleared_out = dir.join("cleared");
+    let mut args = canopen_args_with(&cleared_out, &instance, "1", &no_reset);
+    args.extend(["--drive-udp".into(), addr, "--clear-faults".into()]);
+    let run = run_supervisor(&strs(&args), &[]);
+    assert_eq!(run.code(), Some(0), "{}", run.stderr);
+    assert!(!run.stderr.contains("is in Fault"), "{}", run.stderr);
+    let cfg =
+        hand_stack::config::StackConfig::load(Some(&cleared_out.join("config.toml"))).unwrap();
+    assert!(cfg.plant.canopen.clear_faults_at_start);
+    assert!(!cfg.plant.canopen.reset_nodes_at_start);
+    assert_eq!(summary(&cleared_out)["canopen"]["enabled_at_start"], 8);
+}
+
+#[test]
+fn a_drive_of_another_identity_is_refused_with_what_it_answered() {
+    let _serial = serial();
+    binary("drive-emu");
+    let dir = TempDir::new("can-id");
+    // The configuration expects Maxon drives; the emulator answers with
+    // its own vendor id.
+    let maxon = config_with(&dir, "maxon.toml", "vendor_id = 0xFB");
+    let out = dir.join("report");
+    let instance = unique_instance("can-id");
+    let mut args = canopen_args_with(&out, &instance, "1", &maxon);
+    args.push("--start-emulator".into());
+    let run = run_supervisor(&strs(&args), &[]);
+    assert_eq!(run.code(), Some(1), "{}", run.stderr);
+    assert!(
+        run.stderr.contains(
+            "drive node 1 answered, but is not the configured product: its 0x1018:1 (vendor id) \
+             is 0x48414E44 (the drive emulator), expected 0x000000FB (Maxon)"
+        ) && run
+            .stderr
+            .contains("plant.canopen.vendor_id = 0x48414E44 in the configuration"),
+        "{}",
+        run.stderr
+    );
+    assert!(!run.stderr.contains("nothing answering"), "{}", run.stderr);
+}
+
+#[test]
+fn an_address_off_loopback_is_refused_before_anything_starts() {
+    let _serial = serial();
+    let dir = TempDir::new("can-any");
+    let any = config_with(&dir, "any.toml", "local_udp = \"0.0.0.0:0\"");
+    let out = dir.join("report");
+    let instance = unique_instance("can-any");
+    let run = run_supervisor(&strs(&canopen_args_with(&out, &instance, "1", &any)), &[]);
+    assert_eq!(run.code(), Some(2), "{}", run.stderr);
+    assert!(
+        run.stderr
+            .contains("plant.canopen.local_udp = \"0.0.0.0:0\" is off loopback")
+            && run.stderr.contains("set plant.canopen.allow_remote = true"),
+        "{}",
+        run.stderr
+    );
+    assert!(!out.exists(), "nothing may start, not even the report");
+    // The key the message names lets the same address through the check.
+    let allowed = config_with(
+        &dir,
+        "allowed.toml",
+        "local_udp = \"0.0.0.0:0\"\nallow_remote = true",
+    );
+    let cfg = hand_stack::config::StackConfig::load(Some(&allowed)).unwrap();
+    assert!(cfg.plant.canopen.allow_remote);
 }

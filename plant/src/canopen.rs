@@ -253,7 +253,7 @@ fn start_failure_hint(e: &CanopenError, bus: &hand_io::Bus) -> String {
                 " (if it is: plant.canopen.{key} = 0x{found:08X} in the configuration's [plant.canopen])"
             )
         }
-        CanopenError::DriveFault { .. } => " (the operator's fault reset is `supervisor run --clear-faults`, once the cause is found and removed)".into(),
+        CanopenError::DriveFault { .. } => " (on the command line: `supervisor run --clear-faults`)".into(),
         _ => String::new(),
     }
 }
@@ -535,7 +535,9 @@ mod tests {
             expected: 0x402,
             found: 0x1234,
         };
-        assert!(start_failure_hint(&product, &bus).contains("plant.canopen.product_code = 0x00001234"));
+        assert!(
+            start_failure_hint(&product, &bus).contains("plant.canopen.product_code = 0x00001234")
+        );
         let modes = CanopenError::ModeUnsupported {
             node: 2,
             supported: 0x80,
@@ -547,6 +549,9 @@ mod tests {
         };
         assert!(start_failure_hint(&faulted, &bus).contains("supervisor run --clear-faults"));
         // Off loopback the silence has other causes than a missing emulator.
-        assert_eq!(start_failure_hint(&silent, &cannelloni("10.0.0.2:20000")), "");
+        assert_eq!(
+            start_failure_hint(&silent, &cannelloni("10.0.0.2:20000")),
+            ""
+        );
     }
 }

@@ -472,9 +472,7 @@ impl DriveStatus {
     /// on disabled (statusword 0x0240), NMT Stopped`.
     pub fn left_in(&self, commanded: Option<NmtCommand>) -> String {
         let cia402 = match self.state {
-            DriveState::Unknown if self.statusword == 0 => {
-                "no statusword received".to_string()
-            }
+            DriveState::Unknown if self.statusword == 0 => "no statusword received".to_string(),
             s => format!("{s} (statusword 0x{:04X})", self.statusword),
         };
         let heard = self.nmt.map_or("nothing", nmt_state_name);
@@ -599,7 +597,7 @@ pub enum CanopenError {
         read: u32,
     },
     /// A drive is in Fault at start-up.
-    #[error("drive node {node} is in Fault (error code 0x603F = 0x{error_code:04X}); find the cause, then start with clear_faults_at_start (the operator's fault reset)")]
+    #[error("drive node {node} is in Fault (error code 0x603F = 0x{error_code:04X}: {}); find and remove the cause, then start with the operator's fault reset (clear_faults_at_start)", super::emcy::code_text(*error_code))]
     DriveFault {
         /// The drive.
         node: u8,
@@ -1783,7 +1781,10 @@ mod tests {
     #[test]
     fn an_unconfirmed_nmt_command_is_reported_as_sent_with_the_state_last_heard() {
         let mut d = DriveStatus::new(4);
-        assert_eq!(d.left_in(None), "node 4: no statusword received, NMT nothing");
+        assert_eq!(
+            d.left_in(None),
+            "node 4: no statusword received, NMT nothing"
+        );
         d.statusword = 0x0237;
         d.state = DriveState::from_statusword(d.statusword);
         d.nmt = Some(NmtState::Operational);
@@ -1833,11 +1834,18 @@ mod tests {
             supported_modes: Some(1 << 8),
         });
         let (e, sent) = refused_start(emu, &s);
-        assert!(matches!(e, CanopenError::ModeUnsupported { node: 3, .. }), "{e}");
+        assert!(
+            matches!(e, CanopenError::ModeUnsupported { node: 3, .. }),
+            "{e}"
+        );
         // Drives still Pre-operational act on no PDO: none went out, and
         // the stop is NMT stop, the last frame but the master's heartbeat.
         assert_eq!(syncs_and_rpdos(&sent), (0, 0));
-        let last = sent.iter().rev().find(|f| f.cob_id() != Some(0x77F)).unwrap();
+        let last = sent
+            .iter()
+            .rev()
+            .find(|f| f.cob_id() != Some(0x77F))
+            .unwrap();
         assert_eq!(*last, nmt::command_frame(NmtCommand::Stop, 0));
         assert_eq!(
             sent.iter()
@@ -1895,7 +1903,9 @@ mod tests {
         let text = e.to_string();
         assert!(
             text.starts_with("drive node 2 answered, but cannot run the torque loop")
-                && text.contains("0x6502 (supported drive modes) is 0x00000080 (cyclic synchronous position)")
+                && text.contains(
+                    "0x6502 (supported drive modes) is 0x00000080 (cyclic synchronous position)"
+                )
                 && text.contains("expected bit 9 set (cyclic synchronous torque, mode 10)"),
             "{e}"
         );
@@ -2013,7 +2023,13 @@ mod tests {
         cfg.reset_nodes_at_start = false;
         let e = CanopenPlant::with_transport(cfg.clone(), bus.clone()).unwrap_err();
         assert!(
-            matches!(e, CanopenError::DriveFault { node: 6, error_code: emcy_codes::OVERCURRENT }),
+            matches!(
+                e,
+                CanopenError::DriveFault {
+                    node: 6,
+                    error_code: emcy_codes::OVERCURRENT
+                }
+            ),
             "{e}"
         );
         cfg.clear_faults_at_start = true;
