@@ -165,24 +165,16 @@ fn the_stack_holds_the_grasp_through_canopen_against_the_emulator() {
     );
 }
 
-#[test]
-fn an_overcurrent_stops_every_drive_and_the_run() {
-    let _serial = serial();
-    // The emulator, started here with an overcurrent of node 3 one second
-    // after the drives were enabled, found with --drive-udp. The same
-    // drives serve three runs: the plant binds one port in each, which the
-    // emulator is given as its peer (it answers only its peer).
-    let plant_port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .expect("a free UDP port")
-        .port();
-    let plant_udp = format!("127.0.0.1:{plant_port}");
+/// `drive-emu` with an overcurrent of node 3 one second after the drives
+/// were enabled, answering `peer` only; its address, and the process
+/// (stopped when dropped).
+fn emulator_with_overcurrent(peer: &str) -> (String, Reaped) {
     let mut emu = Command::new(binary("drive-emu"))
         .args([
             "--listen",
             "127.0.0.1:0",
             "--peer",
-            &plant_udp,
+            peer,
             "--duration-s",
             "120",
             "--overcurrent-node",
@@ -203,10 +195,25 @@ fn an_overcurrent_stops_every_drive_and_the_run() {
         .strip_prefix("drive-emu: listening on ")
         .unwrap_or_else(|| panic!("{line:?}"))
         .to_string();
-    let _emu = Reaped {
+    let reaped = Reaped {
         child: Some(emu),
         stdout_lines: None,
     };
+    (addr, reaped)
+}
+
+#[test]
+fn an_overcurrent_stops_every_drive_and_the_run() {
+    let _serial = serial();
+    // The emulator, started here, found with --drive-udp. The same drives
+    // serve three runs: the plant binds one port in each, which the
+    // emulator is given as its peer (it answers only its peer).
+    let plant_port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .expect("a free UDP port")
+        .port();
+    let plant_udp = format!("127.0.0.1:{plant_port}");
+    let (addr, _emu) = emulator_with_overcurrent(&plant_udp);
 
     let dir = TempDir::new("can-oc");
     let out = dir.join("report");
@@ -290,17 +297,27 @@ fn an_overcurrent_stops_every_drive_and_the_run() {
     let t_end = rows.last().map_or(0.0, |r| r[column("t_s")]);
     assert!(t_end < 4.5, "rows up to {t_end} s");
 
-    // The next start on the same drives, without the NMT reset that would
-    // clear the fault: refused, naming the faulted drive and the
-    // operator's fault reset.
+    the_next_start_needs_the_operators_fault_reset(&dir, &instance, &addr, &local);
+}
+
+/// After the overcurrent: the next start on the same drives (at `addr`,
+/// the plant at `local`), without the NMT reset that would clear the
+/// fault, is refused, naming the faulted drive and the operator's fault
+/// reset; with `--clear-faults` it runs.
+fn the_next_start_needs_the_operators_fault_reset(
+    dir: &TempDir,
+    instance: &str,
+    addr: &str,
+    local: &str,
+) {
     let no_reset = config_with(
-        &dir,
+        dir,
         "no-reset.toml",
         &format!("{local}\nreset_nodes_at_start = false"),
     );
     let refused_out = dir.join("refused");
-    let mut args = canopen_args_with(&refused_out, &instance, "1", &no_reset);
-    args.extend(["--drive-udp".into(), addr.clone()]);
+    let mut args = canopen_args_with(&refused_out, instance, "1", &no_reset);
+    args.extend(["--drive-udp".into(), addr.to_string()]);
     let run = run_supervisor(&strs(&args), &[]);
     assert_eq!(run.code(), Some(1), "{}", run.stderr);
     assert!(
@@ -316,8 +333,12 @@ fn an_overcurrent_stops_every_drive_and_the_run() {
     // With the operator's fault reset it starts, and the run's
     // configuration records the order.
     let cleared_out = dir.join("cleared");
-    let mut args = canopen_args_with(&cleared_out, &instance, "1", &no_reset);
-    args.extend(["--drive-udp".into(), addr, "--clear-faults".into()]);
+    let mut args = canopen_args_with(&cleared_out, instance, "1", &no_reset);
+    args.extend([
+        "--drive-udp".into(),
+        addr.to_string(),
+        "--clear-faults".into(),
+    ]);
     let run = run_supervisor(&strs(&args), &[]);
     assert_eq!(run.code(), Some(0), "{}", run.stderr);
     assert!(!run.stderr.contains("is in Fault"), "{}", run.stderr);

@@ -172,14 +172,10 @@ pub(super) fn write_report(
         plant_state_gaps: state_gaps,
         write_failure,
     };
-    let drive_stop = plant_done
-        .and_then(|d| d.canopen.as_ref())
-        .zip(drives_stopped_at_s)
-        .map(|(c, t)| drive_stop_failure(c, t));
     insert(
         &mut summary,
         "run",
-        run_section(cfg, mode, &counts, children, &end, drive_stop),
+        run_section(cfg, mode, &counts, children, &end, drives_stopped_at_s),
     )?;
     summary.write_json(&dir.summary_json())?;
     if rows.is_empty() {
@@ -410,17 +406,21 @@ fn drive_stop_failure(canopen: &CanopenDone, at_s: f64) -> Value {
     })
 }
 
-/// The `run` section: how the run went as a whole; `drive_stop`: the
-/// failure of a run the drives' safety stop ended, used where no child
-/// failed.
+/// The `run` section: how the run went as a whole. Its failure is the
+/// first child's, else the drives' safety stop (at `drives_stopped_at_s`).
 fn run_section(
     cfg: &StackConfig,
     mode: Mode,
     rows: &RowCounts,
     children: &Children,
     end: &RunEnd,
-    drive_stop: Option<Value>,
+    drives_stopped_at_s: Option<f64>,
 ) -> Value {
+    let drive_stop = children
+        .done(PLANT)
+        .and_then(|d| d.canopen.as_ref())
+        .zip(drives_stopped_at_s)
+        .map(|(c, t)| drive_stop_failure(c, t));
     let all_granted = children
         .iter()
         .all(|c| rt_status(c.ready.as_ref()).fifo_granted);

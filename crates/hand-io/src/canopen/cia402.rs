@@ -207,7 +207,10 @@ mod tests {
             "profile position, profile velocity, cyclic synchronous position, cyclic synchronous velocity, cyclic synchronous torque"
         );
         // Bit 4 is reserved and bits 16.. are the manufacturer's.
-        assert_eq!(supported_modes_text(0x0001_0010), "none of the standard modes");
+        assert_eq!(
+            supported_modes_text(0x0001_0010),
+            "none of the standard modes"
+        );
     }
 
     #[test]

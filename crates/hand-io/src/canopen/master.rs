@@ -563,7 +563,7 @@ pub enum CanopenError {
         what: String,
     },
     /// A drive answered, but is not the expected product.
-    #[error("drive node {node} answered, but is not the configured product: its {object} is 0x{found:08X}{}, expected 0x{expected:08X}{}; put the intended drive on node {node}, or, if this is the drive to run, configure the identity it reports", vendor_note(*object, *found), vendor_note(*object, *expected))]
+    #[error("drive node {node} answered, but is not the configured product: its {object} is 0x{found:08X}{}, expected 0x{expected:08X}{}; put the intended drive on node {node}, or, if this is the drive to run, configure the identity it reports", vendor_note(object, *found), vendor_note(object, *expected))]
     Identity {
         /// The drive.
         node: u8,
@@ -1746,11 +1746,6 @@ mod tests {
         for j in 0..JOINTS {
             assert!((r.angles[j] - s.joint_angles[j]).abs() < 1e-3);
         }
-        for (k, text) in p.end_states().iter().enumerate() {
-            let want = format!("node {}: Operation enabled (statusword 0x", k + 1);
-            assert!(text.starts_with(&want), "{text}");
-            assert!(text.ends_with("NMT Operational"), "{text}");
-        }
         p.shutdown().unwrap();
         let emu = p.transport().inner.emulator();
         assert!(emu
@@ -1761,6 +1756,18 @@ mod tests {
             .nmt_states()
             .iter()
             .all(|&(_, s)| s == NmtState::Stopped));
+    }
+
+    #[test]
+    fn the_states_reported_are_those_the_shutdown_left() {
+        let s = start();
+        let mut p = plant_with(EmuConfig::paper(&s), &s).unwrap();
+        for (k, text) in p.end_states().iter().enumerate() {
+            let want = format!("node {}: Operation enabled (statusword 0x", k + 1);
+            assert!(text.starts_with(&want), "{text}");
+            assert!(text.ends_with("NMT Operational"), "{text}");
+        }
+        p.shutdown().unwrap();
         // What the report says is what the drives were left in: their last
         // statusword and the heartbeat after NMT stop.
         assert_eq!(p.nmt_sent(), Some(NmtCommand::Stop));
