@@ -32,14 +32,14 @@
 // Index loops over joints, motors and pairs read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use crate::can::{CanFrame, CanTransport, TransportError};
+use crate::can::{CanFrame, CanTransport, FrameKind, TransportError};
 use crate::cannelloni::CannelloniTransport;
 use crate::canopen::cia402::DriveState;
 use crate::canopen::emcy::{self, Emergency};
 use crate::canopen::master::{EMULATOR_PRODUCT_CODE, EMULATOR_VENDOR_ID};
 use crate::canopen::nmt::{self, NmtCommand, NmtState};
 use crate::canopen::pdo::{Tpdo1, COB_ID_INVALID};
-use crate::canopen::sdo::{self, Request};
+use crate::canopen::sdo::{self, ObjectDictionary, SdoServer};
 use crate::canopen::{cob, obj, MODE_CST, SUPPORTED_CST};
 use crate::tendon::{TendonConfig, TendonError, TendonMap, JOINTS, MOTORS};
 use crate::truth::GroundTruth;
@@ -344,7 +344,21 @@ struct Pdo {
     transmission: u8,
     map: [u32; 8],
     count: u8,
+    /// Sub 3: the shortest time between two event-driven TPDOs, 100 µs.
+    inhibit_100us: u16,
+    /// Sub 5: an event-driven TPDO goes out at least this often, ms (0: off).
+    event_timer_ms: u16,
+    /// The data last sent and when (TPDO only).
+    last_sent: Option<(Vec<u8>, Instant)>,
 }
+
+/// The manufacturer device name 0x1008: more than 4 bytes, so it is read
+/// by segmented upload.
+pub const DEVICE_NAME: &str = "hand drive-emu";
+
+/// 0x6007 = -1, the emulator's own (manufacturer-specific) reaction to a
+/// lost master: halt as 0x605D says, staying in Operation enabled.
+pub const ABORT_CONNECTION_HALT: i16 = -1;
 
 impl Pdo {
     fn new(cob: u16) -> Self {
@@ -353,6 +367,9 @@ impl Pdo {
             transmission: 0xFF,
             map: [0; 8],
             count: 0,
+            inhibit_100us: 0,
+            event_timer_ms: 0,
+            last_sent: None,
         }
     }
     fn valid(&self) -> bool {
@@ -386,6 +403,24 @@ struct Drive {
     hb_tripped: bool,
     next_heartbeat: Option<Instant>,
     sync_count: u32,
+    sdo: SdoServer,
+    /// 0x100C guard time, ms, and 0x100D life time factor: node guarding.
+    guard_time_ms: u16,
+    life_time_factor: u8,
+    guard_toggle: bool,
+    guard_seen: Option<Instant>,
+    guard_tripped: bool,
+    /// 0x605A, 0x605D, 0x605E: what quick stop, halt and a fault do.
+    quick_stop_option: i16,
+    halt_option: i16,
+    fault_reaction_option: i16,
+    /// 0x6087 torque slope, ‰ of the rated torque per second (0: no ramp).
+    torque_slope: u32,
+    /// A stop ramp under way: the torque falls to 0 at the slope, then the
+    /// drive enters this state.
+    ramp: Option<DriveState>,
+    /// Halted (0x6007 = -1): no torque in Operation enabled.
+    halted: bool,
 }
 
 /// Object sizes and access: (size in bytes, writable, RPDO-mappable,
@@ -395,6 +430,9 @@ fn object(index: u16, sub: u8) -> Result<(u8, bool, bool, bool), u32> {
         (0x1000, 0) => (4, false, false, false),
         (0x1001, 0) => (1, false, false, true),
         (0x1006, 0) => (4, true, false, false),
+        (0x1008, 0) => (DEVICE_NAME.len() as u8, false, false, false),
+        (0x100C, 0) => (2, true, false, false),
+        (0x100D, 0) => (1, true, false, false),
         (0x1016, 0) => (1, false, false, false),
         (0x1016, 1) => (4, true, false, false),
         (0x1017, 0) => (2, true, false, false),
@@ -403,9 +441,11 @@ fn object(index: u16, sub: u8) -> Result<(u8, bool, bool, bool), u32> {
         (0x1400 | 0x1800, 0) => (1, false, false, false),
         (0x1400 | 0x1800, 1) => (4, true, false, false),
         (0x1400 | 0x1800, 2) => (1, true, false, false),
+        (0x1800, 3 | 5) => (2, true, false, false),
         (0x1600 | 0x1A00, 0) => (1, true, false, false),
         (0x1600 | 0x1A00, 1..=8) => (4, true, false, false),
-        (0x6007, 0) => (2, true, false, false),
+        (0x6007 | 0x605A | 0x605D | 0x605E, 0) => (2, true, false, false),
+        (0x6087, 0) => (4, true, false, false),
         (0x603F, 0) => (2, false, false, true),
         (0x6040, 0) => (2, true, true, false),
         (0x6041, 0) => (2, false, false, true),
@@ -416,7 +456,8 @@ fn object(index: u16, sub: u8) -> Result<(u8, bool, bool, bool), u32> {
         (0x6076, 0) => (4, false, false, false),
         (0x6077, 0) => (2, false, false, true),
         (0x6502, 0) => (4, false, false, false),
-        (0x1000 | 0x1001 | 0x1006 | 0x1016 | 0x1017 | 0x1018, _)
+        (0x1000 | 0x1001 | 0x1006 | 0x1008 | 0x100C | 0x100D, _)
+        | (0x1016 | 0x1017 | 0x1018 | 0x605A | 0x605D | 0x605E | 0x6087, _)
         | (0x1400 | 0x1600 | 0x1800 | 0x1A00, _)
         | (0x6007 | 0x603F | 0x6040 | 0x6041 | 0x6060 | 0x6061, _)
         | (0x6064 | 0x6071 | 0x6076 | 0x6077 | 0x6502, _) => return Err(sdo::ABORT_NO_SUB),
@@ -460,14 +501,31 @@ impl Drive {
             hb_tripped: false,
             next_heartbeat: None,
             sync_count: 0,
+            sdo: SdoServer::new(),
+            guard_time_ms: 0,
+            life_time_factor: 0,
+            guard_toggle: false,
+            guard_seen: None,
+            guard_tripped: false,
+            // Stay in Quick stop active, the torque removed at once (the
+            // quick stop ramp in torque mode here), until the master says.
+            quick_stop_option: 6,
+            halt_option: 1,
+            fault_reaction_option: 2,
+            torque_slope: 0,
+            ramp: None,
+            halted: false,
         }
     }
 
     fn get(&self, index: u16, sub: u8) -> Result<u32, u32> {
         object(index, sub)?;
         let pdo = |p: &Pdo, s: u8| match s {
+            0 if p.cob_id & 0x780 == u32::from(cob::TPDO1) => 5,
             0 => 2,
             1 => p.cob_id,
+            3 => u32::from(p.inhibit_100us),
+            5 => u32::from(p.event_timer_ms),
             _ => u32::from(p.transmission),
         };
         let map = |p: &Pdo, s: u8| {
@@ -481,6 +539,8 @@ impl Drive {
             0x1000 => 0x0002_0192,
             0x1001 => u32::from(self.error_register),
             0x1006 => self.cycle_period_us,
+            0x100C => u32::from(self.guard_time_ms),
+            0x100D => u32::from(self.life_time_factor),
             0x1016 => {
                 if sub == 0 {
                     1
@@ -501,6 +561,10 @@ impl Drive {
             0x1600 => map(&self.rpdo, sub),
             0x1A00 => map(&self.tpdo, sub),
             0x6007 => self.abort_option as u16 as u32,
+            0x605A => self.quick_stop_option as u16 as u32,
+            0x605D => self.halt_option as u16 as u32,
+            0x605E => self.fault_reaction_option as u16 as u32,
+            0x6087 => self.torque_slope,
             0x603F => u32::from(self.error_code),
             0x6040 => u32::from(self.controlword),
             0x6041 => u32::from(self.statusword()),
@@ -526,6 +590,7 @@ impl Drive {
         v: u32,
         now: Instant,
         ev: &mut Vec<String>,
+        out: &mut Vec<CanFrame>,
     ) -> Result<(), u32> {
         let (_, writable, _, _) = object(index, sub)?;
         if !writable {
@@ -533,6 +598,8 @@ impl Drive {
         }
         match (index, sub) {
             (0x1006, _) => self.cycle_period_us = v,
+            (0x100C, _) => self.guard_time_ms = v as u16,
+            (0x100D, _) => self.life_time_factor = v as u8,
             (0x1016, _) => {
                 self.consumer = v;
                 self.master_seen = None;
@@ -553,13 +620,23 @@ impl Drive {
                 }
                 p.cob_id = v;
             }
+            (0x1800, 3) => self.tpdo.inhibit_100us = v as u16,
+            (0x1800, 5) => self.tpdo.event_timer_ms = v as u16,
             (0x1400 | 0x1800, _) => {
+                // 0 acyclic synchronous, 1..=240 every n-th SYNC, 254/255
+                // event-driven; 241..=251 are reserved, and 252/253 (on
+                // RTR only) are not served here.
+                let t = v as u8;
+                if !matches!(t, 0..=240 | 254 | 255) {
+                    return Err(sdo::ABORT_VALUE);
+                }
                 let p = if index == 0x1400 {
                     &mut self.rpdo
                 } else {
                     &mut self.tpdo
                 };
-                p.transmission = v as u8;
+                p.transmission = t;
+                p.last_sent = None;
             }
             (0x1600 | 0x1A00, s) => {
                 let rx = index == 0x1600;
@@ -591,14 +668,26 @@ impl Drive {
                     p.map[s as usize - 1] = v;
                 }
             }
-            (0x6007, _) => {
+            (0x6007 | 0x605A | 0x605D | 0x605E, _) => {
                 let o = v as u16 as i16;
-                if o > 3 {
+                let valid = match index {
+                    0x6007 => (ABORT_CONNECTION_HALT..=3).contains(&o),
+                    0x605A => (0..=8).contains(&o),
+                    0x605D => (1..=4).contains(&o),
+                    _ => (0..=4).contains(&o),
+                };
+                if !valid {
                     return Err(sdo::ABORT_VALUE);
                 }
-                self.abort_option = o;
+                match index {
+                    0x6007 => self.abort_option = o,
+                    0x605A => self.quick_stop_option = o,
+                    0x605D => self.halt_option = o,
+                    _ => self.fault_reaction_option = o,
+                }
             }
-            (0x6040, _) => self.controlword_in(v as u16, ev),
+            (0x6087, _) => self.torque_slope = v,
+            (0x6040, _) => self.controlword_in(v as u16, ev, out),
             (0x6060, _) => {
                 let m = v as u8 as i8;
                 if !(1..=10).contains(&m) || self.supported_modes & (1 << (m - 1)) == 0 {
@@ -612,28 +701,90 @@ impl Drive {
         Ok(())
     }
 
-    fn controlword_in(&mut self, word: u16, ev: &mut Vec<String>) {
+    fn controlword_in(&mut self, word: u16, ev: &mut Vec<String>, out: &mut Vec<CanFrame>) {
         let before = self.state;
         self.state = self.state.on_controlword(word, self.controlword);
         self.controlword = word;
         if before == DriveState::Fault && self.state != DriveState::Fault {
             self.error_code = 0;
             self.error_register = 0;
-            ev.push(format!("node {}: fault reset", self.node));
+            // CiA 301: the error is gone, say so (EMCY 0x0000).
+            self.emergency(emcy::NO_ERROR, 0, out);
+            ev.push(format!("node {}: fault reset (EMCY 0x0000)", self.node));
+        }
+        if before != self.state {
+            self.ramp = None;
+            self.halted = false;
+            if before == DriveState::OperationEnabled && self.state == DriveState::QuickStopActive {
+                self.quick_stop();
+            }
         }
         self.update_torque();
     }
 
     fn update_torque(&mut self) {
-        self.torque_actual = if self.state.torque_enabled() && self.mode == MODE_CST {
+        if self.ramp.is_some() {
+            // The stop ramp owns the torque until it ends.
+            return;
+        }
+        self.torque_actual = if self.state.torque_enabled() && self.mode == MODE_CST && !self.halted
+        {
             self.target_torque
         } else {
             0
         };
     }
 
+    /// Starts a stop: the torque falls to 0 at the torque slope 0x6087
+    /// (`slow`), or at once, then the drive enters `then`.
+    fn stop_ramp(&mut self, slow: bool, then: DriveState) {
+        if slow && self.torque_slope > 0 && self.torque_actual != 0 {
+            self.ramp = Some(then);
+        } else {
+            self.ramp = None;
+            self.torque_actual = 0;
+            self.state = then;
+        }
+    }
+
+    /// Operation enabled → Quick stop active, as 0x605A says. In torque
+    /// mode the slow-down ramp (1, 5) is the torque slope 0x6087; the quick
+    /// stop ramp and the current and voltage limits (2–4, 6–8) remove the
+    /// torque at once, since this emulation has no velocity loop to follow
+    /// the quick stop deceleration 0x6085; 0 lets the motor coast. 1–4 end
+    /// in Switch on disabled, 5–8 stay in Quick stop active.
+    fn quick_stop(&mut self) {
+        self.state = DriveState::QuickStopActive;
+        let then = if (5..=8).contains(&self.quick_stop_option) {
+            DriveState::QuickStopActive
+        } else {
+            DriveState::SwitchOnDisabled
+        };
+        self.stop_ramp(matches!(self.quick_stop_option, 1 | 5), then);
+    }
+
+    /// Advances a stop ramp by `dt` seconds.
+    fn tick(&mut self, dt: f64) {
+        let Some(then) = self.ramp else { return };
+        let step = (f64::from(self.torque_slope) * dt).round().max(1.0);
+        let t = f64::from(self.torque_actual);
+        self.torque_actual = if t.abs() <= step {
+            0
+        } else {
+            (t - step * t.signum()) as i16
+        };
+        if self.torque_actual == 0 {
+            self.ramp = None;
+            self.state = then;
+        }
+    }
+
     fn emergency(&mut self, code: u16, register: u8, out: &mut Vec<CanFrame>) {
         self.error_register |= register;
+        if self.nmt == NmtState::Stopped {
+            // CiA 301: a stopped node sends no EMCY.
+            return;
+        }
         out.push(
             Emergency {
                 node: self.node,
@@ -645,32 +796,44 @@ impl Drive {
         );
     }
 
-    fn fault(&mut self, code: u16, register: u8, out: &mut Vec<CanFrame>) {
+    /// A fault: EMCY, then the fault reaction 0x605E where `reaction`
+    /// (1 slows down on the torque slope through Fault reaction active;
+    /// anything else removes the torque at once), then Fault.
+    fn fault(&mut self, code: u16, register: u8, reaction: bool, out: &mut Vec<CanFrame>) {
         self.error_code = code;
-        self.state = DriveState::Fault;
         self.emergency(code, register, out);
+        self.halted = false;
+        let slow = reaction && self.fault_reaction_option == 1 && self.state.torque_enabled();
+        if slow {
+            self.state = DriveState::FaultReactionActive;
+        }
+        self.stop_ramp(slow, DriveState::Fault);
         self.update_torque();
     }
 
     /// What 0x6007 says to do when the master is lost.
     fn abort_connection(&mut self, out: &mut Vec<CanFrame>) {
         match self.abort_option {
-            1 => self.fault(emcy::HEARTBEAT_ERROR, 0x11, out),
+            1 => self.fault(emcy::HEARTBEAT_ERROR, 0x11, true, out),
             2 if !matches!(
                 self.state,
                 DriveState::Fault | DriveState::NotReadyToSwitchOn
             ) =>
             {
+                self.ramp = None;
                 self.state = DriveState::SwitchOnDisabled;
             }
-            3 => {
-                self.state = match self.state {
-                    DriveState::OperationEnabled => DriveState::QuickStopActive,
-                    DriveState::ReadyToSwitchOn | DriveState::SwitchedOn => {
-                        DriveState::SwitchOnDisabled
-                    }
-                    s => s,
+            3 => match self.state {
+                DriveState::OperationEnabled => self.quick_stop(),
+                DriveState::ReadyToSwitchOn | DriveState::SwitchedOn => {
+                    self.state = DriveState::SwitchOnDisabled
                 }
+                _ => {}
+            },
+            ABORT_CONNECTION_HALT if self.state == DriveState::OperationEnabled => {
+                // 0x605D: 1 on the slow-down ramp (torque slope), 2–4 at once.
+                self.halted = true;
+                self.stop_ramp(self.halt_option == 1, DriveState::OperationEnabled);
             }
             _ => {}
         }
@@ -713,63 +876,30 @@ impl Drive {
         }
     }
 
-    fn sdo_request(
+    /// Serves an SDO request frame through the drive's server.
+    fn sdo_frame(
         &mut self,
-        r: Request,
+        f: &CanFrame,
         now: Instant,
         out: &mut Vec<CanFrame>,
         ev: &mut Vec<String>,
     ) {
-        let node = self.node;
-        match r {
-            Request::Upload { index, sub } => match self.get(index, sub) {
-                Ok(v) => {
-                    let size = object(index, sub).map(|o| o.0).unwrap_or(4);
-                    out.push(sdo::upload_reply(
-                        node,
-                        index,
-                        sub,
-                        &v.to_le_bytes()[..size as usize],
-                    ));
-                }
-                Err(code) => out.push(sdo::abort_frame(node, index, sub, code, false)),
-            },
-            Request::Download {
-                index,
-                sub,
-                data,
-                len,
-            } => {
-                let res = object(index, sub).and_then(|(size, ..)| {
-                    if len != size {
-                        return Err(sdo::ABORT_LENGTH);
-                    }
-                    self.set(index, sub, u32::from_le_bytes(data), now, ev)
-                });
-                out.push(match res {
-                    Ok(()) => sdo::download_reply(node, index, sub),
-                    Err(code) => sdo::abort_frame(node, index, sub, code, false),
-                });
-            }
-            Request::Unsupported { index, sub } => out.push(sdo::abort_frame(
-                node,
-                index,
-                sub,
-                sdo::ABORT_COMMAND,
-                false,
-            )),
-            Request::Abort => {}
-        }
+        let mut server = std::mem::take(&mut self.sdo);
+        let mut od = DriveDictionary {
+            drive: self,
+            now,
+            ev,
+            out: Vec::new(),
+        };
+        let reply = server.handle(od.drive.node, f, &mut od);
+        let side = od.out;
+        self.sdo = server;
+        out.extend(reply);
+        out.extend(side);
     }
 
     fn rpdo_data(&mut self, data: &[u8], out: &mut Vec<CanFrame>, ev: &mut Vec<String>) {
-        let need: u32 = self.rpdo.map[..self.rpdo.count as usize]
-            .iter()
-            .map(|e| e & 0xFF)
-            .sum::<u32>()
-            / 8;
-        if (data.len() as u32) < need {
-            self.emergency(emcy::PDO_LENGTH, 0x10, out);
+        if !self.rpdo_long_enough(data, out) {
             return;
         }
         let mut d = [0u8; 8];
@@ -777,11 +907,24 @@ impl Drive {
         if self.rpdo.transmission <= 240 {
             self.latched = Some(d);
         } else {
-            self.apply_rpdo(&d, ev);
+            self.apply_rpdo(&d, ev, out);
         }
     }
 
-    fn apply_rpdo(&mut self, d: &[u8; 8], ev: &mut Vec<String>) {
+    fn rpdo_long_enough(&mut self, data: &[u8], out: &mut Vec<CanFrame>) -> bool {
+        let need: u32 = self.rpdo.map[..self.rpdo.count as usize]
+            .iter()
+            .map(|e| e & 0xFF)
+            .sum::<u32>()
+            / 8;
+        if (data.len() as u32) < need {
+            self.emergency(emcy::PDO_LENGTH, 0x10, out);
+            return false;
+        }
+        true
+    }
+
+    fn apply_rpdo(&mut self, d: &[u8; 8], ev: &mut Vec<String>, out: &mut Vec<CanFrame>) {
         let mut at = 0usize;
         let mut new_cw = None;
         for &e in &self.rpdo.map[..self.rpdo.count as usize] {
@@ -803,9 +946,43 @@ impl Drive {
             }
         }
         match new_cw {
-            Some(c) => self.controlword_in(c, ev),
+            Some(c) => self.controlword_in(c, ev, out),
             None => self.update_torque(),
         }
+    }
+
+    /// Node guarding's life time (guard time × life time factor), if on.
+    fn life_time(&self) -> Option<Duration> {
+        let ms = u64::from(self.guard_time_ms) * u64::from(self.life_time_factor);
+        (ms > 0).then(|| Duration::from_millis(ms))
+    }
+
+    fn send_tpdo(&mut self, now: Instant, out: &mut Vec<CanFrame>) {
+        let f = self.tpdo_frame();
+        self.tpdo.last_sent = Some((f.payload().to_vec(), now));
+        out.push(f);
+    }
+
+    /// When the event-driven TPDO is due (at once if never sent): after
+    /// the inhibit time if the data changed, after the event timer if not.
+    fn event_tpdo_due(&self, now: Instant) -> Option<Instant> {
+        let Some((last, at)) = &self.tpdo.last_sent else {
+            return Some(now);
+        };
+        let inhibit = Duration::from_micros(u64::from(self.tpdo.inhibit_100us) * 100);
+        if self.tpdo_frame().payload() != &last[..] {
+            return Some(*at + inhibit);
+        }
+        (self.tpdo.event_timer_ms > 0)
+            .then(|| *at + Duration::from_millis(u64::from(self.tpdo.event_timer_ms)).max(inhibit))
+    }
+
+    /// [`Drive::event_tpdo_due`] once sent (before, the next poll sends it).
+    fn event_tpdo_due_at(&self) -> Option<Instant> {
+        self.tpdo
+            .last_sent
+            .as_ref()
+            .and_then(|(_, at)| self.event_tpdo_due(*at))
     }
 
     fn tpdo_frame(&self) -> CanFrame {
@@ -826,6 +1003,46 @@ impl Drive {
     }
 }
 
+/// A drive's object dictionary as its SDO server sees it: values in the
+/// little-endian bytes of their type, sizes checked, writes acted on.
+struct DriveDictionary<'a> {
+    drive: &'a mut Drive,
+    now: Instant,
+    ev: &'a mut Vec<String>,
+    out: Vec<CanFrame>,
+}
+
+impl ObjectDictionary for DriveDictionary<'_> {
+    fn read(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, u32> {
+        let (size, ..) = object(index, sub)?;
+        if (index, sub) == (0x1008, 0) {
+            return Ok(DEVICE_NAME.as_bytes().to_vec());
+        }
+        let v = self.drive.get(index, sub)?;
+        Ok(v.to_le_bytes()[..usize::from(size)].to_vec())
+    }
+
+    fn write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), u32> {
+        let (size, writable, ..) = object(index, sub)?;
+        if !writable {
+            return Err(sdo::ABORT_READ_ONLY);
+        }
+        if data.len() != usize::from(size) {
+            return Err(sdo::ABORT_LENGTH);
+        }
+        let mut v = [0u8; 4];
+        v[..data.len()].copy_from_slice(data);
+        self.drive.set(
+            index,
+            sub,
+            u32::from_le_bytes(v),
+            self.now,
+            self.ev,
+            &mut self.out,
+        )
+    }
+}
+
 /// The 8 emulated drives and the hand behind them.
 #[derive(Debug, Clone)]
 pub struct Emulator {
@@ -836,6 +1053,10 @@ pub struct Emulator {
     overcurrent_done: bool,
     syncs: u64,
     events: Vec<String>,
+    /// Since the master was lost: the drives' own clock (its start, and
+    /// the cycles run on it), which moves the hand and the stop ramps
+    /// while no SYNC comes.
+    free_run: Option<(Instant, u64)>,
 }
 
 impl Emulator {
@@ -862,12 +1083,43 @@ impl Emulator {
             overcurrent_done: false,
             syncs: 0,
             events: vec!["booting".into()],
+            free_run: None,
             cfg,
         })
     }
 
+    /// The boot-up message of every drive: what a new peer is told.
+    pub fn boot_up_frames(&self) -> Vec<CanFrame> {
+        self.drives
+            .iter()
+            .map(|d| nmt::heartbeat_frame(d.node, NmtState::BootUp))
+            .collect()
+    }
+
+    fn period(&self) -> f64 {
+        match self.drives[0].cycle_period_us {
+            0 => self.cfg.default_period.as_secs_f64(),
+            us => f64::from(us) * 1e-6,
+        }
+    }
+
     /// Handles one frame from the master; replies go to `out`.
     pub fn on_frame(&mut self, f: &CanFrame, now: Instant, out: &mut Vec<CanFrame>) {
+        if f.kind() == FrameKind::Remote {
+            for d in &mut self.drives {
+                if nmt::is_guard_request(f, d.node) {
+                    out.push(nmt::guard_reply(d.node, d.nmt, d.guard_toggle));
+                    d.guard_toggle = !d.guard_toggle;
+                    d.guard_seen = Some(now);
+                    if d.guard_tripped {
+                        d.guard_tripped = false;
+                        self.events
+                            .push(format!("node {}: node guarding back", d.node));
+                    }
+                }
+            }
+            return;
+        }
         let Some(id) = f.cob_id() else { return };
         if let Some((c, target)) = nmt::parse_command(f) {
             for d in &mut self.drives {
@@ -882,7 +1134,7 @@ impl Emulator {
             return;
         }
         if id == cob::SYNC && f.payload().len() <= 1 {
-            self.on_sync(out);
+            self.on_sync(now, out);
             return;
         }
         let events = &mut self.events;
@@ -900,8 +1152,8 @@ impl Emulator {
             if d.nmt == NmtState::Stopped {
                 continue;
             }
-            if let Some(r) = sdo::parse_request(d.node, f) {
-                d.sdo_request(r, now, out, events);
+            if id == cob::SDO_RX + u16::from(d.node) {
+                d.sdo_frame(f, now, out, events);
             } else if d.nmt == NmtState::Operational
                 && d.rpdo.valid()
                 && u32::from(id) == d.rpdo.cob_id & 0x7FF
@@ -911,13 +1163,11 @@ impl Emulator {
         }
     }
 
-    fn on_sync(&mut self, out: &mut Vec<CanFrame>) {
-        self.syncs += 1;
+    /// One cycle of the drives and the hand: the hand moves `period` under
+    /// the torques applied, then the stop ramps advance.
+    fn advance_cycle(&mut self) {
+        let period = self.period();
         if self.running {
-            let period = match self.drives[0].cycle_period_us {
-                0 => self.cfg.default_period.as_secs_f64(),
-                us => f64::from(us) * 1e-6,
-            };
             let torques: [i16; MOTORS] = std::array::from_fn(|k| self.drives[k].torque_actual);
             self.sim.advance(&torques, period);
             if let Some(e) = self.sim.lost() {
@@ -928,11 +1178,21 @@ impl Emulator {
                 self.running = false;
             }
         }
+        for d in &mut self.drives {
+            d.tick(period);
+        }
+    }
+
+    fn on_sync(&mut self, now: Instant, out: &mut Vec<CanFrame>) {
+        self.syncs += 1;
+        // The master's SYNC drives the hand again.
+        self.free_run = None;
+        self.advance_cycle();
         if let Some(oc) = self.cfg.overcurrent {
             if !self.overcurrent_done && self.running && self.sim.time() >= oc.at_s - 1e-9 {
                 self.overcurrent_done = true;
                 if let Some(d) = self.drives.iter_mut().find(|d| d.node == oc.node) {
-                    d.fault(emcy::OVERCURRENT, 0x03, out);
+                    d.fault(emcy::OVERCURRENT, 0x03, false, out);
                     self.events.push(format!(
                         "node {}: overcurrent injected at t = {:.3} s (EMCY 0x2310, Fault)",
                         oc.node,
@@ -948,7 +1208,7 @@ impl Emulator {
                 continue;
             }
             if let Some(data) = d.latched.take() {
-                d.apply_rpdo(&data, events);
+                d.apply_rpdo(&data, events, out);
             }
             d.position = p;
         }
@@ -964,17 +1224,26 @@ impl Emulator {
                 .push("every drive enabled: the hand is released and moves".into());
         }
         for d in &mut self.drives {
-            if d.nmt != NmtState::Operational
-                || !d.tpdo.valid()
-                || !(1..=240).contains(&d.tpdo.transmission)
-            {
+            if d.nmt != NmtState::Operational || !d.tpdo.valid() {
                 continue;
             }
-            d.sync_count += 1;
-            if d.sync_count % u32::from(d.tpdo.transmission) == 0 {
-                out.push(d.tpdo_frame());
+            let send = match d.tpdo.transmission {
+                // Acyclic synchronous: at the SYNC, if the data changed.
+                0 => {
+                    let f = d.tpdo_frame();
+                    d.tpdo.last_sent.as_ref().map(|(l, _)| &l[..]) != Some(f.payload())
+                }
+                n @ 1..=240 => {
+                    d.sync_count += 1;
+                    d.sync_count % u32::from(n) == 0
+                }
+                _ => false,
+            };
+            if send {
+                d.send_tpdo(now, out);
             }
         }
+        self.event_tpdos(now, out);
         if self.cfg.ground_truth {
             let o = self.sim.observe();
             let truth = GroundTruth {
@@ -986,6 +1255,21 @@ impl Emulator {
                 lost: self.sim.lost().is_some(),
             };
             out.extend(truth.frames());
+        }
+    }
+
+    /// Event-driven TPDOs (254, 255): sent when the mapped data changed,
+    /// no sooner than the inhibit time after the last, and at least every
+    /// event timer.
+    fn event_tpdos(&mut self, now: Instant, out: &mut Vec<CanFrame>) {
+        for d in &mut self.drives {
+            if d.nmt == NmtState::Operational
+                && d.tpdo.valid()
+                && d.tpdo.transmission >= 254
+                && d.event_tpdo_due(now).is_some_and(|t| t <= now)
+            {
+                d.send_tpdo(now, out);
+            }
         }
     }
 
@@ -1007,7 +1291,10 @@ impl Emulator {
                 }
             }
             let timeout = Duration::from_millis(u64::from(d.consumer & 0xFFFF));
-            if let Some(seen) = d.master_seen {
+            // In NMT Stopped (the master's orderly stop) the drive carries no
+            // torque and may send no EMCY: nothing for the watchdog to do.
+            let watched = d.nmt != NmtState::Stopped;
+            if let Some(seen) = d.master_seen.filter(|_| watched) {
                 if !d.hb_tripped
                     && !timeout.is_zero()
                     && now.saturating_duration_since(seen) > timeout
@@ -1022,6 +1309,48 @@ impl Emulator {
                     ));
                 }
             }
+            if let Some(life) = d.life_time().filter(|_| watched && !d.guard_tripped) {
+                if d.guard_seen
+                    .is_some_and(|s| now.saturating_duration_since(s) > life)
+                {
+                    d.guard_tripped = true;
+                    d.emergency(emcy::HEARTBEAT_ERROR, 0x11, out);
+                    let before = d.state;
+                    d.abort_connection(out);
+                    self.events.push(format!(
+                        "node {}: node guarding lost (EMCY 0x8130); abort connection option {}: {before} → {}",
+                        d.node, d.abort_option, d.state
+                    ));
+                }
+            }
+        }
+        self.free_run_to(now);
+        self.event_tpdos(now, out);
+    }
+
+    /// Whether some drive lost its master (heartbeat or guarding).
+    pub fn master_lost(&self) -> bool {
+        self.drives.iter().any(|d| d.hb_tripped || d.guard_tripped)
+    }
+
+    /// Without SYNC after the master was lost, the drives and the hand run
+    /// on their own clock, one cycle period at a time: a real hand does
+    /// not wait for the master to fall.
+    fn free_run_to(&mut self, now: Instant) {
+        if !self.master_lost() {
+            return;
+        }
+        let period = Duration::from_secs_f64(self.period());
+        let (start, done) = *self.free_run.get_or_insert((now, 0));
+        let due =
+            (now.saturating_duration_since(start).as_nanos() / period.as_nanos().max(1)) as u64;
+        for _ in done..due {
+            self.advance_cycle();
+        }
+        self.free_run = Some((start, due.max(done)));
+        let pos = self.sim.motor_increments();
+        for (d, p) in self.drives.iter_mut().zip(pos) {
+            d.position = p;
         }
     }
 
@@ -1030,13 +1359,26 @@ impl Emulator {
         self.drives
             .iter()
             .flat_map(|d| {
+                let watched = d.nmt != NmtState::Stopped;
                 let watchdog = d
                     .master_seen
-                    .filter(|_| !d.hb_tripped && d.consumer & 0xFFFF != 0)
+                    .filter(|_| watched && !d.hb_tripped && d.consumer & 0xFFFF != 0)
                     .map(|s| s + Duration::from_millis(u64::from(d.consumer & 0xFFFF) + 1));
-                [d.next_heartbeat, watchdog]
+                let guard = d
+                    .life_time()
+                    .filter(|_| watched && !d.guard_tripped)
+                    .and_then(|l| d.guard_seen.map(|s| s + l + Duration::from_millis(1)));
+                let tpdo = (d.nmt == NmtState::Operational
+                    && d.tpdo.valid()
+                    && d.tpdo.transmission >= 254)
+                    .then(|| d.event_tpdo_due_at())
+                    .flatten();
+                [d.next_heartbeat, watchdog, guard, tpdo]
             })
             .flatten()
+            .chain(self.free_run.map(|(start, done)| {
+                start + Duration::from_secs_f64(self.period()) * (done as u32 + 1)
+            }))
             .min()
     }
 

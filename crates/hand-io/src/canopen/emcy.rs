@@ -6,6 +6,8 @@ use super::cob;
 use crate::can::CanFrame;
 use std::fmt;
 
+/// Error reset or no error: a node's error is gone (sent after it clears).
+pub const NO_ERROR: u16 = 0x0000;
 /// Continuous overcurrent at the device output side (the motor).
 pub const OVERCURRENT: u16 = 0x2310;
 /// Life guard or heartbeat error: a monitored node went silent.

@@ -100,6 +100,21 @@ pub fn parse_heartbeat(f: &CanFrame) -> Option<(u8, NmtState)> {
     }
 }
 
+/// Node guarding: whether `f` is the master's guarding request to `node`
+/// (a remote frame on 0x700 + node).
+pub fn is_guard_request(f: &CanFrame, node: u8) -> bool {
+    f.kind() == crate::can::FrameKind::Remote
+        && matches!(f.id(), embedded_can::Id::Standard(_))
+        && f.raw_id() == u32::from(cob::HEARTBEAT + u16::from(node))
+}
+
+/// Node guarding: `node`'s answer, its NMT state with the toggle bit 7
+/// (0 in the first answer after a reset, then alternating, CiA 301).
+pub fn guard_reply(node: u8, state: NmtState, toggle: bool) -> CanFrame {
+    let b = state.byte() | if toggle { 0x80 } else { 0 };
+    CanFrame::data(cob::HEARTBEAT + u16::from(node), &[b]).expect("valid guard reply")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -127,6 +142,24 @@ mod tests {
         assert_eq!(
             parse_heartbeat(&CanFrame::data(0x700, &[0x05]).unwrap()),
             None
+        );
+        let rtr = CanFrame::remote(
+            embedded_can::Id::Standard(embedded_can::StandardId::new(0x705).unwrap()),
+            1,
+        )
+        .unwrap();
+        assert!(is_guard_request(&rtr, 5));
+        assert!(!is_guard_request(&rtr, 4));
+        assert!(!is_guard_request(
+            &heartbeat_frame(5, NmtState::Operational),
+            5
+        ));
+        assert_eq!(parse_heartbeat(&rtr), None, "a request is no heartbeat");
+        let g = guard_reply(5, NmtState::Operational, true);
+        assert_eq!((g.cob_id(), g.payload()), (Some(0x705), &[0x85][..]));
+        assert_eq!(
+            guard_reply(5, NmtState::PreOperational, false).payload(),
+            &[0x7F]
         );
     }
 }

@@ -1,4 +1,5 @@
-//! Expedited SDO transfers (up to 4 bytes), client and server side.
+//! SDO transfers: the expedited client (up to 4 bytes) the master uses,
+//! and a server ([`SdoServer`]) with expedited and segmented transfers.
 //!
 //! Requests go to 0x600 + node, responses come from 0x580 + node; the 8
 //! data bytes are a command specifier, the index (u16 LE), the sub-index
@@ -6,8 +7,18 @@
 //! 4/3/2/1 bytes (ccs = 1, e = 1, s = 1, n = 4 − length); its response
 //! 0x60. Initiate upload (read): 0x40; its expedited response 0x43/0x47/
 //! 0x4B/0x4F. Abort: 0x80 with a u32 abort code. Every object the CST
-//! master touches fits in 4 bytes, so segmented and block transfers are
-//! not implemented; a server that answers with one is reported.
+//! master touches fits in 4 bytes, so its client does not do segmented
+//! transfers; a server that answers with one is reported.
+//!
+//! Segmented (CiA 301 §7.2.4.3): an initiate without the e bit (0x21 with
+//! the size in bytes 4..8, or 0x20 without) opens a download, answered
+//! 0x60; then segments `0 0 0 t n n n c` carry 7 − n bytes in bytes 1..8,
+//! each answered `0 0 1 t 0 0 0 0`, with the toggle bit t starting at 0
+//! and alternating, c = 1 on the last. An upload of more than 4 bytes is
+//! answered 0x41 with the size; the client then asks each segment with
+//! `0 1 1 t 0 0 0 0` and gets `0 0 0 t n n n c`. A toggle bit that did not
+//! alternate aborts with 0x05030000. Block transfers (ccs 5 and 6) are
+//! refused with 0x05040001.
 
 use super::cob;
 use crate::can::CanFrame;
@@ -18,11 +29,15 @@ use std::fmt;
 pub struct AbortCode(pub u32);
 
 /// Toggle bit not alternated.
+///
+/// (The server's codes below are also what [`SdoServer`] answers.)
 pub const ABORT_TOGGLE: u32 = 0x0503_0000;
 /// SDO protocol timed out.
 pub const ABORT_TIMEOUT: u32 = 0x0504_0000;
 /// Client/server command specifier not valid or unknown.
 pub const ABORT_COMMAND: u32 = 0x0504_0001;
+/// Out of memory (a segmented download longer than the server keeps).
+pub const ABORT_OUT_OF_MEMORY: u32 = 0x0504_0005;
 /// Attempt to write a read-only object.
 pub const ABORT_READ_ONLY: u32 = 0x0601_0002;
 /// Object does not exist in the object dictionary.
@@ -205,7 +220,8 @@ pub enum Request {
     },
     /// The client aborted.
     Abort,
-    /// Anything else (segmented or block transfers): answer with an abort.
+    /// Anything else (segmented or block transfers): [`SdoServer`] serves
+    /// the segmented ones.
     Unsupported {
         /// Object index.
         index: u16,
@@ -257,6 +273,217 @@ pub fn upload_reply(node: u8, index: u16, sub: u8, data: &[u8]) -> CanFrame {
     );
     let cmd = 0x43 | ((4 - data.len() as u8) << 2);
     frame(cob::SDO_TX + u16::from(node), cmd, index, sub, pad(data))
+}
+
+/// The object dictionary behind an [`SdoServer`]: values as the
+/// little-endian bytes of their data type.
+pub trait ObjectDictionary {
+    /// The value of index:sub, or an abort code.
+    fn read(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, u32>;
+    /// Writes index:sub, or says why not with an abort code.
+    fn write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), u32>;
+}
+
+/// The longest segmented download a server keeps: far above any object
+/// here, and a bound on what a confused client can make it buffer.
+pub const MAX_SEGMENTED_BYTES: usize = 4096;
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Transfer {
+    Download {
+        index: u16,
+        sub: u8,
+        size: Option<usize>,
+        data: Vec<u8>,
+        toggle: u8,
+    },
+    Upload {
+        index: u16,
+        sub: u8,
+        data: Vec<u8>,
+        sent: usize,
+        toggle: u8,
+    },
+}
+
+/// The server side of one SDO channel: expedited and segmented download
+/// and upload, block transfers refused. One transfer at a time; a new
+/// initiate ends the one under way, as CiA 301 lets a client restart.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SdoServer {
+    transfer: Option<Transfer>,
+}
+
+impl SdoServer {
+    /// A server with no transfer under way.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Whether a segmented transfer is under way.
+    pub fn busy(&self) -> bool {
+        self.transfer.is_some()
+    }
+
+    /// Forgets the transfer under way (NMT reset of the node).
+    pub fn reset(&mut self) {
+        self.transfer = None;
+    }
+
+    /// Serves frame `f` if it is an SDO request to `node`; the response
+    /// (or abort) to send, if any. `None` for frames not addressed to this
+    /// server and for the client's abort, which has no answer.
+    pub fn handle(
+        &mut self,
+        node: u8,
+        f: &CanFrame,
+        od: &mut impl ObjectDictionary,
+    ) -> Option<CanFrame> {
+        if f.cob_id()? != cob::SDO_RX + u16::from(node) {
+            return None;
+        }
+        let d = f.payload();
+        if d.len() != 8 {
+            return None;
+        }
+        let cmd = d[0];
+        let (index, sub) = (u16::from_le_bytes([d[1], d[2]]), d[3]);
+        let tx = cob::SDO_TX + u16::from(node);
+        let abort =
+            |index: u16, sub: u8, code: u32| frame(tx, 0x80, index, sub, code.to_le_bytes());
+        match cmd >> 5 {
+            // Initiate download.
+            1 => {
+                self.transfer = None;
+                if cmd & 0x02 != 0 {
+                    let len = if cmd & 0x01 != 0 {
+                        4 - usize::from((cmd >> 2) & 0x03)
+                    } else {
+                        4
+                    };
+                    return Some(match od.write(index, sub, &d[4..4 + len]) {
+                        Ok(()) => frame(tx, 0x60, index, sub, [0; 4]),
+                        Err(code) => abort(index, sub, code),
+                    });
+                }
+                let size = (cmd & 0x01 != 0)
+                    .then(|| u32::from_le_bytes([d[4], d[5], d[6], d[7]]) as usize);
+                if size.is_some_and(|n| n > MAX_SEGMENTED_BYTES) {
+                    return Some(abort(index, sub, ABORT_OUT_OF_MEMORY));
+                }
+                self.transfer = Some(Transfer::Download {
+                    index,
+                    sub,
+                    size,
+                    data: Vec::new(),
+                    toggle: 0,
+                });
+                Some(frame(tx, 0x60, index, sub, [0; 4]))
+            }
+            // Download segment.
+            0 => {
+                let Some(Transfer::Download {
+                    index,
+                    sub,
+                    size,
+                    data,
+                    toggle,
+                }) = self.transfer.as_mut()
+                else {
+                    self.transfer = None;
+                    return Some(abort(0, 0, ABORT_COMMAND));
+                };
+                let (index, sub) = (*index, *sub);
+                let t = cmd & 0x10;
+                if t != *toggle {
+                    self.transfer = None;
+                    return Some(abort(index, sub, ABORT_TOGGLE));
+                }
+                *toggle ^= 0x10;
+                let n = usize::from((cmd >> 1) & 0x07);
+                data.extend_from_slice(&d[1..8 - n]);
+                if data.len() > size.unwrap_or(MAX_SEGMENTED_BYTES) {
+                    self.transfer = None;
+                    return Some(abort(index, sub, ABORT_LENGTH));
+                }
+                let ack = CanFrame::data(tx, &[0x20 | t, 0, 0, 0, 0, 0, 0, 0]).expect("valid");
+                if cmd & 0x01 == 0 {
+                    return Some(ack);
+                }
+                let (size, data) = (*size, std::mem::take(data));
+                self.transfer = None;
+                if size.is_some_and(|n| n != data.len()) {
+                    return Some(abort(index, sub, ABORT_LENGTH));
+                }
+                Some(match od.write(index, sub, &data) {
+                    Ok(()) => ack,
+                    Err(code) => abort(index, sub, code),
+                })
+            }
+            // Initiate upload.
+            2 => {
+                self.transfer = None;
+                let data = match od.read(index, sub) {
+                    Ok(v) => v,
+                    Err(code) => return Some(abort(index, sub, code)),
+                };
+                if (1..=4).contains(&data.len()) {
+                    let cmd = 0x43 | ((4 - data.len() as u8) << 2);
+                    return Some(frame(tx, cmd, index, sub, pad(&data)));
+                }
+                let size = (data.len() as u32).to_le_bytes();
+                self.transfer = Some(Transfer::Upload {
+                    index,
+                    sub,
+                    data,
+                    sent: 0,
+                    toggle: 0,
+                });
+                Some(frame(tx, 0x41, index, sub, size))
+            }
+            // Upload segment.
+            3 => {
+                let Some(Transfer::Upload {
+                    index,
+                    sub,
+                    data,
+                    sent,
+                    toggle,
+                }) = self.transfer.as_mut()
+                else {
+                    self.transfer = None;
+                    return Some(abort(0, 0, ABORT_COMMAND));
+                };
+                let t = cmd & 0x10;
+                if t != *toggle {
+                    let (index, sub) = (*index, *sub);
+                    self.transfer = None;
+                    return Some(abort(index, sub, ABORT_TOGGLE));
+                }
+                *toggle ^= 0x10;
+                let chunk = &data[*sent..data.len().min(*sent + 7)];
+                *sent += chunk.len();
+                let last = *sent == data.len();
+                let mut b = [0u8; 8];
+                b[0] = t | (7 - chunk.len() as u8) << 1 | u8::from(last);
+                b[1..1 + chunk.len()].copy_from_slice(chunk);
+                if last {
+                    self.transfer = None;
+                }
+                Some(CanFrame::data(tx, &b).expect("valid"))
+            }
+            // The client's abort: no answer.
+            4 => {
+                self.transfer = None;
+                None
+            }
+            // Block upload (5), block download (6), and 7: not served.
+            _ => {
+                self.transfer = None;
+                Some(abort(index, sub, ABORT_COMMAND))
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -340,6 +567,163 @@ mod tests {
         assert_eq!(
             AbortCode(0x0602_0000).text(),
             "object does not exist in the object dictionary"
+        );
+    }
+
+    /// A dictionary of byte strings: 0x1008 read-only, 0x2000 writable of
+    /// any length, 0x2001 writable of 2 bytes.
+    struct Od(std::collections::BTreeMap<(u16, u8), Vec<u8>>);
+
+    impl ObjectDictionary for Od {
+        fn read(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, u32> {
+            self.0.get(&(index, sub)).cloned().ok_or(ABORT_NO_OBJECT)
+        }
+        fn write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), u32> {
+            match (index, sub) {
+                (0x1008, 0) => Err(ABORT_READ_ONLY),
+                (0x2001, 0) if data.len() != 2 => Err(ABORT_LENGTH),
+                (0x2000 | 0x2001, 0) => {
+                    self.0.insert((index, sub), data.to_vec());
+                    Ok(())
+                }
+                _ => Err(ABORT_NO_OBJECT),
+            }
+        }
+    }
+
+    fn od() -> Od {
+        let mut m = std::collections::BTreeMap::new();
+        m.insert((0x1008, 0), b"hand drive-emu".to_vec());
+        m.insert((0x2001, 0), vec![1, 2]);
+        Od(m)
+    }
+
+    fn req(bytes: [u8; 8]) -> CanFrame {
+        CanFrame::data(0x603, &bytes).unwrap()
+    }
+
+    fn answer(s: &mut SdoServer, od: &mut Od, bytes: [u8; 8]) -> [u8; 8] {
+        let f = s.handle(3, &req(bytes), od).expect("an answer");
+        assert_eq!(f.cob_id(), Some(0x583));
+        f.payload().try_into().unwrap()
+    }
+
+    fn abort_code(b: [u8; 8]) -> u32 {
+        assert_eq!(b[0], 0x80, "{b:02X?}");
+        u32::from_le_bytes([b[4], b[5], b[6], b[7]])
+    }
+
+    #[test]
+    fn segmented_upload() {
+        let (mut s, mut od) = (SdoServer::new(), od());
+        // 14 bytes: initiate answered 0x41 with the size.
+        assert_eq!(
+            answer(&mut s, &mut od, [0x40, 0x08, 0x10, 0, 0, 0, 0, 0]),
+            [0x41, 0x08, 0x10, 0, 14, 0, 0, 0]
+        );
+        assert!(s.busy());
+        // Segment 1: toggle 0, 7 bytes, not last.
+        let a = answer(&mut s, &mut od, [0x60, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(a[0], 0x00);
+        assert_eq!(&a[1..], b"hand dr");
+        // Segment 2: toggle 1, 7 bytes, last (n = 0, c = 1).
+        let a = answer(&mut s, &mut od, [0x70, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(a[0], 0x11);
+        assert_eq!(&a[1..], b"ive-emu");
+        assert!(!s.busy());
+        // A 2-byte object still goes expedited.
+        assert_eq!(
+            answer(&mut s, &mut od, [0x40, 0x01, 0x20, 0, 0, 0, 0, 0]),
+            [0x4B, 0x01, 0x20, 0, 1, 2, 0, 0]
+        );
+    }
+
+    #[test]
+    fn upload_toggle_error_aborts() {
+        let (mut s, mut od) = (SdoServer::new(), od());
+        answer(&mut s, &mut od, [0x40, 0x08, 0x10, 0, 0, 0, 0, 0]);
+        // The first segment must have toggle 0.
+        let a = answer(&mut s, &mut od, [0x70, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(abort_code(a), ABORT_TOGGLE);
+        assert_eq!(&a[1..4], &[0x08, 0x10, 0], "the aborted object");
+        assert!(!s.busy());
+        // A segment with nothing under way: unknown command.
+        let a = answer(&mut s, &mut od, [0x60, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(abort_code(a), ABORT_COMMAND);
+    }
+
+    #[test]
+    fn segmented_download() {
+        let (mut s, mut od) = (SdoServer::new(), od());
+        // Size indicated: 9 bytes.
+        assert_eq!(
+            answer(&mut s, &mut od, [0x21, 0x00, 0x20, 0, 9, 0, 0, 0]),
+            [0x60, 0x00, 0x20, 0, 0, 0, 0, 0]
+        );
+        assert_eq!(
+            answer(&mut s, &mut od, [0x00, 1, 2, 3, 4, 5, 6, 7]),
+            [0x20, 0, 0, 0, 0, 0, 0, 0]
+        );
+        // Last: toggle 1, n = 5 (2 bytes), c = 1 → 0x1B.
+        assert_eq!(
+            answer(&mut s, &mut od, [0x1B, 8, 9, 0xEE, 0xEE, 0xEE, 0xEE, 0xEE]),
+            [0x30, 0, 0, 0, 0, 0, 0, 0]
+        );
+        assert_eq!(od.0[&(0x2000, 0)], [1, 2, 3, 4, 5, 6, 7, 8, 9]);
+        // A 2-byte object written segmented, size not indicated.
+        answer(&mut s, &mut od, [0x20, 0x01, 0x20, 0, 0, 0, 0, 0]);
+        assert_eq!(
+            answer(&mut s, &mut od, [0x0B, 0x34, 0x12, 0, 0, 0, 0, 0]),
+            [0x20, 0, 0, 0, 0, 0, 0, 0]
+        );
+        assert_eq!(od.0[&(0x2001, 0)], [0x34, 0x12]);
+    }
+
+    #[test]
+    fn download_errors_abort() {
+        let (mut s, mut od) = (SdoServer::new(), od());
+        // Toggle bit not alternated on the second segment.
+        answer(&mut s, &mut od, [0x21, 0x00, 0x20, 0, 14, 0, 0, 0]);
+        answer(&mut s, &mut od, [0x00, 1, 2, 3, 4, 5, 6, 7]);
+        let a = answer(&mut s, &mut od, [0x01, 1, 2, 3, 4, 5, 6, 7]);
+        assert_eq!(abort_code(a), ABORT_TOGGLE);
+        assert_eq!(&a[1..4], &[0x00, 0x20, 0]);
+        assert!(!od.0.contains_key(&(0x2000, 0)), "nothing written");
+        // Fewer bytes than indicated.
+        answer(&mut s, &mut od, [0x21, 0x00, 0x20, 0, 9, 0, 0, 0]);
+        let a = answer(&mut s, &mut od, [0x01, 1, 2, 3, 4, 5, 6, 7]);
+        assert_eq!(abort_code(a), ABORT_LENGTH);
+        // The dictionary's own refusal comes back on the last segment.
+        answer(&mut s, &mut od, [0x21, 0x08, 0x10, 0, 3, 0, 0, 0]);
+        let a = answer(&mut s, &mut od, [0x09, b'a', b'b', b'c', 0, 0, 0, 0]);
+        assert_eq!(abort_code(a), ABORT_READ_ONLY);
+        // A wrong length for a fixed-size object.
+        answer(&mut s, &mut od, [0x21, 0x01, 0x20, 0, 3, 0, 0, 0]);
+        let a = answer(&mut s, &mut od, [0x09, 1, 2, 3, 0, 0, 0, 0]);
+        assert_eq!(abort_code(a), ABORT_LENGTH);
+        // Too long to keep.
+        let a = answer(&mut s, &mut od, [0x21, 0x00, 0x20, 0, 1, 0x10, 0, 0]);
+        assert_eq!(abort_code(a), ABORT_OUT_OF_MEMORY);
+        // Block download and block upload: refused.
+        for cmd in [0xC6, 0xA4] {
+            let a = answer(&mut s, &mut od, [cmd, 0x00, 0x20, 0, 9, 0, 0, 0]);
+            assert_eq!(abort_code(a), ABORT_COMMAND);
+        }
+        // The client's abort ends a transfer without an answer.
+        answer(&mut s, &mut od, [0x21, 0x00, 0x20, 0, 9, 0, 0, 0]);
+        assert!(s.busy());
+        let ab = abort_frame(3, 0x2000, 0, ABORT_TIMEOUT, true);
+        assert_eq!(s.handle(3, &ab, &mut od), None);
+        assert!(!s.busy());
+        // Expedited write through the same server, and another node's request.
+        assert_eq!(
+            answer(&mut s, &mut od, [0x2B, 0x01, 0x20, 0, 7, 8, 0, 0]),
+            [0x60, 0x01, 0x20, 0, 0, 0, 0, 0]
+        );
+        assert_eq!(od.0[&(0x2001, 0)], [7, 8]);
+        assert_eq!(
+            s.handle(4, &req([0x40, 0, 0x20, 0, 0, 0, 0, 0]), &mut od),
+            None
         );
     }
 }
