@@ -800,8 +800,13 @@ impl Drive {
     /// (1 slows down on the torque slope through Fault reaction active;
     /// anything else removes the torque at once), then Fault.
     fn fault(&mut self, code: u16, register: u8, reaction: bool, out: &mut Vec<CanFrame>) {
-        self.error_code = code;
         self.emergency(code, register, out);
+        self.enter_fault(code, reaction);
+    }
+
+    /// The fault's state change without its EMCY (already sent).
+    fn enter_fault(&mut self, code: u16, reaction: bool) {
+        self.error_code = code;
         self.halted = false;
         let slow = reaction && self.fault_reaction_option == 1 && self.state.torque_enabled();
         if slow {
@@ -812,9 +817,10 @@ impl Drive {
     }
 
     /// What 0x6007 says to do when the master is lost.
-    fn abort_connection(&mut self, out: &mut Vec<CanFrame>) {
+    fn abort_connection(&mut self) {
         match self.abort_option {
-            1 => self.fault(emcy::HEARTBEAT_ERROR, 0x11, true, out),
+            // The caller sent the EMCY 0x8130 already.
+            1 => self.enter_fault(emcy::HEARTBEAT_ERROR, true),
             2 if !matches!(
                 self.state,
                 DriveState::Fault | DriveState::NotReadyToSwitchOn
@@ -872,7 +878,7 @@ impl Drive {
             && self.nmt != NmtState::Operational
             && self.state == DriveState::OperationEnabled
         {
-            self.abort_connection(out);
+            self.abort_connection();
         }
     }
 
@@ -1088,12 +1094,17 @@ impl Emulator {
         })
     }
 
-    /// The boot-up message of every drive: what a new peer is told.
-    pub fn boot_up_frames(&self) -> Vec<CanFrame> {
-        self.drives
-            .iter()
-            .map(|d| nmt::heartbeat_frame(d.node, NmtState::BootUp))
-            .collect()
+    /// The boot-up message of every drive, to a peer that just became
+    /// known (in place of the first [`Emulator::poll`]'s, if not yet sent).
+    pub fn announce_boot_up(&mut self, out: &mut Vec<CanFrame>) {
+        if self.events.first().is_some_and(|e| e == "booting") {
+            self.events.remove(0);
+        }
+        out.extend(
+            self.drives
+                .iter()
+                .map(|d| nmt::heartbeat_frame(d.node, NmtState::BootUp)),
+        );
     }
 
     fn period(&self) -> f64 {
@@ -1302,7 +1313,7 @@ impl Emulator {
                     d.hb_tripped = true;
                     d.emergency(emcy::HEARTBEAT_ERROR, 0x11, out);
                     let before = d.state;
-                    d.abort_connection(out);
+                    d.abort_connection();
                     self.events.push(format!(
                         "node {}: master heartbeat lost (EMCY 0x8130); abort connection option {}: {before} → {}",
                         d.node, d.abort_option, d.state
@@ -1316,7 +1327,7 @@ impl Emulator {
                     d.guard_tripped = true;
                     d.emergency(emcy::HEARTBEAT_ERROR, 0x11, out);
                     let before = d.state;
-                    d.abort_connection(out);
+                    d.abort_connection();
                     self.events.push(format!(
                         "node {}: node guarding lost (EMCY 0x8130); abort connection option {}: {before} → {}",
                         d.node, d.abort_option, d.state
@@ -1400,6 +1411,16 @@ impl Emulator {
         self.drives.iter().map(|d| (d.node, d.nmt)).collect()
     }
 
+    /// Whether some drive is still on a stop ramp (torque falling).
+    pub fn stopping(&self) -> bool {
+        self.drives.iter().any(|d| d.ramp.is_some())
+    }
+
+    /// The torque each drive applies, ‰ of its rated torque.
+    pub fn torques(&self) -> [i16; MOTORS] {
+        std::array::from_fn(|k| self.drives[k].torque_actual)
+    }
+
     /// The hand.
     pub fn sim(&self) -> &HandSim {
         &self.sim
@@ -1442,6 +1463,11 @@ impl EmulatorBus {
     /// The emulator.
     pub fn emulator(&self) -> &Emulator {
         &self.emu
+    }
+
+    /// The emulator, to drive it directly (its clock, say).
+    pub fn emulator_mut(&mut self) -> &mut Emulator {
+        &mut self.emu
     }
 
     fn absorb(&mut self, out: Vec<CanFrame>) {
@@ -1593,6 +1619,9 @@ pub fn run(
     let end = start + duration;
     let mut inj = Injector::new(faults);
     let mut out = Vec::new();
+    // Without --peer the first boot-up messages go nowhere: the drives
+    // announce themselves again to the first peer that writes.
+    let mut peer_known = transport.peer().is_some();
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
         if now >= end {
@@ -1610,6 +1639,10 @@ pub fn run(
             let mut frames = vec![f];
             while let Some(f) = transport.try_recv()? {
                 frames.push(f);
+            }
+            if !peer_known && transport.peer().is_some() {
+                peer_known = true;
+                emu.announce_boot_up(&mut out);
             }
             for f in frames {
                 if !inj.lose() {
@@ -1641,6 +1674,236 @@ mod tests {
 
     fn start() -> PaperStart {
         paper_start(5.0, 0.1).unwrap()
+    }
+
+    fn ms(t: Instant, ms: u64) -> Instant {
+        t + Duration::from_millis(ms)
+    }
+
+    /// The emulator after its boot-up, and its frames taken.
+    fn booted() -> (Emulator, Instant) {
+        let mut emu = Emulator::new(EmuConfig::paper(&start())).unwrap();
+        let now = Instant::now();
+        emu.poll(now, &mut Vec::new());
+        (emu, now)
+    }
+
+    fn write(
+        emu: &mut Emulator,
+        node: u8,
+        index: u16,
+        sub: u8,
+        data: &[u8],
+        t: Instant,
+    ) -> CanFrame {
+        let mut out = Vec::new();
+        emu.on_frame(&sdo::download_request(node, index, sub, data), t, &mut out);
+        assert_eq!(out.len(), 1, "one answer to {index:04X}:{sub}: {out:?}");
+        out[0]
+    }
+
+    fn write_ok(emu: &mut Emulator, node: u8, index: u16, sub: u8, data: &[u8], t: Instant) {
+        assert_eq!(
+            write(emu, node, index, sub, data, t),
+            sdo::download_reply(node, index, sub),
+            "{index:04X}:{sub}"
+        );
+    }
+
+    /// Node 1's TPDO1 mapped as the master maps it, with transmission type
+    /// `kind`, and the node started.
+    fn tpdo_of_node_1(emu: &mut Emulator, kind: u8, t: Instant) {
+        let cob = 0x181u32;
+        write_ok(emu, 1, 0x1800, 1, &(cob | COB_ID_INVALID).to_le_bytes(), t);
+        write_ok(emu, 1, 0x1800, 2, &[kind], t);
+        write_ok(emu, 1, 0x1A00, 0, &[0], t);
+        for (k, e) in crate::canopen::pdo::TPDO1_MAPPING.iter().enumerate() {
+            write_ok(emu, 1, 0x1A00, k as u8 + 1, &e.to_le_bytes(), t);
+        }
+        write_ok(emu, 1, 0x1A00, 0, &[3], t);
+        write_ok(emu, 1, 0x1800, 1, &cob.to_le_bytes(), t);
+        emu.on_frame(
+            &nmt::command_frame(NmtCommand::Start, 1),
+            t,
+            &mut Vec::new(),
+        );
+    }
+
+    fn tpdos(out: &[CanFrame]) -> usize {
+        out.iter().filter(|f| f.cob_id() == Some(0x181)).count()
+    }
+
+    fn sync(emu: &mut Emulator, t: Instant) -> Vec<CanFrame> {
+        let mut out = Vec::new();
+        emu.on_frame(&crate::canopen::pdo::sync_frame(), t, &mut out);
+        out
+    }
+
+    #[test]
+    fn segmented_upload_of_the_device_name() {
+        let (mut emu, t) = booted();
+        let mut out = Vec::new();
+        emu.on_frame(&sdo::upload_request(2, 0x1008, 0), t, &mut out);
+        assert_eq!(out[0].payload(), &[0x41, 0x08, 0x10, 0, 14, 0, 0, 0]);
+        let mut name = Vec::new();
+        for toggle in [0x00u8, 0x10] {
+            out.clear();
+            let req = CanFrame::data(0x602, &[0x60 | toggle, 0, 0, 0, 0, 0, 0, 0]).unwrap();
+            emu.on_frame(&req, t, &mut out);
+            let d = out[0].payload();
+            assert_eq!(d[0] & 0x10, toggle);
+            name.extend_from_slice(&d[1..8 - usize::from((d[0] >> 1) & 7)]);
+        }
+        assert_eq!(name, DEVICE_NAME.as_bytes());
+        // Segmented download of the 4-byte cycle period, then read back.
+        out.clear();
+        let seg = |b: [u8; 8]| CanFrame::data(0x602, &b).unwrap();
+        emu.on_frame(&seg([0x21, 0x06, 0x10, 0, 4, 0, 0, 0]), t, &mut out);
+        emu.on_frame(&seg([0x07, 0xA0, 0x0F, 0, 0, 0, 0, 0]), t, &mut out);
+        assert_eq!(out[1].payload()[0], 0x20);
+        out.clear();
+        emu.on_frame(&sdo::upload_request(2, 0x1006, 0), t, &mut out);
+        assert_eq!(
+            out,
+            vec![sdo::upload_reply(2, 0x1006, 0, &4000u32.to_le_bytes())]
+        );
+        // Toggle error: abort 0x05030000, nothing written.
+        out.clear();
+        emu.on_frame(&seg([0x21, 0x06, 0x10, 0, 4, 0, 0, 0]), t, &mut out);
+        emu.on_frame(&seg([0x17, 0x10, 0x27, 0, 0, 0, 0, 0]), t, &mut out);
+        assert_eq!(
+            out[1],
+            sdo::abort_frame(2, 0x1006, 0, sdo::ABORT_TOGGLE, false)
+        );
+    }
+
+    #[test]
+    fn tpdo_transmission_types() {
+        let (mut emu, t) = booted();
+        // Reserved and RTR-only types are refused.
+        for kind in [241u8, 251, 252, 253] {
+            assert_eq!(
+                write(&mut emu, 1, 0x1800, 2, &[kind], t),
+                sdo::abort_frame(1, 0x1800, 2, sdo::ABORT_VALUE, false),
+                "type {kind}"
+            );
+        }
+        // Every 3rd SYNC.
+        tpdo_of_node_1(&mut emu, 3, t);
+        let n: usize = (0..9).map(|_| tpdos(&sync(&mut emu, t))).sum();
+        assert_eq!(n, 3);
+        // Acyclic synchronous: at a SYNC after the data changed only.
+        let (mut emu, t) = booted();
+        tpdo_of_node_1(&mut emu, 0, t);
+        let n: Vec<usize> = (0..4).map(|_| tpdos(&sync(&mut emu, t))).collect();
+        assert_eq!(n, [1, 0, 0, 0], "the first, then nothing changed");
+        write_ok(&mut emu, 1, 0x6040, 0, &0x0006u16.to_le_bytes(), t);
+        let n: Vec<usize> = (0..3).map(|_| tpdos(&sync(&mut emu, t))).collect();
+        assert_eq!(n, [1, 0, 0], "the statusword changed once");
+        // Event-driven with a 10 ms inhibit time and a 50 ms event timer.
+        let (mut emu, t) = booted();
+        tpdo_of_node_1(&mut emu, 254, t);
+        write_ok(&mut emu, 1, 0x1800, 3, &100u16.to_le_bytes(), t);
+        write_ok(&mut emu, 1, 0x1800, 5, &50u16.to_le_bytes(), t);
+        let mut out = Vec::new();
+        emu.poll(t, &mut out);
+        assert_eq!(tpdos(&out), 1, "sent once operational");
+        out.clear();
+        assert_eq!(tpdos(&sync(&mut emu, ms(t, 1))), 0, "no SYNC trigger");
+        write_ok(&mut emu, 1, 0x6040, 0, &0x0006u16.to_le_bytes(), ms(t, 2));
+        emu.poll(ms(t, 5), &mut out);
+        assert_eq!(tpdos(&out), 0, "inhibited until 10 ms");
+        emu.poll(ms(t, 10), &mut out);
+        assert_eq!(tpdos(&out), 1, "the change, when the inhibit time is over");
+        assert_eq!(Tpdo1::parse(&out[0]).unwrap().1.statusword & 0x6F, 0x21);
+        out.clear();
+        emu.poll(ms(t, 40), &mut out);
+        assert_eq!(tpdos(&out), 0);
+        emu.poll(ms(t, 60), &mut out);
+        assert_eq!(tpdos(&out), 1, "the event timer, 50 ms after the last");
+    }
+
+    #[test]
+    fn node_guarding_and_life_guarding() {
+        let (mut emu, t) = booted();
+        let rtr = CanFrame::remote(
+            embedded_can::Id::Standard(embedded_can::StandardId::new(0x704).unwrap()),
+            1,
+        )
+        .unwrap();
+        let mut out = Vec::new();
+        for _ in 0..2 {
+            emu.on_frame(&rtr, t, &mut out);
+        }
+        emu.on_frame(&nmt::command_frame(NmtCommand::Start, 4), t, &mut out);
+        emu.on_frame(&rtr, t, &mut out);
+        let b: Vec<u8> = out.iter().map(|f| f.payload()[0]).collect();
+        assert!(out.iter().all(|f| f.cob_id() == Some(0x704)));
+        assert_eq!(
+            b,
+            [0x7F, 0xFF, 0x05],
+            "state with the alternating toggle bit"
+        );
+        // Life guarding: 10 ms × 3; the request stops.
+        write_ok(&mut emu, 4, 0x100C, 0, &10u16.to_le_bytes(), t);
+        write_ok(&mut emu, 4, 0x100D, 0, &[3], t);
+        emu.on_frame(&rtr, t, &mut Vec::new());
+        out.clear();
+        emu.poll(ms(t, 30), &mut out);
+        assert!(out.iter().all(|f| Emergency::parse(f).is_none()));
+        emu.poll(ms(t, 32), &mut out);
+        let e: Vec<Emergency> = out.iter().filter_map(Emergency::parse).collect();
+        assert_eq!(e.len(), 1);
+        assert_eq!((e[0].node, e[0].code), (4, emcy::HEARTBEAT_ERROR));
+    }
+
+    #[test]
+    fn a_fault_reset_sends_emcy_0000() {
+        let (mut emu, t) = booted();
+        // Heartbeat consumer of node 0x7F, 100 ms, fault on loss.
+        write_ok(
+            &mut emu,
+            5,
+            0x1016,
+            1,
+            &(0x7Fu32 << 16 | 100).to_le_bytes(),
+            t,
+        );
+        write_ok(&mut emu, 5, 0x6007, 0, &1i16.to_le_bytes(), t);
+        emu.on_frame(
+            &nmt::heartbeat_frame(0x7F, NmtState::Operational),
+            t,
+            &mut Vec::new(),
+        );
+        let mut out = Vec::new();
+        emu.poll(ms(t, 150), &mut out);
+        assert_eq!(emu.drive_states()[4].1, DriveState::Fault);
+        assert!(out
+            .iter()
+            .filter_map(Emergency::parse)
+            .all(|e| e.code == emcy::HEARTBEAT_ERROR));
+        emu.on_frame(
+            &nmt::heartbeat_frame(0x7F, NmtState::Operational),
+            ms(t, 160),
+            &mut out,
+        );
+        out.clear();
+        emu.on_frame(
+            &sdo::download_request(5, 0x6040, 0, &0x0080u16.to_le_bytes()),
+            ms(t, 160),
+            &mut out,
+        );
+        let e: Vec<Emergency> = out.iter().filter_map(Emergency::parse).collect();
+        assert_eq!(
+            e,
+            [Emergency {
+                node: 5,
+                code: 0x0000,
+                register: 0,
+                vendor: [0; 5]
+            }]
+        );
+        assert_eq!(emu.drive_states()[4].1, DriveState::SwitchOnDisabled);
     }
 
     #[test]
@@ -1738,5 +2001,212 @@ mod tests {
             limp.advance(&[0; MOTORS], 4e-3);
         }
         assert!(limp.lost().is_some(), "no torque, no grasp");
+    }
+
+    use crate::canopen::master::{Bus, CanopenConfig, CanopenPlant};
+
+    /// The project's master, started against the in-memory emulator and
+    /// holding the grasp for a few cycles.
+    fn holding_plant(s: &PaperStart) -> CanopenPlant<EmulatorBus> {
+        let mut c = CanopenConfig::new(Bus::SocketCan {
+            interface: "unused".into(),
+        });
+        c.tendon.joint_zero = s.joint_angles;
+        c.hold_torques = s.hold_torques;
+        let bus = EmulatorBus::new(Emulator::new(EmuConfig::paper(s)).unwrap());
+        let mut p = CanopenPlant::with_transport(c, bus).expect("start-up");
+        for _ in 0..5 {
+            assert_eq!(p.cycle(s.hold_torques).unwrap().flags, 0);
+        }
+        p
+    }
+
+    #[test]
+    fn no_heartbeat_alarm_after_an_orderly_stop() {
+        let s = start();
+        let mut p = holding_plant(&s);
+        p.shutdown().unwrap();
+        let emu = p.transport_mut().emulator_mut();
+        emu.take_events();
+        let mut out = Vec::new();
+        // Long after the 100 ms consumer time.
+        emu.poll(Instant::now() + Duration::from_secs(2), &mut out);
+        assert!(emu
+            .nmt_states()
+            .iter()
+            .all(|&(_, s)| s == NmtState::Stopped));
+        assert!(
+            emu.drive_states()
+                .iter()
+                .all(|&(_, s)| s == DriveState::SwitchOnDisabled),
+            "{:?}",
+            emu.drive_states()
+        );
+        assert_eq!(
+            out.iter().filter_map(Emergency::parse).count(),
+            0,
+            "{out:?}"
+        );
+        let events = emu.take_events();
+        assert!(
+            !events.iter().any(|e| e.contains("heartbeat lost")),
+            "{events:?}"
+        );
+        assert!(!emu.master_lost());
+    }
+
+    /// How the emulated object fares after the master dies: cycles of the
+    /// drives' own clock from the heartbeat timeout until every drive is
+    /// stopped, until the grasp is lost (if it is within `horizon`
+    /// cycles), and θ_o's drift meanwhile.
+    #[derive(Debug)]
+    struct AfterLoss {
+        stopped_at: Option<u64>,
+        lost_at: Option<u64>,
+        drift_at_stop: f64,
+        drift_max: f64,
+        states: Vec<DriveState>,
+    }
+
+    /// The master holds the grasp, then dies: the emulator (a copy of the
+    /// one the master ran) is driven on simulated time, one cycle period
+    /// per poll, with the drives' reaction set by `writes` beforehand.
+    fn master_dies(writes: &[(u16, Vec<u8>)], horizon: u64) -> AfterLoss {
+        let s = start();
+        let p = holding_plant(&s);
+        let mut emu = p.transport().emulator().clone();
+        drop(p);
+        let t0 = Instant::now();
+        for n in 1..=8u8 {
+            for (index, v) in writes {
+                write_ok(&mut emu, n, *index, 0, v, t0);
+            }
+        }
+        let period = Duration::from_millis(4);
+        let mut k = 0u64;
+        let mut out = Vec::new();
+        while !emu.master_lost() {
+            k += 1;
+            assert!(k < 1000, "the watchdog never tripped");
+            emu.poll(t0 + period * k as u32, &mut out);
+        }
+        let theta0 = emu.sim().observe().object[2];
+        let mut r = AfterLoss {
+            stopped_at: None,
+            lost_at: None,
+            drift_at_stop: 0.0,
+            drift_max: 0.0,
+            states: Vec::new(),
+        };
+        for c in 0..=horizon {
+            if c > 0 {
+                emu.poll(t0 + period * (k + c) as u32, &mut out);
+            }
+            let drift = (emu.sim().observe().object[2] - theta0).abs();
+            if emu.sim().lost().is_none() {
+                r.drift_max = r.drift_max.max(drift);
+            } else if r.lost_at.is_none() {
+                r.lost_at = Some(c);
+            }
+            if r.stopped_at.is_none() && !emu.stopping() && emu.torques() == [0; MOTORS] {
+                r.stopped_at = Some(c);
+                r.drift_at_stop = drift;
+                r.states = emu.drive_states().into_iter().map(|(_, s)| s).collect();
+            }
+        }
+        r
+    }
+
+    /// The figures of the README's table (not assertions: run with
+    /// `cargo test -p hand-io --lib measure_master_loss -- --ignored --nocapture`).
+    #[test]
+    #[ignore = "a measurement that prints its figures"]
+    fn measure_master_loss_reactions() {
+        let i16b = |v: i16| v.to_le_bytes().to_vec();
+        let slope = |v: u32| (0x6087u16, v.to_le_bytes().to_vec());
+        let s = start();
+        let p = holding_plant(&s);
+        println!("hold torques, per mille: {:?}", p.targets());
+        drop(p);
+        let horizon = 500; // 2 s at 4 ms
+        let mut cases: Vec<(String, Vec<(u16, Vec<u8>)>)> = vec![
+            ("6007=0 no action".into(), vec![(0x6007, i16b(0))]),
+            ("6007=2 disable voltage".into(), vec![(0x6007, i16b(2))]),
+            (
+                "6007=1 fault, 605E=0 coast".into(),
+                vec![(0x6007, i16b(1)), (0x605E, i16b(0))],
+            ),
+            (
+                "6007=1 fault, 605E=2".into(),
+                vec![(0x6007, i16b(1)), (0x605E, i16b(2))],
+            ),
+            (
+                "6007=3 quick stop, 605A=0".into(),
+                vec![(0x6007, i16b(3)), (0x605A, i16b(0))],
+            ),
+            (
+                "6007=3 quick stop, 605A=2".into(),
+                vec![(0x6007, i16b(3)), (0x605A, i16b(2))],
+            ),
+            (
+                "6007=3 quick stop, 605A=6".into(),
+                vec![(0x6007, i16b(3)), (0x605A, i16b(6))],
+            ),
+        ];
+        for v in [250u32, 500, 1000, 2000, 4000] {
+            cases.push((
+                format!("6007=1 fault, 605E=1, 6087={v}"),
+                vec![(0x6007, i16b(1)), (0x605E, i16b(1)), slope(v)],
+            ));
+            for q in [1i16, 5] {
+                cases.push((
+                    format!("6007=3 quick stop, 605A={q}, 6087={v}"),
+                    vec![(0x6007, i16b(3)), (0x605A, i16b(q)), slope(v)],
+                ));
+            }
+            cases.push((
+                format!("6007=-1 halt, 605D=1, 6087={v}"),
+                vec![(0x6007, i16b(-1)), (0x605D, i16b(1)), slope(v)],
+            ));
+        }
+        for (name, w) in cases {
+            let r = master_dies(&w, horizon);
+            let ms = |c: Option<u64>| {
+                c.map_or(format!("> {} ms", horizon * 4), |c| format!("{} ms", c * 4))
+            };
+            println!(
+                "{name:45} stopped {:>9}  grasp lost {:>9}  θo drift at stop {:.4}°, max while held {:.4}°  end {:?}",
+                ms(r.stopped_at),
+                ms(r.lost_at),
+                r.drift_at_stop.to_degrees(),
+                r.drift_max.to_degrees(),
+                r.states.first()
+            );
+        }
+    }
+
+    #[test]
+    fn a_dead_master_stops_every_drive_on_the_torque_ramp_and_the_grasp_outlasts_it() {
+        // The master's defaults: 0x6007 = 3 (quick stop), 0x605A = 5
+        // (slow-down ramp, stay in Quick stop active), 0x6087 = 1000 ‰/s.
+        let r = master_dies(&[], 100);
+        // The largest holding torque, 266 ‰ (motor 7), falls 4 ‰ a 4 ms
+        // cycle: every drive has stopped 67 cycles after the timeout.
+        assert_eq!(r.stopped_at, Some(67), "{r:?}");
+        assert!(
+            r.states.iter().all(|&s| s == DriveState::QuickStopActive),
+            "{r:?}"
+        );
+        let lost = r.lost_at.expect("without torque the object falls");
+        assert!(
+            lost > 67,
+            "the grasp holds through the ramp: lost at cycle {lost}"
+        );
+        // Removing the torque at once (0x605A = 6) stops at once, and loses
+        // the grasp in less than half the time.
+        let at_once = master_dies(&[(0x605A, 6i16.to_le_bytes().to_vec())], 100);
+        assert_eq!(at_once.stopped_at, Some(0));
+        let lost_at_once = at_once.lost_at.expect("the object falls");
+        assert!(2 * lost_at_once < lost, "{lost_at_once} vs {lost}");
     }
 }

@@ -118,6 +118,14 @@ pub struct CanopenConfig {
     /// The drives' reaction to a lost master (0x6007): 0 none, 1 fault,
     /// 2 disable voltage, 3 quick stop.
     pub abort_connection_option: i16,
+    /// How the drives quick-stop (0x605A), on the master's order or as the
+    /// reaction above: 5 ramps the torque down on the torque slope and
+    /// stays in Quick stop active, which keeps the grasp longest while
+    /// bounding the stop (the README's measurements).
+    pub quick_stop_option: i16,
+    /// The torque slope of that ramp (0x6087), ‰ of the rated torque per
+    /// second: 1000 stops any torque up to the rated one within 1 s.
+    pub torque_slope_per_mille_per_s: u32,
     /// Reset every node at start (NMT reset node) and wait for their
     /// boot-up, so that they start from a known state.
     pub reset_nodes_at_start: bool,
@@ -163,6 +171,8 @@ impl CanopenConfig {
             drive_heartbeat: Duration::from_millis(20),
             drive_heartbeat_timeout: Duration::from_millis(100),
             abort_connection_option: 3,
+            quick_stop_option: 5,
+            torque_slope_per_mille_per_s: 1000,
             reset_nodes_at_start: true,
             clear_faults_at_start: false,
             boot_timeout: Duration::from_secs(5),
@@ -233,6 +243,12 @@ impl CanopenConfig {
             return bad(format!(
                 "abort_connection_option = {}: use 0 (none), 1 (fault), 2 (disable voltage) or 3 (quick stop)",
                 self.abort_connection_option
+            ));
+        }
+        if !(0..=8).contains(&self.quick_stop_option) {
+            return bad(format!(
+                "quick_stop_option = {}: use a CiA 402 0x605A code 0..=8 (5: slow-down ramp, stay in quick stop)",
+                self.quick_stop_option
             ));
         }
         if !(self.encoder_increments_per_rev.is_finite() && self.encoder_increments_per_rev > 0.0) {
@@ -877,6 +893,20 @@ impl<T: CanTransport> CanopenPlant<T> {
             0,
             &self.cfg.abort_connection_option.to_le_bytes(),
             "abort connection option code",
+        )?;
+        self.write(
+            k,
+            obj::QUICK_STOP_OPTION,
+            0,
+            &self.cfg.quick_stop_option.to_le_bytes(),
+            "quick stop option code",
+        )?;
+        self.write(
+            k,
+            obj::TORQUE_SLOPE,
+            0,
+            &self.cfg.torque_slope_per_mille_per_s.to_le_bytes(),
+            "torque slope",
         )
     }
 

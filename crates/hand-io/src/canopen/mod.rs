@@ -67,6 +67,10 @@ pub mod obj {
     pub const TPDO1_MAP: u16 = 0x1A00;
     /// Abort connection option code (i16).
     pub const ABORT_CONNECTION: u16 = 0x6007;
+    /// Quick stop option code (i16).
+    pub const QUICK_STOP_OPTION: u16 = 0x605A;
+    /// Torque slope, ‰ of the rated torque per second (u32).
+    pub const TORQUE_SLOPE: u16 = 0x6087;
     /// Error code (u16).
     pub const ERROR_CODE: u16 = 0x603F;
     /// Controlword (u16).

@@ -113,6 +113,12 @@ pub struct CanopenTable {
     pub drive_heartbeat_timeout_ms: u32,
     /// 0x6007: 0 none, 1 fault, 2 disable voltage, 3 quick stop.
     pub abort_connection_option: i16,
+    /// 0x605A, how the drives quick-stop: 5 (default) ramps the torque down
+    /// on `torque_slope_per_mille_per_s` and stays in Quick stop active.
+    pub quick_stop_option: i16,
+    /// 0x6087, the torque slope of that ramp, ‰ of the rated torque per
+    /// second (0: the torque goes at once).
+    pub torque_slope_per_mille_per_s: u32,
     /// How long the master waits for the TPDOs after a SYNC, ms (less
     /// than the cycle).
     pub tpdo_timeout_ms: f64,
@@ -154,6 +160,8 @@ impl Default for CanopenTable {
             drive_heartbeat_ms: 20,
             drive_heartbeat_timeout_ms: 100,
             abort_connection_option: 3,
+            quick_stop_option: 5,
+            torque_slope_per_mille_per_s: 1000,
             tpdo_timeout_ms: 3.0,
             missed_tpdo_limit: 2,
             sdo_timeout_ms: 500.0,
@@ -293,6 +301,8 @@ impl CanopenTable {
         c.drive_heartbeat = Duration::from_millis(self.drive_heartbeat_ms.into());
         c.drive_heartbeat_timeout = Duration::from_millis(self.drive_heartbeat_timeout_ms.into());
         c.abort_connection_option = self.abort_connection_option;
+        c.quick_stop_option = self.quick_stop_option;
+        c.torque_slope_per_mille_per_s = self.torque_slope_per_mille_per_s;
         c.reset_nodes_at_start = self.reset_nodes_at_start;
         c.clear_faults_at_start = self.clear_faults_at_start;
         c.boot_timeout = ms(self.boot_timeout_ms);
@@ -324,6 +334,14 @@ impl CanopenTable {
             1000,
             "kbit/s, classic CAN",
         )?;
+        if !(0..=8).contains(&self.quick_stop_option) {
+            return Err(ConfigError::invalid(
+                "plant.canopen.quick_stop_option",
+                self.quick_stop_option,
+                "is no CiA 402 quick stop option code (0x605A)",
+                "0..=8; 5 ramps the torque down on torque_slope_per_mille_per_s and stays in quick stop",
+            ));
+        }
         let c = self.to_config([0.0; JOINTS], [0.0; JOINTS])?;
         self.validate_bus_load(&c)?;
         #[rustfmt::skip]
