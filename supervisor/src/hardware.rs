@@ -8,6 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use crate::process::{sibling_binary, BinaryNotFound, OwnedChild};
+use hand_stack::config::StackConfig;
 
 /// The `drive-emu` binary: beside the supervisor's executable, or in
 /// `$HAND_STACK_BIN_DIR`.
@@ -33,14 +34,23 @@ pub struct DriveEmulator {
 
 impl DriveEmulator {
     /// Starts the emulator for at most `duration` (it stops by itself
-    /// after it, should this process die without stopping it), with
-    /// `extra` arguments (fault injection). Its events go to this
-    /// process's stderr, each line prefixed `drive-emu:`.
-    pub fn start(duration: Duration, extra: &[String]) -> Result<Self, String> {
+    /// after it, should this process die without stopping it), simulating
+    /// the hand and drives of `config` (the run's effective configuration,
+    /// handed over in a file it reads at start), with `extra` arguments
+    /// (fault injection). Its events go to this process's stderr, each
+    /// line prefixed `drive-emu:`.
+    pub fn start(
+        duration: Duration,
+        extra: &[String],
+        config: &StackConfig,
+    ) -> Result<Self, String> {
         let bin = emulator_binary()?;
+        let config_file = ConfigFile::write(config)?;
         let mut child = OwnedChild::spawn(
             Command::new(&bin)
-                .args(["--listen", "127.0.0.1:0", "--duration-s"])
+                .args(["--listen", "127.0.0.1:0", "--config"])
+                .arg(&config_file.0)
+                .arg("--duration-s")
                 .arg(format!(
                     "{:.3}",
                     duration.as_secs_f64().clamp(1.0, 86_400.0)
@@ -53,7 +63,9 @@ impl DriveEmulator {
         )
         .map_err(|e| format!("cannot start {}: {e}", bin.display()))?;
         let mut line = String::new();
+        // Read once it listens: the file can go.
         let read = BufReader::new(child.take_stdout().expect("piped")).read_line(&mut line);
+        drop(config_file);
         let addr = read
             .ok()
             .and_then(|_| line.trim().strip_prefix("drive-emu: listening on "))
@@ -78,5 +90,34 @@ impl DriveEmulator {
     /// Its pid.
     pub fn pid(&self) -> u32 {
         self.child.pid()
+    }
+}
+
+/// The effective configuration in a private temporary file, removed when
+/// dropped.
+struct ConfigFile(PathBuf);
+
+impl ConfigFile {
+    fn write(config: &StackConfig) -> Result<Self, String> {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static COUNT: AtomicU32 = AtomicU32::new(0);
+        let path = std::env::temp_dir().join(format!(
+            "drive-emu-config-{}-{}.toml",
+            std::process::id(),
+            COUNT.fetch_add(1, Ordering::Relaxed)
+        ));
+        std::fs::write(&path, config.to_toml_string()).map_err(|e| {
+            format!(
+                "cannot write the emulator's configuration to {}: {e} (is the temporary directory writable? set TMPDIR)",
+                path.display()
+            )
+        })?;
+        Ok(ConfigFile(path))
+    }
+}
+
+impl Drop for ConfigFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
     }
 }

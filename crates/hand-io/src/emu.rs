@@ -75,23 +75,34 @@ pub struct PaperStart {
 /// 6): without it the grasp under constant torques has a negative
 /// stiffness and drifts away (see `hand_model::HandParams::joint_stiffness`).
 pub fn paper_start(joint_stiffness: f64, joint_friction: f64) -> Result<PaperStart, GraspError> {
-    let params = HandParams::default();
-    let springless = Hand::new(HandParams {
-        joint_stiffness: 0.0,
-        ..params.clone()
-    });
-    let grasp = initial_grasp(
-        &springless,
+    grasp_start(
+        HandParams {
+            joint_stiffness,
+            joint_viscous_friction: joint_friction,
+            ..HandParams::default()
+        },
         &GraspSetpoints {
             kp_index: 50.0,
             kp_thumb: 12.0,
             thumb_squeeze: 2.0_f64.to_radians(),
         },
-    )?;
+    )
+}
+
+/// The initial grasp of the hand `params` under `setpoints`, its passive
+/// MP stiffness and friction (those of `params`) resting at the grasp: the
+/// start of any configured hand (`drive-emu --config`).
+pub fn grasp_start(
+    params: HandParams,
+    setpoints: &GraspSetpoints,
+) -> Result<PaperStart, GraspError> {
+    let springless = Hand::new(HandParams {
+        joint_stiffness: 0.0,
+        ..params.clone()
+    });
+    let grasp = initial_grasp(&springless, setpoints)?;
     let hand = Hand::new(HandParams {
         joint_rest: [grasp.state.r[3], grasp.state.r[4]],
-        joint_stiffness,
-        joint_viscous_friction: joint_friction,
         ..params
     });
     let o = hand.observe(&grasp.state);
@@ -2208,5 +2219,62 @@ mod tests {
         assert_eq!(at_once.stopped_at, Some(0));
         let lost_at_once = at_once.lost_at.expect("the object falls");
         assert!(2 * lost_at_once < lost, "{lost_at_once} vs {lost}");
+    }
+
+    fn numbered(n: usize) -> Vec<CanFrame> {
+        (0..n)
+            .map(|k| CanFrame::data(0x181 + (k % 8) as u16, &(k as u32).to_le_bytes()).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn the_link_fault_injector_counts() {
+        let t = Instant::now();
+        // Drop: the share lost is the probability, seeded and repeatable.
+        let run = |p: f64, seed: u64| {
+            let mut inj = Injector::new(LinkFaults {
+                drop_probability: p,
+                seed,
+                ..LinkFaults::default()
+            });
+            inj.outgoing(numbered(10_000), t);
+            (inj.due(t).len(), inj.dropped)
+        };
+        let (kept, dropped) = run(0.3, 1);
+        assert_eq!(kept as u64 + dropped, 10_000);
+        assert!((2_700..3_300).contains(&dropped), "{dropped}");
+        assert_eq!(
+            run(0.3, 1),
+            (kept, dropped),
+            "the same seed, the same losses"
+        );
+        assert_ne!(run(0.3, 2), (kept, dropped));
+        assert_eq!(run(0.0, 1), (10_000, 0));
+        assert_eq!(run(1.0, 1), (0, 10_000));
+        // Delay: nothing before it, everything in order at it.
+        let mut inj = Injector::new(LinkFaults {
+            delay: Duration::from_millis(5),
+            ..LinkFaults::default()
+        });
+        inj.outgoing(numbered(8), t);
+        assert!(inj.due(ms(t, 4)).is_empty());
+        inj.outgoing(numbered(3), ms(t, 2));
+        assert_eq!(inj.due(ms(t, 5)), numbered(8));
+        assert_eq!(inj.due(ms(t, 7)), numbered(3));
+        // Reorder: each batch the same frames, some batches in another order.
+        let mut inj = Injector::new(LinkFaults {
+            reorder: true,
+            ..LinkFaults::default()
+        });
+        let mut shuffled = 0;
+        for _ in 0..10 {
+            inj.outgoing(numbered(8), t);
+            let got = inj.due(t);
+            let mut sorted = got.clone();
+            sorted.sort_by_key(|f| f.payload()[0]);
+            assert_eq!(sorted, numbered(8));
+            shuffled += usize::from(got != numbered(8));
+        }
+        assert!(shuffled >= 5, "{shuffled} of 10 batches reordered");
     }
 }

@@ -109,7 +109,7 @@ impl DriveArgs {
             .split_whitespace()
             .map(String::from)
             .collect();
-        let emu = DriveEmulator::start(life, &extra).map_err(|e| (e, 1))?;
+        let emu = DriveEmulator::start(life, &extra, &cfg).map_err(|e| (e, 1))?;
         eprintln!(
             "supervisor: started drive-emu (pid {}) on {}",
             emu.pid(),
