@@ -4,14 +4,23 @@
 //!
 //! Each emulated drive has the object dictionary the master touches
 //! (identity, supported modes, rated torque, cycle period, heartbeat
-//! producer and consumer, PDO communication and mapping, abort connection
-//! option, controlword/statusword, modes, position, torques), an NMT state
-//! machine with boot-up, an expedited SDO server, the CiA 402 state
-//! machine, synchronous PDOs (RPDO data acted on at the next SYNC, TPDOs
-//! sampled at every SYNC), a heartbeat producer, and the drive-side
-//! watchdog: when the master's heartbeat stops for the consumer time of
-//! 0x1016, the drive sends EMCY 0x8130 and applies 0x6007 (quick stop by
-//! default).
+//! producer and consumer, PDO communication and mapping, abort connection,
+//! quick stop, halt and fault reaction option codes, torque slope,
+//! controlword/statusword, modes, position, torques) and a device name, an
+//! NMT state machine with boot-up, an SDO server with expedited and
+//! segmented transfers ([`sdo::SdoServer`]), node guarding, the CiA 402
+//! state machine, PDOs (RPDO data acted on at the next SYNC; TPDOs of
+//! transmission type 0, 1–240 and 254/255), a heartbeat producer, and the
+//! drive-side watchdog: when the master's heartbeat stops for the consumer
+//! time of 0x1016 (or its guarding for the life time), the drive sends EMCY
+//! 0x8130 and applies 0x6007. In torque mode a stop ramps the torque down
+//! on the torque slope 0x6087 where the option code asks for the slow-down
+//! ramp, and removes it at once otherwise.
+//!
+//! Once the master is lost, no SYNC comes: the drives and the hand then
+//! run on the emulator's own clock, one cycle period per period of the
+//! time given to [`Emulator::poll`], so that what the object does after
+//! the master died can be seen (and tested on simulated time).
 //!
 //! The motor torques the drives apply move [`HandSim`], the paper's hand
 //! (`hand_model::Hand`) integrated by RK4, and the encoder positions they
@@ -649,36 +658,7 @@ impl Drive {
                 p.transmission = t;
                 p.last_sent = None;
             }
-            (0x1600 | 0x1A00, s) => {
-                let rx = index == 0x1600;
-                let p = if rx { &mut self.rpdo } else { &mut self.tpdo };
-                if p.valid() {
-                    return Err(sdo::ABORT_DEVICE_STATE);
-                }
-                if s == 0 {
-                    if v > 8 {
-                        return Err(0x0609_0031);
-                    }
-                    let mut bits = 0u32;
-                    for &e in &p.map[..v as usize] {
-                        let (size, _, rmap, tmap) = object((e >> 16) as u16, (e >> 8) as u8)
-                            .map_err(|_| sdo::ABORT_NOT_MAPPABLE)?;
-                        if !(if rx { rmap } else { tmap }) || u32::from(size) * 8 != e & 0xFF {
-                            return Err(sdo::ABORT_NOT_MAPPABLE);
-                        }
-                        bits += e & 0xFF;
-                    }
-                    if bits > 64 {
-                        return Err(sdo::ABORT_PDO_LENGTH);
-                    }
-                    p.count = v as u8;
-                } else {
-                    if p.count != 0 {
-                        return Err(sdo::ABORT_DEVICE_STATE);
-                    }
-                    p.map[s as usize - 1] = v;
-                }
-            }
+            (0x1600 | 0x1A00, s) => self.set_mapping(index == 0x1600, s, v)?,
             (0x6007 | 0x605A | 0x605D | 0x605E, _) => {
                 let o = v as u16 as i16;
                 let valid = match index {
@@ -708,6 +688,39 @@ impl Drive {
             }
             (0x6071, _) => self.target_torque = v as u16 as i16,
             _ => return Err(sdo::ABORT_READ_ONLY),
+        }
+        Ok(())
+    }
+
+    /// Writes sub `s` of the RPDO (`rx`) or TPDO mapping: entries only
+    /// while the PDO is invalid and its count 0; the count checks them.
+    fn set_mapping(&mut self, rx: bool, s: u8, v: u32) -> Result<(), u32> {
+        let p = if rx { &mut self.rpdo } else { &mut self.tpdo };
+        if p.valid() {
+            return Err(sdo::ABORT_DEVICE_STATE);
+        }
+        if s == 0 {
+            if v > 8 {
+                return Err(0x0609_0031);
+            }
+            let mut bits = 0u32;
+            for &e in &p.map[..v as usize] {
+                let (size, _, rmap, tmap) = object((e >> 16) as u16, (e >> 8) as u8)
+                    .map_err(|_| sdo::ABORT_NOT_MAPPABLE)?;
+                if !(if rx { rmap } else { tmap }) || u32::from(size) * 8 != e & 0xFF {
+                    return Err(sdo::ABORT_NOT_MAPPABLE);
+                }
+                bits += e & 0xFF;
+            }
+            if bits > 64 {
+                return Err(sdo::ABORT_PDO_LENGTH);
+            }
+            p.count = v as u8;
+        } else {
+            if p.count != 0 {
+                return Err(sdo::ABORT_DEVICE_STATE);
+            }
+            p.map[s as usize - 1] = v;
         }
         Ok(())
     }
@@ -1074,6 +1087,8 @@ pub struct Emulator {
     /// the cycles run on it), which moves the hand and the stop ramps
     /// while no SYNC comes.
     free_run: Option<(Instant, u64)>,
+    /// Whether the stop after a lost master was reported.
+    stop_reported: bool,
 }
 
 impl Emulator {
@@ -1101,6 +1116,7 @@ impl Emulator {
             syncs: 0,
             events: vec!["booting".into()],
             free_run: None,
+            stop_reported: false,
             cfg,
         })
     }
@@ -1193,8 +1209,15 @@ impl Emulator {
             let torques: [i16; MOTORS] = std::array::from_fn(|k| self.drives[k].torque_actual);
             self.sim.advance(&torques, period);
             if let Some(e) = self.sim.lost() {
+                let since = self.free_run.map_or(String::new(), |(_, done)| {
+                    format!(
+                        " ({} cycles, {:.0} ms, after the master was lost)",
+                        done + 1,
+                        (done + 1) as f64 * period * 1e3
+                    )
+                });
                 self.events.push(format!(
-                    "hand at t = {:.3} s: {e}; the hand stays where it was",
+                    "hand at t = {:.3} s{since}: {e}; the hand stays where it was",
                     self.sim.time()
                 ));
                 self.running = false;
@@ -1366,8 +1389,18 @@ impl Emulator {
         let (start, done) = *self.free_run.get_or_insert((now, 0));
         let due =
             (now.saturating_duration_since(start).as_nanos() / period.as_nanos().max(1)) as u64;
-        for _ in done..due {
+        for k in done..due {
+            self.free_run = Some((start, k));
             self.advance_cycle();
+            if !self.stop_reported && !self.stopping() && self.torques() == [0; MOTORS] {
+                self.stop_reported = true;
+                self.events.push(format!(
+                    "every drive stopped {} cycles ({:.0} ms) after the master was lost: {}",
+                    k + 1,
+                    (k + 1) as f64 * period.as_secs_f64() * 1e3,
+                    self.drives[0].state
+                ));
+            }
         }
         self.free_run = Some((start, due.max(done)));
         let pos = self.sim.motor_increments();
@@ -2079,6 +2112,9 @@ mod tests {
         states: Vec<DriveState>,
     }
 
+    /// SDO writes to every drive: (index, value bytes) of sub-index 0.
+    type Writes = Vec<(u16, Vec<u8>)>;
+
     /// The master holds the grasp, then dies: the emulator (a copy of the
     /// one the master ran) is driven on simulated time, one cycle period
     /// per poll, with the drives' reaction set by `writes` beforehand.
@@ -2140,7 +2176,7 @@ mod tests {
         println!("hold torques, per mille: {:?}", p.targets());
         drop(p);
         let horizon = 500; // 2 s at 4 ms
-        let mut cases: Vec<(String, Vec<(u16, Vec<u8>)>)> = vec![
+        let mut cases: Vec<(String, Writes)> = vec![
             ("6007=0 no action".into(), vec![(0x6007, i16b(0))]),
             ("6007=2 disable voltage".into(), vec![(0x6007, i16b(2))]),
             (

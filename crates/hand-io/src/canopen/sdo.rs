@@ -342,136 +342,13 @@ impl SdoServer {
         if f.cob_id()? != cob::SDO_RX + u16::from(node) {
             return None;
         }
-        let d = f.payload();
-        if d.len() != 8 {
-            return None;
-        }
-        let cmd = d[0];
-        let (index, sub) = (u16::from_le_bytes([d[1], d[2]]), d[3]);
+        let d: &[u8; 8] = f.payload().try_into().ok()?;
         let tx = cob::SDO_TX + u16::from(node);
-        let abort =
-            |index: u16, sub: u8, code: u32| frame(tx, 0x80, index, sub, code.to_le_bytes());
-        match cmd >> 5 {
-            // Initiate download.
-            1 => {
-                self.transfer = None;
-                if cmd & 0x02 != 0 {
-                    let len = if cmd & 0x01 != 0 {
-                        4 - usize::from((cmd >> 2) & 0x03)
-                    } else {
-                        4
-                    };
-                    return Some(match od.write(index, sub, &d[4..4 + len]) {
-                        Ok(()) => frame(tx, 0x60, index, sub, [0; 4]),
-                        Err(code) => abort(index, sub, code),
-                    });
-                }
-                let size = (cmd & 0x01 != 0)
-                    .then(|| u32::from_le_bytes([d[4], d[5], d[6], d[7]]) as usize);
-                if size.is_some_and(|n| n > MAX_SEGMENTED_BYTES) {
-                    return Some(abort(index, sub, ABORT_OUT_OF_MEMORY));
-                }
-                self.transfer = Some(Transfer::Download {
-                    index,
-                    sub,
-                    size,
-                    data: Vec::new(),
-                    toggle: 0,
-                });
-                Some(frame(tx, 0x60, index, sub, [0; 4]))
-            }
-            // Download segment.
-            0 => {
-                let Some(Transfer::Download {
-                    index,
-                    sub,
-                    size,
-                    data,
-                    toggle,
-                }) = self.transfer.as_mut()
-                else {
-                    self.transfer = None;
-                    return Some(abort(0, 0, ABORT_COMMAND));
-                };
-                let (index, sub) = (*index, *sub);
-                let t = cmd & 0x10;
-                if t != *toggle {
-                    self.transfer = None;
-                    return Some(abort(index, sub, ABORT_TOGGLE));
-                }
-                *toggle ^= 0x10;
-                let n = usize::from((cmd >> 1) & 0x07);
-                data.extend_from_slice(&d[1..8 - n]);
-                if data.len() > size.unwrap_or(MAX_SEGMENTED_BYTES) {
-                    self.transfer = None;
-                    return Some(abort(index, sub, ABORT_LENGTH));
-                }
-                let ack = CanFrame::data(tx, &[0x20 | t, 0, 0, 0, 0, 0, 0, 0]).expect("valid");
-                if cmd & 0x01 == 0 {
-                    return Some(ack);
-                }
-                let (size, data) = (*size, std::mem::take(data));
-                self.transfer = None;
-                if size.is_some_and(|n| n != data.len()) {
-                    return Some(abort(index, sub, ABORT_LENGTH));
-                }
-                Some(match od.write(index, sub, &data) {
-                    Ok(()) => ack,
-                    Err(code) => abort(index, sub, code),
-                })
-            }
-            // Initiate upload.
-            2 => {
-                self.transfer = None;
-                let data = match od.read(index, sub) {
-                    Ok(v) => v,
-                    Err(code) => return Some(abort(index, sub, code)),
-                };
-                if (1..=4).contains(&data.len()) {
-                    let cmd = 0x43 | ((4 - data.len() as u8) << 2);
-                    return Some(frame(tx, cmd, index, sub, pad(&data)));
-                }
-                let size = (data.len() as u32).to_le_bytes();
-                self.transfer = Some(Transfer::Upload {
-                    index,
-                    sub,
-                    data,
-                    sent: 0,
-                    toggle: 0,
-                });
-                Some(frame(tx, 0x41, index, sub, size))
-            }
-            // Upload segment.
-            3 => {
-                let Some(Transfer::Upload {
-                    index,
-                    sub,
-                    data,
-                    sent,
-                    toggle,
-                }) = self.transfer.as_mut()
-                else {
-                    self.transfer = None;
-                    return Some(abort(0, 0, ABORT_COMMAND));
-                };
-                let t = cmd & 0x10;
-                if t != *toggle {
-                    let (index, sub) = (*index, *sub);
-                    self.transfer = None;
-                    return Some(abort(index, sub, ABORT_TOGGLE));
-                }
-                *toggle ^= 0x10;
-                let chunk = &data[*sent..data.len().min(*sent + 7)];
-                *sent += chunk.len();
-                let last = *sent == data.len();
-                let mut b = [0u8; 8];
-                b[0] = t | (7 - chunk.len() as u8) << 1 | u8::from(last);
-                b[1..1 + chunk.len()].copy_from_slice(chunk);
-                if last {
-                    self.transfer = None;
-                }
-                Some(CanFrame::data(tx, &b).expect("valid"))
-            }
+        match d[0] >> 5 {
+            1 => Some(self.initiate_download(tx, d, od)),
+            0 => Some(self.download_segment(tx, d, od)),
+            2 => Some(self.initiate_upload(tx, d, od)),
+            3 => Some(self.upload_segment(tx, d)),
             // The client's abort: no answer.
             4 => {
                 self.transfer = None;
@@ -480,10 +357,153 @@ impl SdoServer {
             // Block upload (5), block download (6), and 7: not served.
             _ => {
                 self.transfer = None;
-                Some(abort(index, sub, ABORT_COMMAND))
+                let (index, sub) = (u16::from_le_bytes([d[1], d[2]]), d[3]);
+                Some(abort(tx, index, sub, ABORT_COMMAND))
             }
         }
     }
+
+    fn initiate_download(
+        &mut self,
+        tx: u16,
+        d: &[u8; 8],
+        od: &mut impl ObjectDictionary,
+    ) -> CanFrame {
+        let (cmd, index, sub) = (d[0], u16::from_le_bytes([d[1], d[2]]), d[3]);
+        self.transfer = None;
+        if cmd & 0x02 != 0 {
+            let len = if cmd & 0x01 != 0 {
+                4 - usize::from((cmd >> 2) & 0x03)
+            } else {
+                4
+            };
+            return match od.write(index, sub, &d[4..4 + len]) {
+                Ok(()) => frame(tx, 0x60, index, sub, [0; 4]),
+                Err(code) => abort(tx, index, sub, code),
+            };
+        }
+        let size = (cmd & 0x01 != 0).then(|| u32::from_le_bytes([d[4], d[5], d[6], d[7]]) as usize);
+        if size.is_some_and(|n| n > MAX_SEGMENTED_BYTES) {
+            return abort(tx, index, sub, ABORT_OUT_OF_MEMORY);
+        }
+        self.transfer = Some(Transfer::Download {
+            index,
+            sub,
+            size,
+            data: Vec::new(),
+            toggle: 0,
+        });
+        frame(tx, 0x60, index, sub, [0; 4])
+    }
+
+    fn download_segment(
+        &mut self,
+        tx: u16,
+        d: &[u8; 8],
+        od: &mut impl ObjectDictionary,
+    ) -> CanFrame {
+        let cmd = d[0];
+        let Some(Transfer::Download {
+            index,
+            sub,
+            size,
+            data,
+            toggle,
+        }) = self.transfer.as_mut()
+        else {
+            self.transfer = None;
+            return abort(tx, 0, 0, ABORT_COMMAND);
+        };
+        let (index, sub) = (*index, *sub);
+        let t = cmd & 0x10;
+        if t != *toggle {
+            self.transfer = None;
+            return abort(tx, index, sub, ABORT_TOGGLE);
+        }
+        *toggle ^= 0x10;
+        let n = usize::from((cmd >> 1) & 0x07);
+        data.extend_from_slice(&d[1..8 - n]);
+        if data.len() > size.unwrap_or(MAX_SEGMENTED_BYTES) {
+            self.transfer = None;
+            return abort(tx, index, sub, ABORT_LENGTH);
+        }
+        let ack = CanFrame::data(tx, &[0x20 | t, 0, 0, 0, 0, 0, 0, 0]).expect("valid");
+        if cmd & 0x01 == 0 {
+            return ack;
+        }
+        let (size, data) = (*size, std::mem::take(data));
+        self.transfer = None;
+        if size.is_some_and(|n| n != data.len()) {
+            return abort(tx, index, sub, ABORT_LENGTH);
+        }
+        match od.write(index, sub, &data) {
+            Ok(()) => ack,
+            Err(code) => abort(tx, index, sub, code),
+        }
+    }
+
+    fn initiate_upload(
+        &mut self,
+        tx: u16,
+        d: &[u8; 8],
+        od: &mut impl ObjectDictionary,
+    ) -> CanFrame {
+        let (index, sub) = (u16::from_le_bytes([d[1], d[2]]), d[3]);
+        self.transfer = None;
+        let data = match od.read(index, sub) {
+            Ok(v) => v,
+            Err(code) => return abort(tx, index, sub, code),
+        };
+        if (1..=4).contains(&data.len()) {
+            let cmd = 0x43 | ((4 - data.len() as u8) << 2);
+            return frame(tx, cmd, index, sub, pad(&data));
+        }
+        let size = (data.len() as u32).to_le_bytes();
+        self.transfer = Some(Transfer::Upload {
+            index,
+            sub,
+            data,
+            sent: 0,
+            toggle: 0,
+        });
+        frame(tx, 0x41, index, sub, size)
+    }
+
+    fn upload_segment(&mut self, tx: u16, d: &[u8; 8]) -> CanFrame {
+        let Some(Transfer::Upload {
+            index,
+            sub,
+            data,
+            sent,
+            toggle,
+        }) = self.transfer.as_mut()
+        else {
+            self.transfer = None;
+            return abort(tx, 0, 0, ABORT_COMMAND);
+        };
+        let t = d[0] & 0x10;
+        if t != *toggle {
+            let (index, sub) = (*index, *sub);
+            self.transfer = None;
+            return abort(tx, index, sub, ABORT_TOGGLE);
+        }
+        *toggle ^= 0x10;
+        let chunk = &data[*sent..data.len().min(*sent + 7)];
+        *sent += chunk.len();
+        let last = *sent == data.len();
+        let mut b = [0u8; 8];
+        b[0] = t | (7 - chunk.len() as u8) << 1 | u8::from(last);
+        b[1..1 + chunk.len()].copy_from_slice(chunk);
+        if last {
+            self.transfer = None;
+        }
+        CanFrame::data(tx, &b).expect("valid")
+    }
+}
+
+/// A server's abort on COB-ID `tx`.
+fn abort(tx: u16, index: u16, sub: u8, code: u32) -> CanFrame {
+    frame(tx, 0x80, index, sub, code.to_le_bytes())
 }
 
 #[cfg(test)]
