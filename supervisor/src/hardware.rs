@@ -121,3 +121,24 @@ impl Drop for ConfigFile {
         let _ = std::fs::remove_file(&self.0);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_emulator_gets_the_effective_configuration_back_whole() {
+        let mut cfg = StackConfig::default();
+        cfg.plant.object_width_mm = 60.0;
+        cfg.plant.canopen.node_ids = [11, 12, 13, 14, 15, 16, 17, 18];
+        let file = ConfigFile::write(&cfg).unwrap();
+        let path = file.0.clone();
+        // What the emulator simulates: the plant and the controller's
+        // set-points (the vision table comes back with its preset written out).
+        let back = StackConfig::load(Some(&path)).unwrap();
+        assert_eq!(back.plant, cfg.plant);
+        assert_eq!(back.controller, cfg.controller);
+        drop(file);
+        assert!(!path.exists(), "removed once the emulator has read it");
+    }
+}
