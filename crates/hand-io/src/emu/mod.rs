@@ -8,7 +8,7 @@
 //! quick stop, halt and fault reaction option codes, torque slope,
 //! controlword/statusword, modes, position, torques) and a device name, an
 //! NMT state machine with boot-up, an SDO server with expedited and
-//! segmented transfers ([`sdo::SdoServer`]), node guarding, the CiA 402
+//! segmented transfers ([`SdoServer`](crate::canopen::sdo::SdoServer)), node guarding, the CiA 402
 //! state machine, PDOs (RPDO data acted on at the next SYNC; TPDOs of
 //! transmission type 0, 1–240 and 254/255), a heartbeat producer, and the
 //! drive-side watchdog: when the master's heartbeat stops for the consumer
@@ -34,7 +34,7 @@
 //! a chance to hold it.
 //!
 //! [`Emulator`] is pure (time is passed in); [`EmulatorBus`] puts it behind
-//! [`CanTransport`] in memory for tests, and [`run`] serves it over a
+//! [`CanTransport`](crate::can::CanTransport) in memory for tests, and [`run`] serves it over a
 //! cannelloni UDP endpoint with fault injection (frame drop, delay,
 //! reorder), which is what the `drive-emu` binary does.
 
