@@ -901,6 +901,11 @@ impl<T: CanTransport> CanopenPlant<T> {
             &self.cfg.quick_stop_option.to_le_bytes(),
             "quick stop option code",
         )?;
+        // The slope only matters to the slow-down ramp (1, 5): a drive
+        // without 0x6087 can still quick-stop otherwise.
+        if !matches!(self.cfg.quick_stop_option, 1 | 5) {
+            return Ok(());
+        }
         self.write(
             k,
             obj::TORQUE_SLOPE,
