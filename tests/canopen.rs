@@ -165,23 +165,13 @@ fn the_stack_holds_the_grasp_through_canopen_against_the_emulator() {
     );
 }
 
-/// `drive-emu` with an overcurrent of node 3 one second after the drives
-/// were enabled, answering `peer` only; its address, and the process
-/// (stopped when dropped).
-fn emulator_with_overcurrent(peer: &str) -> (String, Reaped) {
+/// `drive-emu` on a free loopback port with `args` and no configuration
+/// file (the paper's hand, the emulator's own identity); its address, and
+/// the process (stopped when dropped).
+fn start_emulator(args: &[&str]) -> (String, Reaped) {
     let mut emu = Command::new(binary("drive-emu"))
-        .args([
-            "--listen",
-            "127.0.0.1:0",
-            "--peer",
-            peer,
-            "--duration-s",
-            "120",
-            "--overcurrent-node",
-            "3",
-            "--overcurrent-at-s",
-            "1.0",
-        ])
+        .args(["--listen", "127.0.0.1:0", "--duration-s", "120"])
+        .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -213,7 +203,15 @@ fn an_overcurrent_stops_every_drive_and_the_run() {
         .expect("a free UDP port")
         .port();
     let plant_udp = format!("127.0.0.1:{plant_port}");
-    let (addr, _emu) = emulator_with_overcurrent(&plant_udp);
+    // An overcurrent of node 3 one second after the drives were enabled.
+    let (addr, _emu) = start_emulator(&[
+        "--peer",
+        &plant_udp,
+        "--overcurrent-node",
+        "3",
+        "--overcurrent-at-s",
+        "1.0",
+    ]);
 
     let dir = TempDir::new("can-oc");
     let out = dir.join("report");
@@ -354,13 +352,15 @@ fn a_drive_of_another_identity_is_refused_with_what_it_answered() {
     let _serial = serial();
     binary("drive-emu");
     let dir = TempDir::new("can-id");
-    // The configuration expects Maxon drives; the emulator answers with
-    // its own vendor id.
+    // The configuration expects Maxon drives; the emulator, started
+    // without it, answers with its own vendor id. (`--start-emulator`
+    // would hand it the configuration, and it would answer as configured.)
+    let (addr, _emu) = start_emulator(&[]);
     let maxon = config_with(&dir, "maxon.toml", "vendor_id = 0xFB");
     let out = dir.join("report");
     let instance = unique_instance("can-id");
     let mut args = canopen_args_with(&out, &instance, "1", &maxon);
-    args.push("--start-emulator".into());
+    args.extend(["--drive-udp".into(), addr]);
     let run = run_supervisor(&strs(&args), &[]);
     assert_eq!(run.code(), Some(1), "{}", run.stderr);
     assert!(
