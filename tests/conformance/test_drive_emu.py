@@ -232,23 +232,23 @@ def test_tpdo_event_driven_types_send_on_change(emu_with_boot, trans_type):
     assert node.sdo[0x1800][2].raw == trans_type
     node.nmt.state = "OPERATIONAL"
     rec = Recorder().subscribe(emu.network, 0x188)
-    barrier(node)
-    rec.clear()
+
+    def states():
+        return [state_of(struct.unpack("<H", d)[0]) for _, d in rec.frames()]
+
+    # Whether a TPDO goes out on entering Operational is the device's
+    # choice; from the first change on, one TPDO per change.
     node.sdo[0x6040].raw = 0x0006
-    rec.wait_for(
-        lambda fs: any(state_of(struct.unpack("<H", d)[0]) == "READY TO SWITCH ON" for _, d in fs),
-        "a TPDO carrying Ready to switch on after the change",
-    )
+    rec.wait_for(lambda fs: "READY TO SWITCH ON" in states(), "a TPDO carrying Ready to switch on after the change")
     node.sdo[0x6040].raw = 0x0007
-    rec.wait_for(
-        lambda fs: any(state_of(struct.unpack("<H", d)[0]) == "SWITCHED ON" for _, d in fs),
-        "a TPDO carrying Switched on after the change",
-    )
+    rec.wait_for(lambda fs: "SWITCHED ON" in states(), "a TPDO carrying Switched on after the change")
+    seen = len(rec.frames())
     for _ in range(5):
         emu.network.sync.transmit()
     barrier(node)
-    states = [state_of(struct.unpack("<H", d)[0]) for _, d in rec.frames()]
-    assert states == ["READY TO SWITCH ON", "SWITCHED ON"], "one TPDO per change, none per SYNC"
+    assert len(rec.frames()) == seen, "event-driven TPDOs ignore the SYNC"
+    after = states()[states().index("READY TO SWITCH ON"):]
+    assert after == ["READY TO SWITCH ON", "SWITCHED ON"], "one TPDO per change"
 
 
 def test_reserved_transmission_types_are_refused(emu_with_boot):
