@@ -84,6 +84,12 @@ def drive_dictionary(node_id: int) -> ObjectDictionary:
         _var("Producer heartbeat time", 0x1017, 0, dt.UNSIGNED16, "rw", 0),
         _var("Abort connection option code", 0x6007, 0, dt.INTEGER16, "rw", 1),
         _var("Error code", 0x603F, 0, dt.UNSIGNED16, "ro", 0),
+        # The stop reactions (CiA 402 option codes, with their usual
+        # defaults) and the torque ramp of a quick stop in torque mode.
+        _var("Quick stop option code", 0x605A, 0, dt.INTEGER16, "rw", 2),
+        _var("Halt option code", 0x605D, 0, dt.INTEGER16, "rw", 1),
+        _var("Fault reaction option code", 0x605E, 0, dt.INTEGER16, "rw", 2),
+        _var("Torque slope", 0x6087, 0, dt.UNSIGNED32, "rw", 0),
         _var("Controlword", 0x6040, 0, dt.UNSIGNED16, "rw", 0),
         _var("Statusword", 0x6041, 0, dt.UNSIGNED16, "ro", 0x0040),
         _var("Modes of operation", 0x6060, 0, dt.INTEGER8, "rw", 0),

@@ -8,6 +8,7 @@ every TPDO of those SYNCs is in too.
 """
 
 import struct
+import time
 
 import canopen
 import pytest
@@ -303,11 +304,27 @@ def test_cia402_state_machine_to_operation_enabled_in_mode_10(emu_with_boot):
     assert state_of(node.sdo[0x6041].raw) == "SWITCH ON DISABLED"
 
 
+def emcy_with_code(node, code, since=0):
+    """The first EMCY with `code` in the node's log from entry `since` on,
+    waited for if not in yet (python-canopen's `emcy.wait` waits for a new
+    one only, and misses one that came before the call)."""
+    deadline = time.monotonic() + PATIENCE_S
+    with node.emcy.emcy_received:
+        while True:
+            found = [e for e in node.emcy.log[since:] if e.code == code]
+            if found:
+                return found[0]
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            node.emcy.emcy_received.wait(left)
+
+
 def overcurrent_fault(emu_with_boot):
     emu, _ = emu_with_boot("--overcurrent-node", "3", "--overcurrent-at-s", "0.02")
     nodes = walk_to_operation_enabled(emu, NODES)
     faulted = nodes[2]
-    emcy = faulted.emcy.wait(0x2310, timeout=PATIENCE_S)
+    emcy = emcy_with_code(faulted, 0x2310)
     assert emcy is not None, "no EMCY 0x2310 (overcurrent) from node 3"
     assert emcy.register & 0x01, "error register: generic error"
     faulted.check_statusword()
@@ -332,8 +349,9 @@ def test_emcy_error_reset_after_fault_reset(emu_with_boot):
     """CiA 301: when the error is cleared the node sends EMCY 0x0000."""
     emu, nodes, faulted = overcurrent_fault(emu_with_boot)
     assert [e.code for e in faulted.emcy.active] == [0x2310]
+    before = len(faulted.emcy.log)
     faulted.reset_from_fault()
-    reset = faulted.emcy.wait(0x0000, timeout=PATIENCE_S)
+    reset = emcy_with_code(faulted, 0x0000, since=before)
     assert reset is not None, "no EMCY 0x0000 (error reset) after the fault reset"
     assert reset.register == 0
     assert faulted.emcy.active == []

@@ -78,6 +78,9 @@ def test_the_master_configures_and_runs_standard_slaves(slave_bus, tmp_path):
     assert summary["run"]["failure"] is None, summary["run"]
     can = summary["canopen"]
     assert can["enabled_at_start"] == 8, can
+    # No stop: every slave's TPDO came each cycle and its heartbeat (the
+    # library's producer, 0x1017 as the master wrote it) kept coming, or
+    # the master would have stopped every drive within 100 ms.
     assert can["stop_reason"] is None, can
     assert can["emergencies"] == [], can
     cfg = tomllib.loads((out / "config.toml").read_text())["plant"]["canopen"]
