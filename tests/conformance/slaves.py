@@ -54,8 +54,8 @@ def next_state(state: str, controlword: int, previous_controlword: int) -> str:
         return "READY TO SWITCH ON" if state != "QUICK STOP ACTIVE" else state
     if controlword & 0x000F == 0x0007:  # switch on: 3, 5
         return "SWITCHED ON" if state in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED") else state
-    if controlword & 0x000F == 0x000F:  # enable operation: 4, 16
-        return "OPERATION ENABLED" if state in ("SWITCHED ON", "OPERATION ENABLED", "QUICK STOP ACTIVE") else state
+    if controlword & 0x000F == 0x000F:  # enable operation: 4, 16; switch on + enable operation: 3 + 4
+        return "OPERATION ENABLED" if state != "SWITCH ON DISABLED" else state
     return state
 
 
