@@ -103,11 +103,12 @@ class Emulator:
 def drive_emu(processes):
     """A factory: `drive_emu(*extra_args, before_start=callback)` starts
     drive-emu with `--peer` set to a fresh cannelloni bus, so that its
-    boot-up messages reach the bus whenever they go out; `before_start(network)`
+    boot-up messages reach the bus whenever they go out (`tell_peer=False`:
+    without, as a gateway that learns its peer); `before_start(network)`
     adds nodes and subscriptions before the first frame can arrive."""
     networks = []
 
-    def start(*extra, before_start=None):
+    def start(*extra, before_start=None, tell_peer=True):
         bus = CannelloniBus("127.0.0.1:0")
         host, port = bus.local_address
         network = canopen.Network(bus)
@@ -115,9 +116,8 @@ def drive_emu(processes):
         if before_start is not None:
             before_start(network)
         network.connect()
-        p = processes(
-            [binary("drive-emu"), "--listen", "127.0.0.1:0", "--peer", f"{host}:{port}", "--duration-s", "300", *extra]
-        )
+        peer = ["--peer", f"{host}:{port}"] if tell_peer else []
+        p = processes([binary("drive-emu"), "--listen", "127.0.0.1:0", *peer, "--duration-s", "300", *extra])
         line = p.proc.stdout.readline().strip()
         prefix = "drive-emu: listening on "
         if not line.startswith(prefix):

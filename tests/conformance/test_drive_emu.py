@@ -20,7 +20,6 @@ from canopen_helpers import Recorder, state_of
 from conftest import PATIENCE_S
 
 NODES = range(1, 9)
-SYNC = 0x080
 
 
 def remote(network, node_id, cls=canopen.RemoteNode):
@@ -70,6 +69,22 @@ def test_boot_up_of_every_drive(emu_with_boot):
     _, rec = emu_with_boot()
     boot_ups = [c for c, d in rec.frames() if d == b"\x00"]
     assert sorted(boot_ups) == [0x700 + n for n in NODES]
+
+
+def test_boot_up_announced_to_a_peer_learnt_later(drive_emu):
+    """Without --peer the emulator learns its master from the first frame,
+    however late: the boot-up messages must reach that master then."""
+    rec = Recorder()
+    emu = drive_emu(before_start=lambda net: booted(net, rec, NODES), tell_peer=False)
+    # A master that comes late: half a second after start-up (a setup, not
+    # a measurement), its first frame is its own heartbeat.
+    time.sleep(0.5)
+    assert rec.frames() == [], "nothing can reach a peer not yet known"
+    emu.network.send_message(0x77F, b"\x05")
+    rec.wait_for(
+        lambda fs: {c for c, d in fs if d == b"\x00"} == {0x700 + n for n in NODES},
+        "the boot-up message of every drive, once the master is known",
+    )
 
 
 def test_nmt_state_changes_and_heartbeat(emu_with_boot):
