@@ -95,6 +95,9 @@ def test_the_master_configures_and_runs_standard_slaves(slave_bus, tmp_path):
         assert s.value(0x1017) == cfg["drive_heartbeat_ms"], n
         assert s.value(0x1016, 1) == cfg["master_node_id"] << 16 | cfg["master_heartbeat_timeout_ms"], n
         assert s.value(0x6007) == cfg["abort_connection_option"], n
+        # The reaction to a lost master: quick stop on the torque ramp.
+        assert s.value(0x605A) == cfg["quick_stop_option"], n
+        assert s.value(0x6087) == cfg["torque_slope_per_mille_per_s"], n
         assert s.value(0x6060) == od.MODE_CST, n
         assert s.value(0x6061) == od.MODE_CST, n
         assert s.value(0x1400, 1) == 0x200 + n, "RPDO1 valid on its default COB-ID"
@@ -119,6 +122,11 @@ def test_the_master_configures_and_runs_standard_slaves(slave_bus, tmp_path):
         assert len(s.torques_applied) >= can["syncs_in_run"], (n, len(s.torques_applied), can)
         assert s.tpdos_sent >= can["syncs_in_run"], (n, s.tpdos_sent, can)
         assert any(t != 0 for t in s.torques_applied), "the holding torques reach the drive"
+    # The report says what the orderly stop left each slave in.
+    assert can["drive_states_at_end"] == [
+        f"node {s.id}: Switch on disabled (statusword 0x{s.value(0x6041):04X}), NMT Stopped"
+        for s in slaves
+    ], can["drive_states_at_end"]
     # The master's heartbeat, with its state Operational, reached the slaves.
     assert len(master.states) > 0 and set(master.states) == {0x05}, master.states[:10]
     # Every wire pulls: the bias tension gives every motor a positive torque.
