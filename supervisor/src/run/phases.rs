@@ -28,6 +28,17 @@ pub const START_LEAD_NS: u64 = 30_000_000;
 /// for the stragglers (last commands and telemetry) before stopping.
 pub const END_GRACE_NS: u64 = 200_000_000;
 
+/// Real time: whether the recording is over at `now_ns` although rows are
+/// still missing. Never before `END_GRACE_NS` past the run's last sample
+/// (`end_ns`), and never while the plant's records still come: a plant
+/// starved on a loaded machine runs behind the clock and catches up, and
+/// every one of its samples is recorded. Only a plant that has sent no
+/// record for `END_GRACE_NS` after the end is given up on (its rows are
+/// then counted missing).
+fn realtime_recording_over(now_ns: u64, end_ns: u64, last_record_ns: u64) -> bool {
+    now_ns >= end_ns + END_GRACE_NS && now_ns >= last_record_ns + END_GRACE_NS
+}
+
 /// Real time: how long the plant may take, after the controller stopped,
 /// to go to its safe output before it is stopped anyway: its watchdog plus
 /// this margin.
@@ -177,11 +188,15 @@ fn record(
     let mut progress = Progress::new();
     let mut acked = 0;
     let mut watch = Watch::new(cfg, mode);
+    let (mut rows_seen, mut last_record_ns) = (rec.next_row, monotonic_ns());
     let halt = loop {
         if let Err(e) = take_samples(ports, rec, children) {
             eprintln!("supervisor: {e}");
         }
         let _ = rec.write_rows();
+        if rec.next_row != rows_seen {
+            (rows_seen, last_record_ns) = (rec.next_row, monotonic_ns());
+        }
         if rec.write_failure.is_some() {
             break Some(Halt::WriteFailed);
         }
@@ -193,7 +208,10 @@ fn record(
         }
         children.handle_events();
 
-        if rec.complete() || (mode == Mode::Realtime && monotonic_ns() >= end_ns + END_GRACE_NS) {
+        if rec.complete()
+            || (mode == Mode::Realtime
+                && realtime_recording_over(monotonic_ns(), end_ns, last_record_ns))
+        {
             break None;
         }
         if signals::stop_requested() {
@@ -348,4 +366,23 @@ fn stop(cfg: &StackConfig, ports: &Ports, rec: &mut Recorder, children: &mut Chi
     let _ = take_samples(ports, rec, children);
     let _ = rec.write_rows();
     children.handle_events();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plant_behind_the_clock_is_waited_for_while_its_records_come() {
+        let end = 6_000_000_000;
+        // Before the grace: never over.
+        assert!(!realtime_recording_over(end + END_GRACE_NS - 1, end, 0));
+        // Past it, with the plant's last record long ago: over.
+        assert!(realtime_recording_over(end + END_GRACE_NS, end, end));
+        // A second later, but a record came 10 ms ago: wait for the rest.
+        let now = end + 1_000_000_000;
+        assert!(!realtime_recording_over(now, end, now - 10_000_000));
+        // Silent for the grace: given up on.
+        assert!(realtime_recording_over(now, end, now - END_GRACE_NS));
+    }
 }
