@@ -797,6 +797,10 @@ pub struct CleanupReport {
     pub alive_nodes: usize,
     /// Dead nodes whose resources were removed.
     pub removed_dead_nodes: usize,
+    /// Dead nodes that another process (another stack starting, a test)
+    /// was removing at the same moment; this call waited until they were
+    /// gone, or warned.
+    pub removed_by_another_process: usize,
     /// Dead nodes that could not be removed (see `warnings`).
     pub failed_dead_nodes: usize,
     /// Nodes whose state could not be read (another user, or damaged).
@@ -835,12 +839,17 @@ pub fn cleanup_stale_resources() -> Result<CleanupReport, BusError> {
         detail: format!("{e}; check that /tmp/iceoryx2 is readable by this user"),
     })?;
 
+    let mut being_removed = Vec::new();
     for view in dead {
         let id = format!("{:?}", iceoryx2::node::NodeView::id(&view));
         match view.try_remove_stale_resources() {
             Ok(()) => report.removed_dead_nodes += 1,
             Err(iceoryx2::node::NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {
                 report.removed_dead_nodes += 1
+            }
+            Err(iceoryx2::node::NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode) => {
+                report.removed_by_another_process += 1;
+                being_removed.push(id);
             }
             Err(e) => {
                 report.failed_dead_nodes += 1;
@@ -851,5 +860,44 @@ pub fn cleanup_stale_resources() -> Result<CleanupReport, BusError> {
             }
         }
     }
+    if !being_removed.is_empty() {
+        await_removal_by_another(&being_removed, &mut report);
+    }
     Ok(report)
+}
+
+/// How long [`cleanup_stale_resources`] waits for another process to finish
+/// removing a dead node it had taken: far longer than a removal takes.
+const REMOVAL_BY_ANOTHER_PATIENCE: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Waits until none of the dead nodes `ids` (another process is removing
+/// them) is listed any more, so that what follows the cleanup finds their
+/// names free; warns for those still there after the patience.
+fn await_removal_by_another(ids: &[String], report: &mut CleanupReport) {
+    let deadline = std::time::Instant::now() + REMOVAL_BY_ANOTHER_PATIENCE;
+    loop {
+        let mut remaining = Vec::new();
+        let listed = Node::<ipc::Service>::list(iox_config(), |state| {
+            if let NodeState::Dead(view) = state {
+                let id = format!("{:?}", iceoryx2::node::NodeView::id(&view));
+                if ids.contains(&id) {
+                    remaining.push(id);
+                }
+            }
+            CallbackProgression::Continue
+        });
+        if listed.is_err() || remaining.is_empty() {
+            return;
+        }
+        if std::time::Instant::now() >= deadline {
+            for id in remaining {
+                report.warnings.push(format!(
+                    "dead node {id} is still being removed by another process; \
+                     if no other stack is starting, run the cleanup again"
+                ));
+            }
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
 }
