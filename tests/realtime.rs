@@ -49,17 +49,38 @@ fn realtime_run_writes_the_report_with_every_histogram() {
     assert_eq!(s["run"]["rows_written"].as_u64(), Some(rows.len() as u64));
     assert!(s["run"]["failure"].is_null());
 
-    // Every histogram: a count within 10 % of what the rates imply (1 kHz
-    // for 3 s: the plant state, the controller's answer, vision's poll),
-    // the same count in its .hgrm file, and the statistics asked for.
-    let expected = 3000.0;
+    // Every histogram: as many values as its process recorded cycles (the
+    // plant's answer latency, plus the cycles whose command came late),
+    // the same count in its .hgrm file, and the statistics asked for. The
+    // plant runs exactly one cycle per sample (catch-up); the controller
+    // and vision may skip samples on a loaded machine, which their
+    // sequence gaps count, never more than the run's 3000.
+    let samples = 3000;
+    let records = |p: &str| s["processes"][p]["telemetry_records"].as_u64().unwrap();
+    for p in ["vision", "controller"] {
+        let gaps = s["processes"][p]["sequence_gaps"].as_u64().unwrap();
+        assert!(records(p) + gaps <= samples, "{p}: {}", s["processes"][p]);
+        assert!(records(p) > 0, "{p}");
+    }
+    let late = s["latency_notes"]["plant_commands_late"].as_u64().unwrap();
     for name in HISTOGRAMS {
         let h = &s["latency"][name];
         let count = h["count"].as_u64().unwrap_or_else(|| panic!("{name}: {h}"));
-        assert!(
-            (count as f64 - expected).abs() <= 0.1 * expected,
-            "{name}: count {count}, expected about {expected}"
-        );
+        let recorded = match name.split('_').next().unwrap() {
+            "plant" => samples,
+            "sensor" => samples - late,
+            "vision" => records("vision"),
+            _ => records("controller"),
+        };
+        if name == "estimate_age" {
+            // None before the controller's first estimate.
+            assert!(
+                count <= recorded && count > 0,
+                "{name}: {count} of {recorded}"
+            );
+        } else {
+            assert_eq!(count, recorded, "{name}");
+        }
         assert_eq!(
             hgrm_total_count(&out.join(format!("histograms/{name}.hgrm"))),
             count,
