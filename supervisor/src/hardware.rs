@@ -3,7 +3,7 @@
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -49,7 +49,7 @@ impl DriveEmulator {
         let mut child = OwnedChild::spawn(
             Command::new(&bin)
                 .args(["--listen", "127.0.0.1:0", "--config"])
-                .arg(&config_file.0)
+                .arg(config_file.path())
                 .arg("--duration-s")
                 .arg(format!(
                     "{:.3}",
@@ -94,31 +94,33 @@ impl DriveEmulator {
 }
 
 /// The effective configuration in a private temporary file, removed when
-/// dropped.
-struct ConfigFile(PathBuf);
+/// dropped. `tempfile` creates it exclusively under a random name (mode
+/// 0600), so that nobody can plant a symlink or a file of their own there.
+struct ConfigFile(tempfile::NamedTempFile);
 
 impl ConfigFile {
     fn write(config: &StackConfig) -> Result<Self, String> {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static COUNT: AtomicU32 = AtomicU32::new(0);
-        let path = std::env::temp_dir().join(format!(
-            "drive-emu-config-{}-{}.toml",
-            std::process::id(),
-            COUNT.fetch_add(1, Ordering::Relaxed)
-        ));
-        std::fs::write(&path, config.to_toml_string()).map_err(|e| {
+        use std::io::Write;
+        let fail = |e: std::io::Error| {
             format!(
-                "cannot write the emulator's configuration to {}: {e} (is the temporary directory writable? set TMPDIR)",
-                path.display()
+                "cannot write the emulator's configuration to a temporary file in {}: {e} \
+                 (is it writable? set TMPDIR to a directory that is)",
+                std::env::temp_dir().display()
             )
-        })?;
-        Ok(ConfigFile(path))
+        };
+        let mut file = tempfile::Builder::new()
+            .prefix("drive-emu-config-")
+            .suffix(".toml")
+            .tempfile()
+            .map_err(fail)?;
+        file.write_all(config.to_toml_string().as_bytes())
+            .and_then(|()| file.flush())
+            .map_err(fail)?;
+        Ok(ConfigFile(file))
     }
-}
 
-impl Drop for ConfigFile {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
+    fn path(&self) -> &Path {
+        self.0.path()
     }
 }
 
@@ -132,7 +134,7 @@ mod tests {
         cfg.plant.object_width_mm = 60.0;
         cfg.plant.canopen.node_ids = [11, 12, 13, 14, 15, 16, 17, 18];
         let file = ConfigFile::write(&cfg).unwrap();
-        let path = file.0.clone();
+        let path = file.path().to_path_buf();
         // What the emulator simulates: the plant and the controller's
         // set-points (the vision table comes back with its preset written out).
         let back = StackConfig::load(Some(&path)).unwrap();
