@@ -26,7 +26,8 @@
 //! at a sample, never at a wall-clock instant, in lockstep and `simulate`.
 
 use camera_model::{
-    estimate_orientation, CameraConfig, Counters, DelayLine, Estimate, EstimatorConfig, Renderer,
+    estimate_orientation, CameraConfig, Counters, DelayLine, Estimate, EstimatorConfig,
+    JitterDistribution, Renderer,
 };
 use hand_bus::{monotonic_ns, ControlReply};
 use serde::{Deserialize, Serialize};
@@ -324,6 +325,10 @@ impl ImagePath {
 /// The camera: see the module documentation.
 pub struct Camera {
     delay: DelayLine,
+    /// The trajectory the controller follows, for the adversarial camera
+    /// only (it pushes the error against it away from zero); `None` for
+    /// every other camera, whose frames do not depend on it.
+    reference: Option<control_laws::Trajectory>,
     epoch_ns: u64,
     /// The run's start on the camera's clock: the `[[faults]]` times count
     /// from it.
@@ -407,8 +412,10 @@ impl Camera {
             .iter()
             .map(|c| ((c.at_s * 1e9).round() as u64, c.clone()))
             .collect();
+        let adversarial = cfg.jitter_distribution() == JitterDistribution::Adversarial;
         Self {
             delay,
+            reference: adversarial.then(|| cfg.trajectory()),
             epoch_ns,
             run_start_ns: epoch_ns,
             plan: cfg.fault_plan(),
@@ -459,7 +466,14 @@ impl Camera {
             }
             _ => pose[2],
         };
-        let newest = self.delay.step(now_ns, theta)?;
+        let newest = match &self.reference {
+            Some(trajectory) => {
+                let t_s = now_ns.saturating_sub(self.run_start_ns) as f64 * 1e-9;
+                self.delay
+                    .step_with_reference(now_ns, theta, trajectory.desired(t_s))?
+            }
+            None => self.delay.step(now_ns, theta)?,
+        };
         // A frame exposed during a camera loss never arrives: the newest
         // before it stays the newest.
         let exposed = newest.capture_ns.saturating_sub(self.run_start_ns);

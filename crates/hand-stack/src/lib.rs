@@ -19,6 +19,7 @@ pub mod child;
 pub mod closed_loop;
 pub mod config;
 pub mod convert;
+pub mod delay_margins;
 pub mod episodes;
 pub mod faults;
 pub mod hold;

@@ -105,7 +105,9 @@ pub fn camera_extra_delay_ms(cfg: &StackConfig) -> f64 {
     let control_ms = cfg.plant.control_period_ms;
     let hold = ((frame_ms - control_ms) / 2.0).max(0.0);
     let jitter_mean = match v.jitter_distribution {
-        JitterDistribution::Uniform => v.jitter_ms / 2.0,
+        // The adversary's delays lie anywhere in [latency, latency +
+        // jitter]; the middle, as for the uniform camera.
+        JitterDistribution::Uniform | JitterDistribution::Adversarial => v.jitter_ms / 2.0,
         JitterDistribution::Normal => v.jitter_ms * (2.0 / std::f64::consts::PI).sqrt(),
         JitterDistribution::Exponential => v.jitter_ms,
     };

@@ -106,6 +106,46 @@ pub struct DelayLine {
     counters: Counters,
 }
 
+/// The adversary's pick among candidate frames, given by their errors
+/// (estimate − reference) in exposure order, against the error now,
+/// `error_now`, of a loop that steers the error to zero (dė/dt ∝ −ê): the
+/// frame whose error has the sign opposite to the present one and the
+/// largest magnitude, which pushes the error away from zero hardest; if
+/// none has the opposite sign, the one of the largest magnitude, which
+/// drives the error through zero fastest and so makes the largest
+/// overshoot for the next half-wave to hold. Ties go to the newest frame
+/// (it stays a candidate longest). `None`: no candidate.
+///
+/// Holding the last extreme of the error for as long as its age allows is
+/// the extremal strategy of the 3/2 theorem for dx/dt = −K x(t − τ(t)),
+/// 0 ≤ τ ≤ r: at K·r above 3/2 it makes the error grow
+/// (`hand_stack::prediction` checks this on the linear loop).
+pub fn adversary_choice(error_now: f64, errors: impl IntoIterator<Item = f64>) -> Option<usize> {
+    let sign = if error_now < 0.0 { -1.0 } else { 1.0 };
+    // Most wanted first: opposite sign (score < 0) by magnitude, then the
+    // same sign by magnitude.
+    let rank = |e: f64| {
+        let along = e * sign;
+        if along < 0.0 {
+            (0, -along)
+        } else {
+            (1, along)
+        }
+    };
+    let mut best: Option<(usize, (u8, f64))> = None;
+    for (i, e) in errors.into_iter().enumerate() {
+        let r = rank(e);
+        let better = match best {
+            None => true,
+            Some((_, b)) => r.0 < b.0 || (r.0 == b.0 && r.1 >= b.1),
+        };
+        if better {
+            best = Some((i, r));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
 /// Frames of headroom in the ring above the computed bound.
 const RING_MARGIN: usize = 4;
 
@@ -119,7 +159,7 @@ impl CameraConfig {
     /// stopped delivering: the controller holds its integrator on it.
     pub fn fresh_age_bound_ns(&self) -> u64 {
         let jitter = match self.jitter_distribution {
-            JitterDistribution::Uniform => self.jitter_ns,
+            JitterDistribution::Uniform | JitterDistribution::Adversarial => self.jitter_ns,
             JitterDistribution::Normal => self.jitter_ns.saturating_mul(3),
             JitterDistribution::Exponential => self.jitter_ns.saturating_mul(5),
         };
@@ -179,7 +219,7 @@ impl DelayLine {
     /// which frees its slot.
     pub fn capacity_for(config: &CameraConfig) -> usize {
         let jitter_bound = match config.jitter_distribution {
-            JitterDistribution::Uniform => config.jitter_ns,
+            JitterDistribution::Uniform | JitterDistribution::Adversarial => config.jitter_ns,
             JitterDistribution::Normal => config.jitter_ns.saturating_mul(6),
             JitterDistribution::Exponential => config.jitter_ns.saturating_mul(10),
         };
@@ -194,6 +234,19 @@ impl DelayLine {
     /// `theta_truth_rad`), moves arrived frames out of the ring, and returns
     /// the newest delivered estimate. See the type's documentation.
     pub fn step(&mut self, now_ns: u64, theta_truth_rad: f64) -> Option<Estimate> {
+        self.step_with_reference(now_ns, theta_truth_rad, 0.0)
+    }
+
+    /// As [`step`](Self::step), also given the orientation the controller
+    /// steers toward, `reference_rad`: only the adversary
+    /// ([`JitterDistribution::Adversarial`]) uses it, to know the error it
+    /// pushes away from zero; every other camera ignores it.
+    pub fn step_with_reference(
+        &mut self,
+        now_ns: u64,
+        theta_truth_rad: f64,
+        reference_rad: f64,
+    ) -> Option<Estimate> {
         let now_ns = now_ns.max(self.last_now_ns);
         self.last_now_ns = now_ns;
         while self.source.next_capture_ns() <= now_ns {
@@ -203,7 +256,11 @@ impl DelayLine {
                 break; // the clock's end: nothing more can be captured
             }
         }
-        self.deliver(now_ns);
+        if self.source.config().jitter_distribution == JitterDistribution::Adversarial {
+            self.deliver_adversarial(now_ns, theta_truth_rad - reference_rad, reference_rad);
+        } else {
+            self.deliver(now_ns);
+        }
         self.latest
     }
 
@@ -252,6 +309,73 @@ impl DelayLine {
             capture_ns: newest.capture_ns,
             delivery_ns: newest.delivery_ns,
             frame_seq: newest.seq,
+        });
+    }
+
+    /// The adversary's step: among the frame in use and the frames that
+    /// have arrived (delivery time, i.e. capture + latency, ≤ `now_ns`),
+    /// those aged at most latency + jitter now are the candidates, and
+    /// [`adversary_choice`] picks one by its error θ − reference against
+    /// `error_now`. Frames older than the pick are `superseded`, as are
+    /// frames past the age limit while a newer one has arrived (they can
+    /// never be picked). When no frame is young enough (a camera slower
+    /// than latency + jitter allows for), the newest arrived is used, as
+    /// the other cameras do: at zero jitter this is the constant delay.
+    ///
+    /// Unlike the other cameras, which frames count as `delivered` here
+    /// depends on the times `step` is called at: the adversary decides at
+    /// every call.
+    fn deliver_adversarial(&mut self, now_ns: u64, error_now: f64, reference_rad: f64) {
+        let config = self.source.config();
+        let oldest_capture_ns =
+            now_ns.saturating_sub(config.latency_ns.saturating_add(config.jitter_ns));
+        let newest_arrived = self.in_flight.iter().rposition(|f| f.delivery_ns <= now_ns);
+        // Past the age limit with a newer frame arrived: never a candidate again.
+        if let Some(j) = newest_arrived {
+            let expired = self
+                .in_flight
+                .range(..j)
+                .take_while(|f| f.capture_ns < oldest_capture_ns)
+                .count();
+            self.in_flight.drain(..expired);
+            self.counters.superseded += expired as u64;
+        }
+        let Some(j) = self.in_flight.iter().rposition(|f| f.delivery_ns <= now_ns) else {
+            return;
+        };
+        let in_use = self.latest.filter(|e| e.capture_ns >= oldest_capture_ns);
+        let arrived = self
+            .in_flight
+            .range(..=j)
+            .filter(|f| f.capture_ns >= oldest_capture_ns);
+        let errors = in_use
+            .map(|e| e.theta_rad - reference_rad)
+            .into_iter()
+            .chain(arrived.clone().map(|f| f.theta_rad - reference_rad));
+        let pick = match adversary_choice(error_now, errors) {
+            // The frame in use stays.
+            Some(0) if in_use.is_some() => return,
+            Some(k) => {
+                let f = arrived
+                    .clone()
+                    .nth(k - usize::from(in_use.is_some()))
+                    .expect("the pick is one of the candidates");
+                self.in_flight
+                    .iter()
+                    .position(|g| g.seq == f.seq)
+                    .expect("a candidate is in the ring")
+            }
+            None => j,
+        };
+        let chosen = self.in_flight[pick];
+        self.counters.delivered += 1;
+        self.counters.superseded += pick as u64;
+        self.in_flight.drain(..=pick);
+        self.latest = Some(Estimate {
+            theta_rad: chosen.theta_rad,
+            capture_ns: chosen.capture_ns,
+            delivery_ns: now_ns,
+            frame_seq: chosen.seq,
         });
     }
 
@@ -743,5 +867,73 @@ mod tests {
         assert_eq!(line.step(t0, 0.0), Some(e));
         assert_eq!(line.counters().captured, 4);
         assert_eq!(e.age_ns(t0 - 1), 0);
+    }
+
+    #[test]
+    fn the_adversary_pushes_away_from_zero_else_rushes_through_it() {
+        // Error now +: the most negative candidate wins.
+        assert_eq!(adversary_choice(0.5, [0.3, -0.2, -0.4, 0.1]), Some(2));
+        // Error now −: the most positive.
+        assert_eq!(adversary_choice(-0.5, [0.3, -0.2, 0.7, 0.1]), Some(2));
+        // No opposite sign: the largest of the same sign.
+        assert_eq!(adversary_choice(0.5, [0.3, 0.9, 0.2]), Some(1));
+        // Ties go to the newest.
+        assert_eq!(adversary_choice(1.0, [-0.4, -0.4, 0.0]), Some(1));
+        assert_eq!(adversary_choice(1.0, []), None);
+    }
+
+    fn adversarial(latency_ms: u64, jitter_ms: u64) -> CameraConfig {
+        CameraConfig {
+            latency_ns: latency_ms * MS,
+            jitter_ns: jitter_ms * MS,
+            jitter_distribution: JitterDistribution::Adversarial,
+            ..CameraConfig::default()
+        }
+    }
+
+    #[test]
+    fn the_adversary_at_zero_jitter_is_the_constant_delay() {
+        let mut adv = DelayLine::new(adversarial(40, 0));
+        let mut constant = DelayLine::new(CameraConfig {
+            latency_ns: 40 * MS,
+            ..CameraConfig::default()
+        });
+        for k in 0..2000u64 {
+            let truth = (k as f64 * 3e-3).sin();
+            let a = adv.step_with_reference(k * MS, truth, 0.2);
+            let c = constant.step(k * MS, truth);
+            assert_eq!(
+                a.map(|e| (e.frame_seq, e.theta_rad)),
+                c.map(|e| (e.frame_seq, e.theta_rad))
+            );
+        }
+        check_invariant(&adv);
+    }
+
+    #[test]
+    fn the_adversary_keeps_ages_in_range_and_frames_in_order() {
+        let (l, j) = (30, 50);
+        let mut line = DelayLine::new(adversarial(l, j));
+        let mut last_seq = None;
+        let mut ages = Vec::new();
+        for k in 0..5000u64 {
+            let now = k * MS;
+            // An oscillating truth around the reference 0.
+            let truth = (k as f64 * 2e-2).sin();
+            if let Some(e) = line.step_with_reference(now, truth, 0.0) {
+                assert!(Some(e.frame_seq) >= last_seq, "at {now}");
+                last_seq = Some(e.frame_seq);
+                if now >= (l + j) * MS {
+                    ages.push(e.age_ns(now) / MS);
+                }
+            }
+        }
+        let (lo, hi) = (*ages.iter().min().unwrap(), *ages.iter().max().unwrap());
+        assert!(lo >= l && hi <= l + j, "{lo}..{hi}");
+        // It uses the whole range: it holds extremes to the oldest age.
+        assert_eq!(hi, l + j);
+        assert!(lo < l + j / 2, "{lo}");
+        assert_eq!(line.counters().overflowed, 0);
+        check_invariant(&line);
     }
 }

@@ -155,7 +155,9 @@ impl FrameSource {
         let u_drop: f64 = self.rng.random();
         let u_burst: f64 = self.rng.random();
         let unit_jitter: f64 = match self.jitter_distribution {
-            JitterDistribution::Uniform => self.rng.random(),
+            // The adversary draws nothing, but the draw keeps every other
+            // number of the stream where the uniform camera has it.
+            JitterDistribution::Uniform | JitterDistribution::Adversarial => self.rng.random(),
             JitterDistribution::Normal => {
                 let z: f64 = StandardNormal.sample(&mut self.rng);
                 z.abs()
@@ -185,6 +187,9 @@ impl FrameSource {
             JitterDistribution::Normal | JitterDistribution::Exponential => {
                 (unit_jitter * self.jitter_ns as f64).round() as u64
             }
+            // Available from capture + latency on; the delay line's
+            // adversary decides when (and whether) it is used.
+            JitterDistribution::Adversarial => 0,
         };
         let delivery_ns = (!lost).then(|| {
             capture_ns

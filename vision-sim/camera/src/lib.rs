@@ -29,7 +29,7 @@ pub mod estimator;
 mod frames;
 pub mod image;
 
-pub use delay::{Counters, DelayLine, Estimate};
+pub use delay::{adversary_choice, Counters, DelayLine, Estimate};
 pub use estimator::{estimate_orientation, EstimatorConfig, OrientationEstimate};
 pub use frames::{Frame, FrameSource};
 pub use image::{CameraModel, ImageConfig, ImageError, Renderer};
@@ -56,6 +56,13 @@ pub enum JitterDistribution {
     /// Exponential with mean jitter_ns: the long tail of a loaded
     /// processing pipeline or network.
     Exponential,
+    /// No draw: an adversary picks, at every step, which frame the
+    /// controller sees among those aged [latency, latency + jitter_ns],
+    /// never one older than the frame in use (frames stay in exposure
+    /// order), so as to push the error away from zero (see
+    /// [`adversary_choice`]). The worst case of every delay bounded so,
+    /// for the study of a loop's margin under time-varying delay.
+    Adversarial,
 }
 
 /// What the camera does. The default is the paper's ideal sensing: a frame
