@@ -320,3 +320,155 @@ fn bad_options_are_refused_before_anything_runs() {
         "nothing may be written"
     );
 }
+
+/// `--jitter-margin` at one latency, quick, one seed, in process: the
+/// files, and each measured curve's point against theory. STP at
+/// L = 1000 ms, K = 1.068 1/s: the 3/2 theorem says 405 ms, a constant
+/// delay is unstable from 1511 − 1000 ms (measured, quick); the adversary
+/// must land in between (measured 474 ms). The i.i.d. delays, which the
+/// newest-frame rule averages out, stay stable to the cap. A rerun is
+/// byte-identical.
+#[test]
+fn jitter_margin_measures_one_point_per_curve_within_theory() {
+    use supervisor::sweep::jitter::{run_jitter_margin, JITTER_CAP_MS, JITTER_CSV_HEADER};
+    let dir = TempDir::new("jitter");
+    let opts = SweepOptions {
+        jitter_margin: true,
+        iid_seeds: 1,
+        ..quick(dir.path(), vec![ControllerKind::Stp], vec![1000.0])
+    };
+    let report = run_jitter_margin(&opts, &InProcessRunner).unwrap();
+    let c = &report.controllers[0];
+    let critical = c.constant_critical_delay_ms.unwrap();
+    assert!((1480.0..1560.0).contains(&critical), "{critical}");
+    let p = &c.points[0];
+    assert_eq!(p.latency_ms, 1000.0);
+    assert!(
+        p.iid_capped && p.iid_uniform_jitter_ms == JITTER_CAP_MS,
+        "{p:?}"
+    );
+    let worst = p.worst_case_jitter_ms.unwrap();
+    assert!(
+        worst >= p.predicted_worst_case_jitter_ms && worst <= critical - 1000.0,
+        "{worst} outside [{}, {}]",
+        p.predicted_worst_case_jitter_ms,
+        critical - 1000.0
+    );
+    // Theory at the loop's K: 3/(2K) − L and the constant margin π/(2K) − L.
+    let k = c.loop_gain_per_s;
+    assert!((p.predicted_worst_case_jitter_ms - (1500.0 / k - 1000.0)).abs() < 1e-9);
+    assert!(
+        (p.constant_margin_jitter_ms - (500.0 * std::f64::consts::PI / k - 1000.0)).abs() < 1e-9
+    );
+    assert!(
+        p.small_gain_bound_ms > 0.0 && p.small_gain_bound_ms < p.predicted_worst_case_jitter_ms
+    );
+
+    let csv = std::fs::read_to_string(dir.path().join("jitter.csv")).unwrap();
+    assert_eq!(csv.lines().next().unwrap(), JITTER_CSV_HEADER);
+    assert!(csv
+        .lines()
+        .nth(1)
+        .unwrap()
+        .starts_with(&format!("stp,1000,5000,true,{worst},")));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("jitter.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        json["controllers"][0]["points"][0]["worst_case_jitter_ms"],
+        worst
+    );
+    let svg = std::fs::read_to_string(dir.path().join("jitter.svg")).unwrap();
+    assert!(svg.contains("3/2 theorem") && svg.contains("adversary"));
+
+    let again = TempDir::new("jitter-again");
+    let opts = SweepOptions {
+        out: again.path().to_path_buf(),
+        ..opts
+    };
+    run_jitter_margin(&opts, &InProcessRunner).unwrap();
+    for f in ["jitter.csv", "jitter.svg"] {
+        assert_eq!(
+            std::fs::read(dir.path().join(f)).unwrap(),
+            std::fs::read(again.path().join(f)).unwrap(),
+            "{f}"
+        );
+    }
+}
+
+/// The adversarial camera in the three-process lockstep stack gives the
+/// same run as in process, bit for bit.
+#[test]
+fn the_adversarial_camera_is_deterministic_in_lockstep() {
+    let dir = TempDir::new("adversary-lockstep");
+    let cfg = write_config(
+        &dir,
+        "adv.toml",
+        "[vision]\nlatency_ms = 300\njitter_ms = 600\njitter_distribution = \"adversarial\"\n",
+    );
+    let config = cfg.display().to_string();
+    let mut outs = Vec::new();
+    for (mode, name) in [("lockstep", "ls"), ("simulate", "sim")] {
+        let out = dir.join(name);
+        let out_s = out.display().to_string();
+        let instance = unique_instance("adv");
+        let args: Vec<&str> = if mode == "lockstep" {
+            vec![
+                "run",
+                "--mode",
+                "lockstep",
+                "--instance",
+                &instance,
+                "--duration",
+                "8",
+                "--config",
+                &config,
+                "--out",
+                &out_s,
+            ]
+        } else {
+            vec![
+                "simulate",
+                "--duration",
+                "8",
+                "--config",
+                &config,
+                "--out",
+                &out_s,
+            ]
+        };
+        let done = run_supervisor(&args, &[]);
+        assert_eq!(done.code(), Some(0), "{}", done.stderr);
+        outs.push(std::fs::read(out.join("timeseries.csv")).unwrap());
+    }
+    assert_eq!(outs[0], outs[1]);
+}
+
+/// A latency at or above the constant margin is refused with exit 2
+/// before anything runs.
+#[test]
+fn jitter_margin_refuses_a_latency_beyond_the_constant_margin() {
+    let dir = TempDir::new("jitter-refused");
+    let out = dir.join("out").display().to_string();
+    let done = run_supervisor(
+        &[
+            "sweep",
+            "--out",
+            &out,
+            "--jitter-margin",
+            "--delays-ms",
+            "0,1500",
+            "--controllers",
+            "stp",
+        ],
+        &[],
+    );
+    assert_eq!(done.code(), Some(2), "{}", done.stderr);
+    assert!(
+        done.stderr
+            .contains("latency 1500 ms is at or above the stp controller's constant-delay margin"),
+        "{}",
+        done.stderr
+    );
+    assert!(!dir.join("out").join("points").exists());
+}

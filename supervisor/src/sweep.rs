@@ -36,6 +36,7 @@
 //! every point's `config.toml`, so each point's report stands on its own.
 
 pub mod critical;
+pub mod jitter;
 pub mod metrics;
 pub mod plot;
 
@@ -116,6 +117,11 @@ pub struct SweepOptions {
     pub jobs: Option<usize>,
     /// Bisect each controller's critical delay into `critical.json`.
     pub find_critical: bool,
+    /// Instead of the sweep, the jitter margins on top of each of
+    /// `delays_ms` ([`jitter::run_jitter_margin`]).
+    pub jitter_margin: bool,
+    /// Seeds of the i.i.d. draws per latency with `jitter_margin`.
+    pub iid_seeds: usize,
     /// Everything not swept: the plant, the gains, the camera (its latency
     /// and jitter are set per point, its trajectory replaced by the step).
     pub base: StackConfig,
@@ -138,6 +144,8 @@ impl Default for SweepOptions {
             duration_s: None,
             jobs: None,
             find_critical: false,
+            jitter_margin: false,
+            iid_seeds: jitter::DEFAULT_IID_SEEDS,
             base: StackConfig::default(),
             quick: false,
             step: StepInput::default(),
@@ -500,15 +508,7 @@ pub fn run_sweep(opts: &SweepOptions, runner: &dyn PointRunner) -> Result<SweepR
     let plans = controller_plans(opts, &controllers, duration_s)?;
 
     let dir = opts.out.clone();
-    std::fs::create_dir_all(dir.join("points")).map_err(|e| {
-        std::io::Error::new(
-            e.kind(),
-            format!(
-                "cannot create {}: {e}; choose another --out",
-                dir.join("points").display()
-            ),
-        )
-    })?;
+    create_points_dir(&dir)?;
     let specs = PointSpecs {
         opts,
         duration_s,
@@ -568,6 +568,19 @@ pub fn run_sweep(opts: &SweepOptions, runner: &dyn PointRunner) -> Result<SweepR
     };
     write_sweep_json(&report, opts, jobs, &plans)?;
     Ok(report)
+}
+
+/// `dir/points/`, or what to do when it cannot be made.
+fn create_points_dir(dir: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir.join("points")).map_err(|e| {
+        std::io::Error::new(
+            e.kind(),
+            format!(
+                "cannot create {}: {e}; choose another --out",
+                dir.join("points").display()
+            ),
+        )
+    })
 }
 
 /// Each controller's prediction and stability criteria, or why the runs

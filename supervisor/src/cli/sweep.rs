@@ -4,8 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
+use supervisor::sweep::jitter::{jitter_csv, run_jitter_margin, JitterReport};
 use supervisor::sweep::{
-    run_sweep, sweep_csv, InProcessRunner, LockstepRunner, SweepError, SweepOptions, SweepReport,
+    run_sweep, sweep_csv, InProcessRunner, LockstepRunner, PointRunner, SweepError, SweepOptions,
+    SweepReport,
 };
 
 use super::{load_config, ControllerArg, Overrides, REFUSED};
@@ -16,7 +18,8 @@ pub struct SweepArgs {
     /// Output directory (created if missing).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Vision latencies to run, ms, comma-separated (e.g. 0,100,200,500,1000).
+    /// Vision latencies to run, ms, comma-separated (e.g. 0,100,200,500,1000);
+    /// with --jitter-margin, the constant latencies L to add jitter to.
     #[arg(
         long,
         value_name = "LIST",
@@ -33,7 +36,7 @@ pub struct SweepArgs {
     )]
     controllers: Vec<ControllerArg>,
     /// Latency jitter for every point, ms [default: the configuration's, 0].
-    #[arg(long, value_name = "MS")]
+    #[arg(long, value_name = "MS", conflicts_with = "jitter_margin")]
     jitter_ms: Option<f64>,
     /// Simulated seconds per run [default: 60, or 30 with --quick].
     #[arg(long, value_name = "SECONDS")]
@@ -44,6 +47,16 @@ pub struct SweepArgs {
     /// Bisect each controller's critical delay to 2% into DIR/critical.json.
     #[arg(long)]
     find_critical: bool,
+    /// Instead of the sweep: at each latency L of --delays-ms, bisect the largest
+    /// jitter J with delays in [L, L+J] drawn i.i.d. uniform (per seed) and the
+    /// smallest J an adversarial camera destabilises, beside linear theory, into
+    /// DIR/jitter.json, jitter.csv and jitter.svg (the constant critical delay is
+    /// bisected first, as --find-critical does).
+    #[arg(long, conflicts_with = "find_critical")]
+    jitter_margin: bool,
+    /// Seeds of the i.i.d. delays per latency with --jitter-margin.
+    #[arg(long, value_name = "N", default_value_t = supervisor::sweep::jitter::DEFAULT_IID_SEEDS, requires = "jitter_margin")]
+    jitter_seeds: usize,
     /// Shorter runs (30 s), for smoke tests; verdicts near the boundary see half as far.
     #[arg(long)]
     quick: bool,
@@ -72,26 +85,34 @@ pub fn handle(args: SweepArgs) -> ExitCode {
         duration_s: args.duration,
         jobs: args.jobs,
         find_critical: args.find_critical,
+        jitter_margin: args.jitter_margin,
+        iid_seeds: args.jitter_seeds,
         base,
         quick: args.quick,
         ..Default::default()
     };
-    let result = if in_process {
-        run_sweep(&opts, &InProcessRunner)
+    let lockstep;
+    let runner: &dyn PointRunner = if in_process {
+        &InProcessRunner
     } else {
         match LockstepRunner::this_executable() {
-            Ok(runner) => run_sweep(&opts, &runner),
+            Ok(r) => {
+                lockstep = r;
+                &lockstep
+            }
             Err(e) => {
                 eprintln!("supervisor: cannot find this executable to start the stacks: {e}");
                 return ExitCode::FAILURE;
             }
         }
     };
+    let result = if opts.jitter_margin {
+        run_jitter_margin(&opts, runner).map(|r| print_jitter_report(&r))
+    } else {
+        run_sweep(&opts, runner).map(|r| print_report(&r))
+    };
     match result {
-        Ok(report) => {
-            print_report(&report);
-            ExitCode::SUCCESS
-        }
+        Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("supervisor: {e}");
             // Refused options or configuration: nothing ran.
@@ -119,6 +140,29 @@ fn print_report(report: &SweepReport) {
             c.predicted_critical_delay_ms,
             c.ratio_measured_to_predicted
                 .map_or("-".into(), |r| format!("{r:.3}")),
+        );
+    }
+    println!(
+        "{} runs of {} s in {:.1} s; report: {}",
+        report.runs,
+        report.duration_s,
+        report.wall_s,
+        report.dir.display()
+    );
+}
+
+/// The jitter margins' table, each controller's constant critical delay,
+/// and where the report is.
+fn print_jitter_report(report: &JitterReport) {
+    print!("{}", jitter_csv(&report.controllers));
+    for c in &report.controllers {
+        println!(
+            "{}: K = {:.4} 1/s, constant critical delay {} ms (linear theory {:.1} ms)",
+            c.controller,
+            c.loop_gain_per_s,
+            c.constant_critical_delay_ms
+                .map_or("none".to_string(), |d| d.to_string()),
+            c.predicted_critical_delay_ms,
         );
     }
     println!(

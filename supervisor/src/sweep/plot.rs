@@ -172,3 +172,145 @@ fn panel(
         .draw()?;
     Ok(())
 }
+
+/// Points of each theory curve across the latency axis.
+const THEORY_SAMPLES: usize = 200;
+
+/// Writes `jitter.svg`: per controller, the jitter margin J against the
+/// latency L, measured (i.i.d. and worst case) and predicted (constant
+/// delay, the 3/2 theorem, small gain), to `path`.
+pub fn plot_jitter(
+    controllers: &[super::jitter::JitterController],
+    path: &Path,
+) -> Result<(), PlotError> {
+    let svg = jitter_svg(controllers)?;
+    crate::files::write_new(path, svg.as_bytes()).map_err(|source| PlotError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// [`plot_jitter`] into a string.
+pub fn jitter_svg(controllers: &[super::jitter::JitterController]) -> Result<String, PlotError> {
+    if controllers.iter().all(|c| c.points.is_empty()) {
+        return Err(PlotError::NoData("the jitter study has no points"));
+    }
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (600 * controllers.len() as u32, 560))
+            .into_drawing_area();
+        root.fill(&WHITE)?;
+        let (title, body) = root.split_vertically(40);
+        title.draw(&Text::new(
+            "Jitter margin on top of a constant latency: measured (markers), \
+             linear theory (lines); a triangle is stable up to the search's cap",
+            (20, 10),
+            ("sans-serif", 18).into_font(),
+        ))?;
+        let panels = body.split_evenly((1, controllers.len()));
+        for (area, c) in panels.iter().zip(controllers) {
+            jitter_panel(area, c)?;
+        }
+        root.present()?;
+    }
+    Ok(svg)
+}
+
+fn jitter_panel(
+    area: &DrawingArea<SVGBackend<'_>, Shift>,
+    c: &super::jitter::JitterController,
+) -> Result<(), PlotError> {
+    use hand_stack::delay_margins::{
+        constant_delay_margin_s, small_gain_jitter_bound_s, worst_case_jitter_bound_s,
+    };
+    let k = c.loop_gain_per_s;
+    let margin_ms = constant_delay_margin_s(k) * 1e3;
+    let x_max = c
+        .points
+        .iter()
+        .map(|p| p.latency_ms)
+        .fold(margin_ms, f64::max)
+        * 1.05;
+    // The i.i.d. cap is far above the rest: the axis stops a little above
+    // the constant margin, and capped points sit on its top.
+    let y_max = margin_ms * 1.3;
+    let top = |v: f64| v.min(y_max);
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!("{} (K = {k:.3} 1/s)", c.controller),
+            ("sans-serif", 19),
+        )
+        .margin(10)
+        .margin_right(25)
+        .x_label_area_size(38)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..x_max, 0.0..y_max)?;
+    chart
+        .configure_mesh()
+        .x_desc("constant latency L (ms)")
+        .y_desc("jitter J (ms): delays in [L, L + J]")
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 15))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.0}"))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    let curve = |f: &dyn Fn(f64) -> f64| -> Vec<(f64, f64)> {
+        (0..=THEORY_SAMPLES)
+            .map(|i| margin_ms * i as f64 / THEORY_SAMPLES as f64)
+            .map(|l| (l, top(f(l * 1e-3) * 1e3)))
+            .collect()
+    };
+    let theory: [(&str, RGBColor, Vec<(f64, f64)>); 3] = [
+        (
+            "constant delay: π/(2K) − L",
+            RGBColor(120, 120, 120),
+            curve(&|l| (constant_delay_margin_s(k) - l).max(0.0)),
+        ),
+        (
+            "3/2 theorem: 3/(2K) − L",
+            COLOURS[2],
+            curve(&|l| worst_case_jitter_bound_s(k, l)),
+        ),
+        (
+            "small gain (Kao–Lincoln)",
+            COLOURS[3],
+            curve(&|l| small_gain_jitter_bound_s(k, l)),
+        ),
+    ];
+    for (name, colour, line) in theory {
+        let style = ShapeStyle::from(colour).stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(line, style))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+    }
+    let iid = COLOURS[0];
+    chart
+        .draw_series(c.points.iter().map(|p| {
+            let at = (p.latency_ms, top(p.iid_uniform_jitter_ms));
+            if p.iid_capped {
+                TriangleMarker::new(at, 7, iid.filled()).into_dyn()
+            } else {
+                Circle::new(at, 5, iid.filled()).into_dyn()
+            }
+        }))?
+        .label("measured: i.i.d. uniform (smallest of the seeds)")
+        .legend(move |(x, y)| Circle::new((x + 12, y), 5, iid.filled()));
+    let worst = COLOURS[1];
+    chart
+        .draw_series(c.points.iter().filter_map(|p| {
+            p.worst_case_jitter_ms
+                .map(|j| Cross::new((p.latency_ms, top(j)), 7, worst.stroke_width(3)))
+        }))?
+        .label("measured: adversary (smallest unstable)")
+        .legend(move |(x, y)| Cross::new((x + 12, y), 7, worst.stroke_width(3)));
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()?;
+    Ok(())
+}
