@@ -173,6 +173,9 @@ fn panel(
     Ok(())
 }
 
+/// A theory curve of `jitter.svg`: its legend, colour and points.
+type TheoryCurve = (&'static str, RGBColor, Vec<(f64, f64)>);
+
 /// Points of each theory curve across the latency axis.
 const THEORY_SAMPLES: usize = 200;
 
@@ -261,7 +264,7 @@ fn jitter_panel(
             .map(|l| (l, top(f(l * 1e-3) * 1e3)))
             .collect()
     };
-    let theory: [(&str, RGBColor, Vec<(f64, f64)>); 3] = [
+    let theory: [TheoryCurve; 3] = [
         (
             "constant delay: π/(2K) − L",
             RGBColor(120, 120, 120),
