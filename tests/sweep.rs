@@ -10,7 +10,7 @@ use stack_tests::*;
 use std::path::Path;
 use std::sync::Mutex;
 
-use hand_stack::config::{ControllerKind, StackConfig};
+use hand_stack::config::{ControllerKind, StackConfig, VisionPreset};
 use supervisor::report::{RunDir, Summary, TimeseriesRow, TimeseriesWriter};
 use supervisor::sweep::{
     run_sweep, InProcessRunner, PointError, PointResult, PointRunner, SweepError, SweepOptions,
@@ -407,7 +407,7 @@ fn the_adversarial_camera_is_deterministic_in_lockstep() {
         "[vision]\nlatency_ms = 300\njitter_ms = 600\njitter_distribution = \"adversarial\"\n",
     );
     let config = cfg.display().to_string();
-    let mut outs = Vec::new();
+    let (mut outs, mut headrooms) = (Vec::new(), Vec::new());
     for (mode, name) in [("lockstep", "ls"), ("simulate", "sim")] {
         let out = dir.join(name);
         let out_s = out.display().to_string();
@@ -440,8 +440,26 @@ fn the_adversarial_camera_is_deterministic_in_lockstep() {
         let done = run_supervisor(&args, &[]);
         assert_eq!(done.code(), Some(0), "{}", done.stderr);
         outs.push(std::fs::read(out.join("timeseries.csv")).unwrap());
+        headrooms.push(summary(&out)["delay_headroom"].clone());
     }
     assert_eq!(outs[0], outs[1]);
+    // Both reports hold the same headroom: the ages of the adversary's
+    // frames, within [300, 900] ms, against the margins at 300 ms.
+    assert_eq!(headrooms[0], headrooms[1]);
+    let h = &headrooms[0];
+    let max = h["estimate_age_max_ms"].as_f64().unwrap();
+    let p999 = h["estimate_age_p999_ms"].as_f64().unwrap();
+    assert!(
+        (300.0..=900.0).contains(&p999) && p999 <= max && max <= 900.0,
+        "{h}"
+    );
+    let k = h["loop_gain_per_s"].as_f64().unwrap();
+    let worst = h["worst_case_margin_ms"].as_f64().unwrap();
+    assert!((worst - 1500.0 / k).abs() < 1e-9, "{h}");
+    assert_eq!(
+        h["max_age_headroom_to_worst_case_ms"].as_f64().unwrap(),
+        worst - max
+    );
 }
 
 /// A latency at or above the constant margin is refused with exit 2
@@ -471,4 +489,46 @@ fn jitter_margin_refuses_a_latency_beyond_the_constant_margin() {
         done.stderr
     );
     assert!(!dir.join("out").join("points").exists());
+}
+
+/// `--cost` at one latency, quick, in process, for the 1 kHz camera and
+/// camera30: the measured mean squared error after the step and the linear
+/// loop's with the same camera agree within 15 % (measured: the linear
+/// loop is 5–10 % below, the hand's lags add a little error), jitter on
+/// the 1 kHz camera barely changes it (the newest-frame rule), and the
+/// slower camera costs more.
+#[test]
+fn cost_measured_and_linear_agree_for_both_cameras() {
+    use supervisor::sweep::cost::{run_cost, COST_CSV_HEADER};
+    let mut costs = Vec::new();
+    for preset in [VisionPreset::Ideal, VisionPreset::Camera30] {
+        let dir = TempDir::new("cost");
+        let mut base = StackConfig::default();
+        base.vision.preset = preset;
+        let opts = SweepOptions {
+            cost: true,
+            cost_jitters_ms: vec![0.0, 500.0],
+            base,
+            ..quick(dir.path(), vec![ControllerKind::Stp], vec![500.0])
+        };
+        let report = run_cost(&opts, &InProcessRunner).unwrap();
+        assert_eq!(report.points.len(), 2);
+        for p in &report.points {
+            let ratio = p.linear_to_measured.unwrap();
+            assert!((0.85..=1.15).contains(&ratio), "{p:?}");
+            assert!(p.stable, "{p:?}");
+        }
+        let csv = std::fs::read_to_string(dir.path().join("cost.csv")).unwrap();
+        assert_eq!(csv.lines().next().unwrap(), COST_CSV_HEADER);
+        assert_eq!(csv.lines().count(), 3);
+        costs.push(report.points);
+    }
+    let ideal = &costs[0];
+    let (j0, j500) = (
+        ideal[0].measured_mse_deg2.unwrap(),
+        ideal[1].measured_mse_deg2.unwrap(),
+    );
+    assert!((j500 / j0 - 1.0).abs() < 0.05, "{j0} {j500}");
+    assert_eq!(costs[1][0].frame_rate_hz, 30.0);
+    assert!(costs[1][0].measured_mse_deg2.unwrap() > j0, "{costs:?}");
 }

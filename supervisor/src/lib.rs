@@ -9,6 +9,7 @@ pub mod campaign;
 pub mod fault_driver;
 pub mod files;
 pub mod hardware;
+pub mod headroom;
 pub mod histogram;
 pub mod inject;
 pub mod plot;

@@ -147,6 +147,10 @@ fn sections(
             stale_section(stale.samples(), &stale_episodes, stale_total, period_ns),
         ),
         ("faults", faults_section(cfg)),
+        (
+            "delay_headroom",
+            serde_json::to_value(crate::headroom::delay_headroom(cfg, rows))?,
+        ),
     ];
     named.extend(report_sections(
         camera.injections(),

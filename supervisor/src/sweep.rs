@@ -35,6 +35,7 @@
 //! boundary its verdicts see half as far. The trajectory is written into
 //! every point's `config.toml`, so each point's report stands on its own.
 
+pub mod cost;
 pub mod critical;
 pub mod jitter;
 pub mod metrics;
@@ -122,6 +123,11 @@ pub struct SweepOptions {
     pub jitter_margin: bool,
     /// Seeds of the i.i.d. draws per latency with `jitter_margin`.
     pub iid_seeds: usize,
+    /// Instead of the sweep, the quadratic cost at every latency of
+    /// `delays_ms` and jitter of `cost_jitters_ms` ([`cost::run_cost`]).
+    pub cost: bool,
+    /// The jitters of `cost`, ms.
+    pub cost_jitters_ms: Vec<f64>,
     /// Everything not swept: the plant, the gains, the camera (its latency
     /// and jitter are set per point, its trajectory replaced by the step).
     pub base: StackConfig,
@@ -146,6 +152,8 @@ impl Default for SweepOptions {
             find_critical: false,
             jitter_margin: false,
             iid_seeds: jitter::DEFAULT_IID_SEEDS,
+            cost: false,
+            cost_jitters_ms: Vec::new(),
             base: StackConfig::default(),
             quick: false,
             step: StepInput::default(),

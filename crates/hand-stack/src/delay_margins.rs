@@ -108,13 +108,13 @@ pub fn small_gain_jitter_bound_s(loop_gain_per_s: f64, latency_s: f64) -> f64 {
 /// The linear loop dθ/dt = K·(θ^d − θ̂) run at `period_s` steps (forward
 /// Euler) with the estimate θ̂ from the camera model's delay line
 /// `camera` (its frame period, latency, jitter and distribution, the
-/// adversary included), answering a unit step at `step_at_s`: the error
-/// θ − θ^d at every step, for `duration_s`.
+/// adversary included), answering a step of `step_rad` at `step_at_s`:
+/// the error θ − θ^d at every step, for `duration_s`.
 pub fn linear_loop_errors(
     loop_gain_per_s: f64,
     camera: CameraConfig,
     period_s: f64,
-    step_at_s: f64,
+    (step_at_s, step_rad): (f64, f64),
     duration_s: f64,
 ) -> Vec<f64> {
     let mut line = DelayLine::new(camera);
@@ -125,7 +125,7 @@ pub fn linear_loop_errors(
     for k in 0..steps {
         let t_ns = k as u64 * period_ns;
         let reference = if t_ns as f64 * 1e-9 >= step_at_s {
-            1.0
+            step_rad
         } else {
             0.0
         };
@@ -172,7 +172,7 @@ pub fn linear_worst_case_jitter_s(
             loop_gain_per_s,
             camera,
             period_s,
-            1.0 / loop_gain_per_s,
+            (1.0 / loop_gain_per_s, 1.0),
             duration_s,
         ))
     };
@@ -245,7 +245,7 @@ mod tests {
                 latency_ns: latency_ms * 1_000_000,
                 ..CameraConfig::default()
             };
-            linear_errors_grow(&linear_loop_errors(k, camera, 1e-3, 0.1, 4.0))
+            linear_errors_grow(&linear_loop_errors(k, camera, 1e-3, (0.1, 1.0), 4.0))
         };
         // π/(2K) = 157.08 ms; the 1 ms Euler step shifts it by ~dt/2.
         assert!(!at(154));

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
+use supervisor::sweep::cost::{cost_csv, run_cost};
 use supervisor::sweep::jitter::{jitter_csv, run_jitter_margin, JitterReport};
 use supervisor::sweep::{
     run_sweep, sweep_csv, InProcessRunner, LockstepRunner, PointRunner, SweepError, SweepOptions,
@@ -54,6 +55,14 @@ pub struct SweepArgs {
     /// bisected first, as --find-critical does).
     #[arg(long, conflicts_with = "find_critical")]
     jitter_margin: bool,
+    /// Instead of the sweep: the mean squared error after the step, measured and
+    /// from the linear loop with the same camera, at every latency of --delays-ms
+    /// and jitter of --cost-jitters-ms, into DIR/cost.json and cost.csv.
+    #[arg(long, conflicts_with_all = ["find_critical", "jitter_margin", "jitter_ms"])]
+    cost: bool,
+    /// The jitters of --cost, ms, comma-separated (e.g. 0,250,500).
+    #[arg(long, value_name = "LIST", value_delimiter = ',', requires = "cost")]
+    cost_jitters_ms: Vec<f64>,
     /// Seeds of the i.i.d. delays per latency with --jitter-margin.
     #[arg(long, value_name = "N", default_value_t = supervisor::sweep::jitter::DEFAULT_IID_SEEDS, requires = "jitter_margin")]
     jitter_seeds: usize,
@@ -87,6 +96,8 @@ pub fn handle(args: SweepArgs) -> ExitCode {
         find_critical: args.find_critical,
         jitter_margin: args.jitter_margin,
         iid_seeds: args.jitter_seeds,
+        cost: args.cost,
+        cost_jitters_ms: args.cost_jitters_ms,
         base,
         quick: args.quick,
         ..Default::default()
@@ -106,7 +117,17 @@ pub fn handle(args: SweepArgs) -> ExitCode {
             }
         }
     };
-    let result = if opts.jitter_margin {
+    let result = if opts.cost {
+        run_cost(&opts, runner).map(|r| {
+            print!("{}", cost_csv(&r.points));
+            println!(
+                "{} runs in {:.1} s; report: {}",
+                r.runs,
+                r.wall_s,
+                r.dir.display()
+            );
+        })
+    } else if opts.jitter_margin {
         run_jitter_margin(&opts, runner).map(|r| print_jitter_report(&r))
     } else {
         run_sweep(&opts, runner).map(|r| print_report(&r))

@@ -226,8 +226,8 @@ fn stop_reason(
     })
 }
 
-/// The plant's hold, the controller's stale estimates and the fault
-/// schedule, as `simulate` reports them (from the `DONE` lines of the
+/// The plant's hold, the controller's stale estimates, the fault
+/// schedule and the delay headroom, as `simulate` reports them (from the `DONE` lines of the
 /// plant and of the controller's last incarnation).
 fn safety_sections(
     cfg: &StackConfig,
@@ -262,6 +262,10 @@ fn safety_sections(
         ("faults", faults_section(cfg)),
         ("restarts", restarts_section(&children.restarts, rows)),
         ("silences", json!(children.silences)),
+        (
+            "delay_headroom",
+            json!(crate::headroom::delay_headroom(cfg, rows)),
+        ),
     ]
 }
 
