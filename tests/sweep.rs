@@ -354,6 +354,14 @@ fn jitter_margin_measures_one_point_per_curve_within_theory() {
         p.predicted_worst_case_jitter_ms,
         critical - 1000.0
     );
+    // The same adversary on the linear loop K/s: 437 ms; the hand, whose
+    // constant boundary is 3 % above π/(2K), stands a little more.
+    let linear = p.linear_adversary_jitter_ms.unwrap();
+    assert!((linear - 437.0).abs() <= 2.0, "{linear}");
+    assert!(
+        worst >= linear && worst <= linear * 1.15,
+        "{worst} against {linear}"
+    );
     // Theory at the loop's K: 3/(2K) − L and the constant margin π/(2K) − L.
     let k = c.loop_gain_per_s;
     assert!((p.predicted_worst_case_jitter_ms - (1500.0 / k - 1000.0)).abs() < 1e-9);

@@ -34,7 +34,8 @@ use super::{
 };
 use hand_stack::config::JitterDistribution;
 use hand_stack::delay_margins::{
-    constant_delay_margin_s, small_gain_jitter_bound_s, worst_case_jitter_bound_s,
+    constant_delay_margin_s, linear_worst_case_jitter_s, small_gain_jitter_bound_s,
+    worst_case_jitter_bound_s,
 };
 
 /// The largest jitter searched, ms: stable there is reported as the cap.
@@ -45,7 +46,8 @@ pub const DEFAULT_IID_SEEDS: usize = 5;
 
 /// The columns of `jitter.csv`, in order.
 pub const JITTER_CSV_HEADER: &str = "controller,latency_ms,iid_uniform_jitter_ms,iid_capped,\
-worst_case_jitter_ms,small_gain_bound_ms,predicted_worst_case_jitter_ms,constant_margin_jitter_ms";
+worst_case_jitter_ms,linear_adversary_jitter_ms,small_gain_bound_ms,predicted_worst_case_jitter_ms,\
+constant_margin_jitter_ms";
 
 /// One latency's margins, measured and predicted: a row of `jitter.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -66,6 +68,10 @@ pub struct JitterPoint {
     pub predicted_worst_case_jitter_ms: f64,
     /// π/(2K) − L: a constant delay of L + J is unstable beyond it, ms.
     pub constant_margin_jitter_ms: f64,
+    /// The same adversary on the linear loop K/s (a frame every control
+    /// period): the smallest J it destabilises, ms; `None`: none up to the
+    /// cap.
+    pub linear_adversary_jitter_ms: Option<f64>,
     /// Every i.i.d. search's bracket, per seed: [largest stable, smallest
     /// unstable], ms.
     pub iid_brackets_ms: Vec<[Option<f64>; 2]>,
@@ -349,6 +355,7 @@ fn controller_entry(
 ) -> JitterController {
     let k = plan.prediction.loop_gain_per_s;
     let extra_s = plan.prediction.camera_extra_delay_ms * 1e-3;
+    let period_s = plan.criteria.sample_period_s;
     let points = latencies
         .iter()
         .map(|&l| {
@@ -378,6 +385,13 @@ fn controller_entry(
                 small_gain_bound_ms: small_gain_jitter_bound_s(k, loop_s) * 1e3,
                 predicted_worst_case_jitter_ms: worst_case_jitter_bound_s(k, loop_s) * 1e3,
                 constant_margin_jitter_ms: (constant_delay_margin_s(k) - loop_s).max(0.0) * 1e3,
+                linear_adversary_jitter_ms: linear_worst_case_jitter_s(
+                    k,
+                    loop_s,
+                    period_s,
+                    JITTER_CAP_MS * 1e-3,
+                )
+                .map(|j| j * 1e3),
                 iid_brackets_ms: iid.iter().map(|o| o.bracket_ms).collect(),
                 worst_case_bracket_ms: adversary.bracket_ms,
             }
@@ -393,20 +407,21 @@ fn controller_entry(
 }
 
 /// `jitter.csv`: [`JITTER_CSV_HEADER`] and one row per (controller,
-/// latency); an empty field where the adversary found nothing unstable.
+/// latency); an empty field where an adversary found nothing unstable.
 pub fn jitter_csv(controllers: &[JitterController]) -> String {
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     let mut s = String::from(JITTER_CSV_HEADER);
     s.push('\n');
     for c in controllers {
         for p in &c.points {
             s.push_str(&format!(
-                "{},{},{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{},{},{}\n",
                 c.controller,
                 p.latency_ms,
                 p.iid_uniform_jitter_ms,
                 p.iid_capped,
-                p.worst_case_jitter_ms
-                    .map_or(String::new(), |v| v.to_string()),
+                opt(p.worst_case_jitter_ms),
+                opt(p.linear_adversary_jitter_ms),
                 p.small_gain_bound_ms,
                 p.predicted_worst_case_jitter_ms,
                 p.constant_margin_jitter_ms,

@@ -308,6 +308,14 @@ fn jitter_panel(
         }))?
         .label("measured: adversary (smallest unstable)")
         .legend(move |(x, y)| Cross::new((x + 12, y), 7, worst.stroke_width(3)));
+    let linear = COLOURS[1];
+    chart
+        .draw_series(c.points.iter().filter_map(|p| {
+            p.linear_adversary_jitter_ms
+                .map(|j| Circle::new((p.latency_ms, top(j)), 6, linear.stroke_width(1)))
+        }))?
+        .label("linear loop K/s, the same adversary")
+        .legend(move |(x, y)| Circle::new((x + 12, y), 6, linear.stroke_width(1)));
     chart
         .configure_series_labels()
         .label_font(("sans-serif", 13))
