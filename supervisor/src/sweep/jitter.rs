@@ -430,3 +430,77 @@ pub fn jitter_csv(controllers: &[JitterController]) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn search(latency_ms: f64, constant: [Option<f64>; 2]) -> JitterSearch {
+        JitterSearch::new(0, latency_ms, Draw::Adversary, 1.0, constant)
+    }
+
+    #[test]
+    fn a_search_knows_the_constant_latency_and_probes_the_cap_first() {
+        // Below the constant bracket: J = 0 is stable, the cap comes next.
+        let s = search(1000.0, [Some(1510.0), Some(1532.0)]);
+        assert_eq!(s.bisection.next_probes(1), vec![JITTER_CAP_MS]);
+        // At or above its unstable end: nothing to search, J = 0.
+        let s = search(1532.0, [Some(1510.0), Some(1532.0)]);
+        assert!(s.bisection.is_done());
+        assert_eq!(s.bisection.outcome().critical_delay_ms, Some(0.0));
+        // Inside the bracket: J = 0 is run first.
+        let s = search(1520.0, [Some(1510.0), Some(1532.0)]);
+        assert_eq!(s.bisection.next_probes(1), vec![0.0]);
+    }
+
+    #[test]
+    fn stable_at_the_cap_ends_the_search_and_an_unstable_cap_is_bisected() {
+        let mut s = search(0.0, [Some(1000.0), None]);
+        s.bisection.record(JITTER_CAP_MS, true);
+        assert!(s.bisection.is_done());
+        assert_eq!(
+            s.bisection.outcome().bracket_ms,
+            [Some(JITTER_CAP_MS), None]
+        );
+        let mut s = search(0.0, [Some(1000.0), None]);
+        s.bisection.record(JITTER_CAP_MS, false);
+        assert_eq!(s.bisection.next_probes(1), vec![2500.0]);
+    }
+
+    #[test]
+    fn latencies_at_the_predicted_margin_and_no_seeds_are_refused() {
+        let plan = |margin: f64| ControllerPlan {
+            kind: hand_stack::config::ControllerKind::Stp,
+            prediction: hand_stack::prediction::LoopPrediction {
+                controller: "stp".into(),
+                static_gain: -5.0,
+                static_gain_unit: String::new(),
+                ki: 1.0,
+                ki_unit: String::new(),
+                loop_gain_per_s: 1.0,
+                critical_delay_ms: margin,
+                camera_extra_delay_ms: 0.0,
+                critical_latency_ms: margin,
+                oscillation_period_s: 6.28,
+            },
+            criteria: super::super::metrics::StabilityCriteria::for_step(
+                super::super::metrics::StepInput::default(),
+                60.0,
+                1e-3,
+                9.0,
+                0.0,
+            ),
+        };
+        let plans = [plan(1471.0)];
+        assert!(check_latencies(&plans, &[0.0, 1470.0], 5).is_ok());
+        let e = check_latencies(&plans, &[0.0, 1471.0], 5)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("latency 1471 ms is at or above the stp controller's"),
+            "{e}"
+        );
+        assert!(check_latencies(&plans, &[0.0], 0).is_err());
+        assert!(check_latencies(&plans, &[], 5).is_err());
+    }
+}

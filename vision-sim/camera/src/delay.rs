@@ -86,6 +86,11 @@ struct InFlight {
 ///   one seen (a real-time caller must not crash on a clock glitch, and
 ///   nothing can be un-delivered).
 ///
+/// With [`JitterDistribution::Adversarial`] the last two rules give way
+/// to the adversary's choice (see `deliver_adversarial`): a frame is
+/// available from capture + latency, a candidate while its age is at most
+/// latency + jitter, and the one used is never older than the one before.
+///
 /// With the default config (1 kHz, no latency) and `step` at k·1 ms, the
 /// estimate of sample k is exactly the truth given at sample k.
 ///

@@ -38,7 +38,10 @@ pub struct VisionConfig {
     /// `jitter_distribution`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub jitter_ms: Option<f64>,
-    /// Shape of the jitter: `uniform`, `normal` or `exponential`.
+    /// Shape of the jitter: `uniform`, `normal` or `exponential`, or
+    /// `adversarial`: no draw, the camera picks among the frames aged
+    /// [latency, latency + jitter] the one that pushes the error away from
+    /// zero (the delay study's worst case).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub jitter_distribution: Option<JitterDistribution>,
     /// Probability that a frame is lost, in [0, 1].
