@@ -481,7 +481,7 @@ mod tests {
                 critical_delay_ms: margin,
                 camera_extra_delay_ms: 0.0,
                 critical_latency_ms: margin,
-                oscillation_period_s: 6.28,
+                oscillation_period_s: std::f64::consts::TAU,
             },
             criteria: super::super::metrics::StabilityCriteria::for_step(
                 super::super::metrics::StepInput::default(),
