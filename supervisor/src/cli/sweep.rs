@@ -163,13 +163,7 @@ fn print_report(report: &SweepReport) {
                 .map_or("-".into(), |r| format!("{r:.3}")),
         );
     }
-    println!(
-        "{} runs of {} s in {:.1} s; report: {}",
-        report.runs,
-        report.duration_s,
-        report.wall_s,
-        report.dir.display()
-    );
+    print_runs_footer(report.runs, report.duration_s, report.wall_s, &report.dir);
 }
 
 /// The jitter margins' table, each controller's constant critical delay,
@@ -186,11 +180,13 @@ fn print_jitter_report(report: &JitterReport) {
             c.predicted_critical_delay_ms,
         );
     }
+    print_runs_footer(report.runs, report.duration_s, report.wall_s, &report.dir);
+}
+
+/// The last line of a study: how many runs, how long, and where the report is.
+fn print_runs_footer(runs: usize, duration_s: f64, wall_s: f64, dir: &std::path::Path) {
     println!(
-        "{} runs of {} s in {:.1} s; report: {}",
-        report.runs,
-        report.duration_s,
-        report.wall_s,
-        report.dir.display()
+        "{runs} runs of {duration_s} s in {wall_s:.1} s; report: {}",
+        dir.display()
     );
 }

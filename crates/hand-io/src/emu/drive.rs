@@ -535,6 +535,18 @@ impl Drive {
         self.update_torque();
     }
 
+    /// The master is lost (its `watch`, heartbeat or node guarding, timed
+    /// out): EMCY 0x8130, then the reaction of 0x6007. Returns the event.
+    pub(super) fn lose_master(&mut self, watch: &str, out: &mut Vec<CanFrame>) -> String {
+        self.emergency(emcy::HEARTBEAT_ERROR, 0x11, out);
+        let before = self.state;
+        self.abort_connection();
+        format!(
+            "node {}: {watch} lost (EMCY 0x8130); abort connection option {}: {before} → {}",
+            self.node, self.abort_option, self.state
+        )
+    }
+
     pub(super) fn nmt_command(&mut self, c: NmtCommand, cfg: &EmuConfig, out: &mut Vec<CanFrame>) {
         let operational = self.nmt == NmtState::Operational;
         let was_stopped = self.nmt == NmtState::Stopped;

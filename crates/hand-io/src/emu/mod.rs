@@ -418,13 +418,7 @@ impl Emulator {
                     && now.saturating_duration_since(seen) > timeout
                 {
                     d.hb_tripped = true;
-                    d.emergency(emcy::HEARTBEAT_ERROR, 0x11, out);
-                    let before = d.state;
-                    d.abort_connection();
-                    self.events.push(format!(
-                        "node {}: master heartbeat lost (EMCY 0x8130); abort connection option {}: {before} → {}",
-                        d.node, d.abort_option, d.state
-                    ));
+                    self.events.push(d.lose_master("master heartbeat", out));
                 }
             }
             if let Some(life) = d.life_time().filter(|_| watched && !d.guard_tripped) {
@@ -432,13 +426,7 @@ impl Emulator {
                     .is_some_and(|s| now.saturating_duration_since(s) > life)
                 {
                     d.guard_tripped = true;
-                    d.emergency(emcy::HEARTBEAT_ERROR, 0x11, out);
-                    let before = d.state;
-                    d.abort_connection();
-                    self.events.push(format!(
-                        "node {}: node guarding lost (EMCY 0x8130); abort connection option {}: {before} → {}",
-                        d.node, d.abort_option, d.state
-                    ));
+                    self.events.push(d.lose_master("node guarding", out));
                 }
             }
         }
