@@ -124,7 +124,7 @@ pub struct DelayLine {
 /// Holding the last extreme of the error for as long as its age allows is
 /// the extremal strategy of the 3/2 theorem for dx/dt = −K x(t − τ(t)),
 /// 0 ≤ τ ≤ r: at K·r above 3/2 it makes the error grow
-/// (`hand_stack::prediction` checks this on the linear loop).
+/// (`hand_stack::delay_margins` checks this on the linear loop).
 pub fn adversary_choice(error_now: f64, errors: impl IntoIterator<Item = f64>) -> Option<usize> {
     let sign = if error_now < 0.0 { -1.0 } else { 1.0 };
     // Most wanted first: opposite sign (score < 0) by magnitude, then the
