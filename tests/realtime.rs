@@ -100,6 +100,18 @@ fn realtime_run_writes_the_report_with_every_histogram() {
             assert!(proc[key].is_u64(), "{p}.{key}");
         }
         assert!(proc["fifo_granted"].is_boolean(), "{p}");
+        // The default's PM QoS request (0 µs): held, or refused saying why.
+        match proc["cpu_dma_latency_us"].as_u64() {
+            Some(us) => assert_eq!(us, 0, "{p}"),
+            None => assert!(
+                proc["rt_warnings"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|w| w.as_str().unwrap().contains("/dev/cpu_dma_latency")),
+                "{p}: {proc}"
+            ),
+        }
         // The real-time cycles, waits and publishes included, never call
         // into the heap (iceoryx2's per-loan block comes from the pool).
         assert_eq!(proc["heap_allocations_in_cycles"], 0, "{p}");

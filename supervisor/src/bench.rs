@@ -330,6 +330,11 @@ pub struct BenchOptions {
     /// Show a progress bar on standard error (hidden anyway when it is not
     /// a terminal).
     pub progress: bool,
+    /// The PM QoS request on `/dev/cpu_dma_latency` the bench holds from
+    /// its start to its end, µs, so that every case (the floors, the
+    /// cycles, cyclictest, the stack) runs under the same set-up as the
+    /// stack's default; `None`: none (the machine's own idle states).
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 impl BenchOptions {
@@ -351,6 +356,7 @@ impl BenchOptions {
             peer: None,
             cases: None,
             progress: true,
+            cpu_dma_latency_us: Some(0),
         }
     }
 
@@ -614,11 +620,18 @@ pub fn run_bench_with(
     })?;
     let peer_exe = proc::find_peer(opts.peer.as_deref())?;
     let mut notes = Vec::new();
+    // Held by this process until it exits: every case below runs under it.
+    let pm_qos = hand_bus::apply_rt(&hand_bus::RtConfig {
+        cpu_dma_latency_us: opts.cpu_dma_latency_us,
+        ..hand_bus::RtConfig::default()
+    });
+    notes.extend(pm_qos.warnings);
     match hand_bus::cleanup_stale_resources() {
         Ok(r) => notes.extend(r.warnings),
         Err(e) => notes.push(format!("stale iceoryx2 resources not checked: {e}")),
     }
-    let machine = MachineInfo::probe(opts);
+    let mut machine = MachineInfo::probe(opts);
+    machine.cpu_dma_latency_us = pm_qos.cpu_dma_latency_us;
     let cases = opts.cases.clone().unwrap_or_else(BenchCase::all);
     let stack_units = stack
         .as_deref()

@@ -12,7 +12,8 @@
 //! - [`monotonic_ns`], [`PeriodicCycle`]: the clock and the absolute-deadline
 //!   cycle with wake-up latency, overruns and skipping; [`cpu_time_ns`]: CPU
 //!   time of the process, its children or a thread.
-//! - [`apply_rt`]: `SCHED_FIFO`, `mlockall`, CPU affinity, best effort.
+//! - [`apply_rt`]: `SCHED_FIFO`, `mlockall`, CPU affinity, a PM QoS
+//!   request on `/dev/cpu_dma_latency`, best effort.
 //! - [`TelemetryPublisher`]: one record per cycle for the supervisor.
 //! - [`RoleLock`]: one process per role per instance.
 //!
@@ -26,7 +27,7 @@
 //! let states = bus.subscriber(&bus.names().plant_state())?;
 //! let commands = bus.publisher(&bus.names().controller_command())?;
 //! let telemetry = TelemetryPublisher::open(&bus, ProcessKind::Controller)?;
-//! let rt = apply_rt(&RtConfig { priority: Some(80), lock_memory: true, cpu: None });
+//! let rt = apply_rt(&RtConfig { priority: Some(80), lock_memory: true, ..RtConfig::default() });
 //! for w in &rt.warnings { eprintln!("warning: {w}"); }
 //! loop {
 //!     if let Some(state) = states.wait_receive(WaitStrategy::Block, Duration::from_millis(100))? {
@@ -65,7 +66,7 @@ pub use cycle::{
 pub use error::BusError;
 pub use lock::{lock_dir, RoleLock};
 pub use names::{Qos, ServiceNames, Topic, DEFAULT_INSTANCE, MAX_INSTANCE_LEN};
-pub use rt::{apply_rt, RtConfig, RtReport};
+pub use rt::{apply_rt, cpu_dma_latency_in_force, RtConfig, RtReport};
 pub use samples::{
     ControlReply, ControlRequest, CycleTelemetry, PlantRecord, PlantState, ProcessKind,
     TorqueCommand, VisionEstimate, VisionFrame, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,

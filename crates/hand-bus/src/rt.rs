@@ -1,4 +1,5 @@
-//! Real-time set-up of a process: `SCHED_FIFO`, locked memory, CPU affinity.
+//! Real-time set-up of a process: `SCHED_FIFO`, locked memory, CPU
+//! affinity, and a PM QoS request on `/dev/cpu_dma_latency`.
 //!
 //! Each step is best effort. A developer machine or a container usually
 //! refuses `SCHED_FIFO` and `mlockall`; the stack must still run there
@@ -27,6 +28,13 @@ pub struct RtConfig {
     pub lock_memory: bool,
     /// Pin the calling thread to this CPU.
     pub cpu: Option<usize>,
+    /// Hold a PM QoS request on `/dev/cpu_dma_latency` for this many µs
+    /// while the process lives: the kernel then keeps idle CPUs out of the
+    /// C-states that take longer than that to leave. An idle core's
+    /// wake-up, not the code, is most of a blocking hand-off's latency on
+    /// an idle machine (cyclictest holds 0 while it measures). The request
+    /// covers the whole machine, and ends when the process exits.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 /// What [`apply_rt`] obtained.
@@ -38,6 +46,8 @@ pub struct RtReport {
     pub memory_locked: bool,
     /// The thread is pinned to the requested CPU.
     pub affinity_set: bool,
+    /// The PM QoS request held on `/dev/cpu_dma_latency`, µs.
+    pub cpu_dma_latency_us: Option<u32>,
     /// One line per step that was requested but not obtained, saying how to
     /// obtain it.
     pub warnings: Vec<String>,
@@ -67,7 +77,55 @@ pub fn apply_rt(config: &RtConfig) -> RtReport {
             Err(w) => report.warnings.push(w),
         }
     }
+    if let Some(us) = config.cpu_dma_latency_us {
+        match hold_cpu_dma_latency(us) {
+            Ok(()) => report.cpu_dma_latency_us = Some(us),
+            Err(w) => report.warnings.push(w),
+        }
+    }
     report
+}
+
+/// The PM QoS device: the kernel honours a request while its file stays
+/// open, so the process keeps it open until it exits.
+const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";
+
+/// The open request of this process, if any.
+static PM_QOS_REQUEST: std::sync::Mutex<Option<std::fs::File>> = std::sync::Mutex::new(None);
+
+/// Writes `us` to `/dev/cpu_dma_latency` as the binary 32-bit value the
+/// kernel expects and keeps the file open (a later call replaces the
+/// request).
+fn hold_cpu_dma_latency(us: u32) -> Result<(), String> {
+    use std::io::Write;
+    let value = i32::try_from(us).map_err(|_| {
+        format!("cpu_dma_latency not held: {us} µs is beyond the kernel's 32-bit signed value")
+    })?;
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .open(CPU_DMA_LATENCY)
+        .and_then(|mut f| f.write_all(&value.to_ne_bytes()).map(|()| f))
+        .map_err(|e| {
+            format!(
+                "cpu_dma_latency not held: cannot write {CPU_DMA_LATENCY} ({e}); run as root, or give \
+                 the user write access to it (a udev rule), or set realtime.hold_cpu_dma_latency = false; \
+                 continuing with the machine's idle states (slower wake-ups from idle)"
+            )
+        })?;
+    file.flush()
+        .map_err(|e| format!("cpu_dma_latency not held: {e}"))?;
+    *PM_QOS_REQUEST.lock().unwrap_or_else(|p| p.into_inner()) = Some(file);
+    Ok(())
+}
+
+/// The wake-up latency the kernel keeps to now, µs: the smallest of every
+/// process's request on `/dev/cpu_dma_latency` (2000 s when none holds
+/// one).
+pub fn cpu_dma_latency_in_force() -> std::io::Result<i32> {
+    use std::io::Read;
+    let mut bytes = [0u8; 4];
+    std::fs::File::open(CPU_DMA_LATENCY)?.read_exact(&mut bytes)?;
+    Ok(i32::from_ne_bytes(bytes))
 }
 
 fn errno() -> i32 {
@@ -162,6 +220,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_cpu_dma_latency_request_is_held_while_the_process_lives() {
+        let r = apply_rt(&RtConfig {
+            cpu_dma_latency_us: Some(0),
+            ..RtConfig::default()
+        });
+        match r.cpu_dma_latency_us {
+            // Held: the kernel keeps to it (or to a smaller one), now.
+            Some(0) => assert_eq!(cpu_dma_latency_in_force().unwrap(), 0),
+            Some(other) => panic!("held {other} µs, asked for 0"),
+            // Refused: said so, with what to do.
+            None => {
+                assert!(
+                    r.warnings.iter().any(|w| w.contains("/dev/cpu_dma_latency")
+                        && w.contains("hold_cpu_dma_latency")),
+                    "{:?}",
+                    r.warnings
+                )
+            }
+        }
+    }
+
+    #[test]
     fn nothing_requested_nothing_done() {
         let r = apply_rt(&RtConfig::default());
         assert_eq!(r, RtReport::default());
@@ -176,6 +256,7 @@ mod tests {
                 priority: Some(0),
                 lock_memory: false,
                 cpu: Some(1 << 20),
+                cpu_dma_latency_us: None,
             })
         })
         .join()
@@ -193,6 +274,7 @@ mod tests {
                 priority: Some(10),
                 lock_memory: false,
                 cpu: Some(0),
+                cpu_dma_latency_us: None,
             })
         })
         .join()

@@ -99,6 +99,10 @@ pub struct RtStatus {
     pub memory_locked: bool,
     /// CPU affinity was set.
     pub affinity_set: bool,
+    /// The PM QoS request held on `/dev/cpu_dma_latency`, µs; `None`: none
+    /// asked for, or refused (see `warnings`).
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<u32>,
     /// Why something asked for was not obtained, and how to obtain it.
     pub warnings: Vec<String>,
 }
@@ -471,12 +475,17 @@ pub fn apply_realtime(
         priority,
         lock_memory: cfg.realtime.lock_memory,
         cpu: cpu.map(usize::from),
+        cpu_dma_latency_us: cfg
+            .realtime
+            .hold_cpu_dma_latency
+            .then_some(cfg.realtime.cpu_dma_latency_us),
     });
     RtStatus {
         fifo_requested: priority.is_some(),
         fifo_granted: report.fifo_granted,
         memory_locked: report.memory_locked,
         affinity_set: report.affinity_set,
+        cpu_dma_latency_us: report.cpu_dma_latency_us,
         warnings: report.warnings,
     }
 }

@@ -438,10 +438,11 @@ fn cycle(
     if period_ns == 0 || period_ns >= 10 * NS_PER_SEC {
         return Err(format!("--period-ns {period_ns} is outside 1 ns .. 10 s"));
     }
+    // The bench itself holds the PM QoS request for every case.
     let rt = apply_rt(&RtConfig {
         priority: (priority > 0).then_some(priority),
         lock_memory: true,
-        cpu: None,
+        ..RtConfig::default()
     });
     for w in &rt.warnings {
         eprintln!("warning: {w}");

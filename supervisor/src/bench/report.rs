@@ -40,6 +40,10 @@ pub struct MachineInfo {
     pub rt_granted: bool,
     /// `mlockall` succeeded in the cycle processes.
     pub memory_locked: bool,
+    /// The PM QoS request on `/dev/cpu_dma_latency` held for the whole
+    /// run, µs; `None`: none held.
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<u32>,
     /// CPU model (`/proc/cpuinfo`).
     pub cpu_model: String,
     /// Host name.
@@ -86,8 +90,7 @@ impl MachineInfo {
         let rt_granted = std::thread::spawn(move || {
             apply_rt(&RtConfig {
                 priority: Some(priority),
-                lock_memory: false,
-                cpu: None,
+                ..RtConfig::default()
             })
             .fifo_granted
         })
@@ -115,6 +118,7 @@ impl MachineInfo {
             kernel_version: field(&u.version),
             rt_granted,
             memory_locked: false,
+            cpu_dma_latency_us: None,
             cpu_model,
             hostname: field(&u.nodename),
             date_utc: utc_now(),
@@ -539,8 +543,8 @@ pub fn markdown(report: &BenchReport) -> String {
 fn machine_section(out: &mut String, m: &MachineInfo) {
     let _ = writeln!(
         out,
-        "{} UTC on `{}`: {} cores ({}), kernel {} (`{}`), SCHED_FIFO {} at priority {}, memory {}; \
-         load average {:.2} / {:.2} / {:.2} at the start.\n",
+        "{} UTC on `{}`: {} cores ({}), kernel {} (`{}`), SCHED_FIFO {} at priority {}, memory {}, \
+         {} for the whole run; load average {:.2} / {:.2} / {:.2} at the start.\n",
         m.date_utc,
         m.hostname,
         m.cores,
@@ -550,6 +554,10 @@ fn machine_section(out: &mut String, m: &MachineInfo) {
         if m.rt_granted { "granted" } else { "refused" },
         m.priority,
         if m.memory_locked { "locked" } else { "not locked" },
+        m.cpu_dma_latency_us.map_or_else(
+            || "no PM QoS request (the machine's own idle states)".to_string(),
+            |us| format!("idle CPUs held to {us} µs wake-up by /dev/cpu_dma_latency, as in the stack's default")
+        ),
         m.load_avg[0],
         m.load_avg[1],
         m.load_avg[2],

@@ -21,7 +21,8 @@ pub struct BenchArgs {
     #[arg(long, value_name = "N")]
     samples: Option<u64>,
     /// The configuration of the stack case (its [realtime] wait strategy,
-    /// priorities and pinning); without it, the paper's experiment.
+    /// priorities, pinning, and the PM QoS request every case runs under);
+    /// without it, the paper's experiment.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
 }
@@ -39,6 +40,11 @@ pub fn handle(args: BenchArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    // The bench runs every case under the stack's PM QoS set-up.
+    opts.cpu_dma_latency_us = config
+        .realtime
+        .hold_cpu_dma_latency
+        .then_some(config.realtime.cpu_dma_latency_us);
     let mut stack = RealtimeStack::new(config);
     match run_bench_with(&opts, Some(&mut stack)) {
         Ok(report) => {

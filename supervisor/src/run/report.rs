@@ -375,6 +375,7 @@ fn processes_section(children: &Children, procs: &[ProcessStats; 3]) -> Value {
                 "fifo_granted": rt.fifo_granted,
                 "memory_locked": rt.memory_locked,
                 "affinity_set": rt.affinity_set,
+                "cpu_dma_latency_us": rt.cpu_dma_latency_us,
                 "rt_warnings": rt.warnings,
                 "telemetry_records": p.records,
                 "deadline_misses": p.deadline_misses.max(d.deadline_misses),

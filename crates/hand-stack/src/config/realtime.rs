@@ -1,7 +1,8 @@
 //! `[realtime]`: how the processes are scheduled and wait in real-time
 //! mode. By default the stack asks for SCHED_FIFO (the plant above vision
 //! and the controller, as ros2_control runs its loop at FIFO 50) and for
-//! locked memory; where the machine refuses, each process runs with
+//! locked memory, and holds idle CPUs to fast wake-ups (a PM QoS request
+//! on `/dev/cpu_dma_latency`); where the machine refuses, each process runs with
 //! ordinary scheduling and the run says so once. A priority of 0 asks for
 //! ordinary scheduling.
 
@@ -48,6 +49,16 @@ pub struct RealtimeConfig {
     /// mlockall(MCL_CURRENT | MCL_FUTURE) so that no page fault lands in a
     /// cycle (where the machine permits).
     pub lock_memory: bool,
+    /// Hold a PM QoS request on `/dev/cpu_dma_latency` while each process
+    /// runs (where the machine permits): idle CPUs then stay in C-states
+    /// they leave within `cpu_dma_latency_us`, so a blocked process wakes
+    /// fast. It covers the whole machine for as long as the run lasts
+    /// (more power drawn by idle cores), as cyclictest does while it
+    /// measures.
+    pub hold_cpu_dma_latency: bool,
+    /// The wake-up latency asked of idle CPUs, µs; 0: the shallowest
+    /// idle state (polling or C1).
+    pub cpu_dma_latency_us: u32,
     /// How the processes wait.
     pub wait_strategy: WaitStrategy,
     /// For `spin-then-block`: how long to spin before blocking, ns.
@@ -64,6 +75,8 @@ impl Default for RealtimeConfig {
             controller_cpu: None,
             vision_cpu: None,
             lock_memory: true,
+            hold_cpu_dma_latency: true,
+            cpu_dma_latency_us: 0,
             wait_strategy: WaitStrategy::Block,
             spin_ns: 50_000,
         }
@@ -102,6 +115,13 @@ impl RealtimeConfig {
                 int_range(field, c.into(), 0, 1023, "CPU index")?;
             }
         }
+        int_range(
+            "realtime.cpu_dma_latency_us",
+            self.cpu_dma_latency_us.into(),
+            0,
+            10_000_000,
+            "µs of wake-up latency asked of idle CPUs",
+        )?;
         int_range("realtime.spin_ns", self.spin_ns, 0, 1_000_000_000, "ns")
     }
 }
