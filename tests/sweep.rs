@@ -526,6 +526,11 @@ fn cost_measured_and_linear_agree_for_both_cameras() {
             assert!((0.85..=1.15).contains(&ratio), "{p:?}");
             assert!(p.stable, "{p:?}");
         }
+        // The plot beside the table: a panel per controller, a line per jitter.
+        let svg = std::fs::read_to_string(dir.path().join("cost.svg")).unwrap();
+        for label in ["J = 0 ms", "J = 500 ms", "mean squared error"] {
+            assert!(svg.contains(label), "cost.svg lacks {label:?}");
+        }
         let csv = std::fs::read_to_string(dir.path().join("cost.csv")).unwrap();
         assert_eq!(csv.lines().next().unwrap(), COST_CSV_HEADER);
         assert_eq!(csv.lines().count(), 3);

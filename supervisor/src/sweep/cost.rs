@@ -8,7 +8,7 @@
 //! The camera is the base configuration's (`preset = "camera30"` for the
 //! 30 Hz one).
 //!
-//! Writes `DIR/cost.json`, `DIR/cost.csv` and every run's report under
+//! Writes `DIR/cost.json`, `DIR/cost.csv`, `DIR/cost.svg` and every run's report under
 //! `DIR/points/`.
 
 use std::sync::atomic::AtomicUsize;
@@ -115,6 +115,7 @@ pub fn run_cost(opts: &SweepOptions, runner: &dyn PointRunner) -> Result<CostRep
         points.push(cost_point(spec, k, metrics.stable, opts)?);
     }
     write_text(&opts.out.join("cost.csv"), &cost_csv(&points))?;
+    super::plot::plot_cost(&points, &opts.out.join("cost.svg"))?;
     write_json(
         &opts.out.join("cost.json"),
         &serde_json::json!({

@@ -325,3 +325,134 @@ fn jitter_panel(
         .draw()?;
     Ok(())
 }
+
+/// Writes `cost.svg`: per controller, the mean squared error after the
+/// step against the latency, one colour per jitter: measured (markers)
+/// and the linear loop with the same camera (lines).
+pub fn plot_cost(points: &[super::cost::CostPoint], path: &Path) -> Result<(), PlotError> {
+    let svg = cost_svg(points)?;
+    crate::files::write_new(path, svg.as_bytes()).map_err(|source| PlotError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// The distinct values of `key` over `points`, in their first order.
+fn distinct<'a, T: PartialEq>(
+    points: impl IntoIterator<Item = &'a super::cost::CostPoint>,
+    key: impl Fn(&'a super::cost::CostPoint) -> T,
+) -> Vec<T> {
+    let mut seen = Vec::new();
+    for p in points {
+        let k = key(p);
+        if !seen.contains(&k) {
+            seen.push(k);
+        }
+    }
+    seen
+}
+
+/// [`plot_cost`] into a string.
+pub fn cost_svg(points: &[super::cost::CostPoint]) -> Result<String, PlotError> {
+    if points.is_empty() {
+        return Err(PlotError::NoData("the cost study has no points"));
+    }
+    let controllers = distinct(points, |p| p.controller.as_str());
+    let frame_rate = points[0].frame_rate_hz;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (600 * controllers.len() as u32, 480))
+            .into_drawing_area();
+        root.fill(&WHITE)?;
+        let (title, body) = root.split_vertically(40);
+        title.draw(&Text::new(
+            format!(
+                "Cost of delay and jitter, {frame_rate:.0} Hz camera: mean squared error after \
+                 the step, measured (markers) and linear loop (lines); crosses not stable"
+            ),
+            (20, 10),
+            ("sans-serif", 16).into_font(),
+        ))?;
+        let panels = body.split_evenly((1, controllers.len()));
+        for (area, c) in panels.iter().zip(&controllers) {
+            let mine: Vec<&super::cost::CostPoint> =
+                points.iter().filter(|p| p.controller == *c).collect();
+            cost_panel(area, c, &mine)?;
+        }
+        root.present()?;
+    }
+    Ok(svg)
+}
+
+fn cost_panel(
+    area: &DrawingArea<SVGBackend<'_>, Shift>,
+    controller: &str,
+    points: &[&super::cost::CostPoint],
+) -> Result<(), PlotError> {
+    let values = points
+        .iter()
+        .flat_map(|p| [p.measured_mse_deg2, p.linear_mse_deg2])
+        .flatten()
+        .filter(|v| v.is_finite());
+    let y_max = values.fold(0.0_f64, f64::max).max(1e-6) * 1.15;
+    let x_max = points
+        .iter()
+        .map(|p| p.latency_ms)
+        .fold(0.0_f64, f64::max)
+        .max(1.0)
+        * 1.05;
+    let mut chart = ChartBuilder::on(area)
+        .caption(controller, ("sans-serif", 19))
+        .margin(10)
+        .margin_right(25)
+        .x_label_area_size(38)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..x_max, 0.0..y_max)?;
+    chart
+        .configure_mesh()
+        .x_desc("latency L (ms)")
+        .y_desc("mean squared error (deg²)")
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 15))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.3}"))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    for (i, jitter) in distinct(points.iter().copied(), |p| p.jitter_ms)
+        .into_iter()
+        .enumerate()
+    {
+        let colour = COLOURS[i % COLOURS.len()];
+        let mut at: Vec<&super::cost::CostPoint> = points
+            .iter()
+            .copied()
+            .filter(|p| p.jitter_ms == jitter)
+            .collect();
+        at.sort_by(|a, b| a.latency_ms.total_cmp(&b.latency_ms));
+        let style = ShapeStyle::from(colour).stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(
+                at.iter()
+                    .filter_map(|p| p.linear_mse_deg2.map(|v| (p.latency_ms, v.min(y_max)))),
+                style,
+            ))?
+            .label(format!("J = {jitter:.0} ms"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+        chart.draw_series(at.iter().filter_map(|p| {
+            let v = p.measured_mse_deg2?.min(y_max);
+            Some(if p.stable {
+                Circle::new((p.latency_ms, v), 5, colour.filled()).into_dyn()
+            } else {
+                Cross::new((p.latency_ms, v), 6, colour.stroke_width(3)).into_dyn()
+            })
+        }))?;
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()?;
+    Ok(())
+}
