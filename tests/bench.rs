@@ -276,17 +276,32 @@ fn quick_bench_with_the_real_stack() {
         ],
         "{json}"
     );
-    // 1 kHz for the quick mode's 2 s: about 2000 of each (the plant runs
-    // exactly one cycle per period; a command that misses the next deadline
-    // has no latency sample, a vision cycle may be skipped).
-    let expected = 1000.0 * json["machine"]["cycle_s"].as_f64().unwrap();
+    // Each case is its histogram in the stack's own report (`stack/`): the
+    // same count. The plant runs exactly one cycle per period (catch-up):
+    // 1 kHz for the quick mode's 2 s. The others may skip a sample on a
+    // loaded machine, which their report counts, never more than that.
+    let samples = (1000.0 * json["machine"]["cycle_s"].as_f64().unwrap()).round() as u64;
+    let stack_summary = summary(&out.join("stack"));
     for c in &stack {
         let id = c["id"].as_str().unwrap();
-        let count = u(c, "count") as f64;
-        assert!(
-            (count - expected).abs() <= 0.2 * expected,
-            "{id}: count {count}, expected about {expected}"
+        let histogram = match id {
+            "stack-s2a" => "sensor_to_actuator",
+            "stack-wake-plant" => "plant_wakeup",
+            "stack-wake-vision" => "vision_wakeup",
+            "stack-wake-controller" => "controller_wakeup",
+            _ => "controller_compute",
+        };
+        let count = u(c, "count");
+        assert_eq!(
+            Some(count),
+            stack_summary["latency"][histogram]["count"].as_u64(),
+            "{id} against the stack's {histogram}"
         );
+        if id == "stack-wake-plant" {
+            assert_eq!(count, samples, "{id}");
+        } else {
+            assert!(count > 0 && count <= samples, "{id}: {count} of {samples}");
+        }
         let p = ["p50_ns", "p90_ns", "p99_ns", "p999_ns", "max_ns"].map(|k| u(c, k));
         assert!(p[0] > 0, "{id}: zero p50 {c}");
         assert!(
