@@ -40,6 +40,7 @@ pub mod critical;
 pub mod jitter;
 pub mod metrics;
 pub mod plot;
+pub mod results;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};

@@ -13,8 +13,6 @@
 
 use std::sync::atomic::AtomicUsize;
 
-use serde::Serialize;
-
 use super::metrics::read_trace;
 use super::{
     check_options, controller_plans, create_points_dir, progress_bar, run_pool, write_json,
@@ -27,26 +25,7 @@ use hand_stack::delay_margins::linear_loop_errors;
 pub const COST_CSV_HEADER: &str = "controller,frame_rate_hz,latency_ms,jitter_ms,\
 measured_mse_deg2,linear_mse_deg2,linear_to_measured,stable";
 
-/// One (controller, latency, jitter): a row of `cost.csv`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct CostPoint {
-    /// `stp` or `integral`.
-    pub controller: String,
-    /// The camera's frame rate, Hz.
-    pub frame_rate_hz: f64,
-    /// Latency, ms.
-    pub latency_ms: f64,
-    /// Jitter (the base configuration's distribution), ms.
-    pub jitter_ms: f64,
-    /// Mean of e² over the run's samples from the step on, deg².
-    pub measured_mse_deg2: Option<f64>,
-    /// The same of the linear loop with the same camera, deg².
-    pub linear_mse_deg2: Option<f64>,
-    /// linear / measured.
-    pub linear_to_measured: Option<f64>,
-    /// The run's stability verdict.
-    pub stable: bool,
-}
+pub use super::results::CostPoint;
 
 /// What `--cost` produced.
 #[derive(Debug, Clone)]

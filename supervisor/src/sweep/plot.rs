@@ -11,6 +11,7 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use super::results::{CostPoint, JitterController};
 use super::PointMetrics;
 use crate::plot::PlotError;
 
@@ -182,10 +183,7 @@ const THEORY_SAMPLES: usize = 200;
 /// Writes `jitter.svg`: per controller, the jitter margin J against the
 /// latency L, measured (i.i.d. and worst case) and predicted (constant
 /// delay, the 3/2 theorem, small gain), to `path`.
-pub fn plot_jitter(
-    controllers: &[super::jitter::JitterController],
-    path: &Path,
-) -> Result<(), PlotError> {
+pub fn plot_jitter(controllers: &[JitterController], path: &Path) -> Result<(), PlotError> {
     let svg = jitter_svg(controllers)?;
     crate::files::write_new(path, svg.as_bytes()).map_err(|source| PlotError::Write {
         path: path.to_path_buf(),
@@ -194,7 +192,7 @@ pub fn plot_jitter(
 }
 
 /// [`plot_jitter`] into a string.
-pub fn jitter_svg(controllers: &[super::jitter::JitterController]) -> Result<String, PlotError> {
+pub fn jitter_svg(controllers: &[JitterController]) -> Result<String, PlotError> {
     if controllers.iter().all(|c| c.points.is_empty()) {
         return Err(PlotError::NoData("the jitter study has no points"));
     }
@@ -221,7 +219,7 @@ pub fn jitter_svg(controllers: &[super::jitter::JitterController]) -> Result<Str
 
 fn jitter_panel(
     area: &DrawingArea<SVGBackend<'_>, Shift>,
-    c: &super::jitter::JitterController,
+    c: &JitterController,
 ) -> Result<(), PlotError> {
     use hand_stack::delay_margins::{
         constant_delay_margin_s, small_gain_jitter_bound_s, worst_case_jitter_bound_s,
@@ -329,7 +327,7 @@ fn jitter_panel(
 /// Writes `cost.svg`: per controller, the mean squared error after the
 /// step against the latency, one colour per jitter: measured (markers)
 /// and the linear loop with the same camera (lines).
-pub fn plot_cost(points: &[super::cost::CostPoint], path: &Path) -> Result<(), PlotError> {
+pub fn plot_cost(points: &[CostPoint], path: &Path) -> Result<(), PlotError> {
     let svg = cost_svg(points)?;
     crate::files::write_new(path, svg.as_bytes()).map_err(|source| PlotError::Write {
         path: path.to_path_buf(),
@@ -339,8 +337,8 @@ pub fn plot_cost(points: &[super::cost::CostPoint], path: &Path) -> Result<(), P
 
 /// The distinct values of `key` over `points`, in their first order.
 fn distinct<'a, T: PartialEq>(
-    points: impl IntoIterator<Item = &'a super::cost::CostPoint>,
-    key: impl Fn(&'a super::cost::CostPoint) -> T,
+    points: impl IntoIterator<Item = &'a CostPoint>,
+    key: impl Fn(&'a CostPoint) -> T,
 ) -> Vec<T> {
     let mut seen = Vec::new();
     for p in points {
@@ -353,7 +351,7 @@ fn distinct<'a, T: PartialEq>(
 }
 
 /// [`plot_cost`] into a string.
-pub fn cost_svg(points: &[super::cost::CostPoint]) -> Result<String, PlotError> {
+pub fn cost_svg(points: &[CostPoint]) -> Result<String, PlotError> {
     if points.is_empty() {
         return Err(PlotError::NoData("the cost study has no points"));
     }
@@ -375,8 +373,7 @@ pub fn cost_svg(points: &[super::cost::CostPoint]) -> Result<String, PlotError> 
         ))?;
         let panels = body.split_evenly((1, controllers.len()));
         for (area, c) in panels.iter().zip(&controllers) {
-            let mine: Vec<&super::cost::CostPoint> =
-                points.iter().filter(|p| p.controller == *c).collect();
+            let mine: Vec<&CostPoint> = points.iter().filter(|p| p.controller == *c).collect();
             cost_panel(area, c, &mine)?;
         }
         root.present()?;
@@ -387,7 +384,7 @@ pub fn cost_svg(points: &[super::cost::CostPoint]) -> Result<String, PlotError> 
 fn cost_panel(
     area: &DrawingArea<SVGBackend<'_>, Shift>,
     controller: &str,
-    points: &[&super::cost::CostPoint],
+    points: &[&CostPoint],
 ) -> Result<(), PlotError> {
     let values = points
         .iter()
@@ -423,7 +420,7 @@ fn cost_panel(
         .enumerate()
     {
         let colour = COLOURS[i % COLOURS.len()];
-        let mut at: Vec<&super::cost::CostPoint> = points
+        let mut at: Vec<&CostPoint> = points
             .iter()
             .copied()
             .filter(|p| p.jitter_ms == jitter)
