@@ -998,11 +998,16 @@ fn write_text(path: &Path, text: &str) -> std::io::Result<()> {
     crate::files::write_new(path, text.as_bytes())
 }
 
+/// A CSV field of the studies' files: the number with `{}` (shortest
+/// round-trip text), empty where there is no value.
+pub(crate) fn csv_field(v: Option<f64>) -> String {
+    v.map_or(String::new(), |v| v.to_string())
+}
+
 /// `sweep.csv`: [`SWEEP_CSV_HEADER`] and one row per point, numbers with
 /// `{}` (shortest round-trip text), an empty field where a measure has no
 /// value (a run that never settled, or stopped before its last second).
 pub fn sweep_csv(points: &[PointMetrics]) -> String {
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     let mut s = String::from(SWEEP_CSV_HEADER);
     s.push('\n');
     for p in points {
@@ -1011,10 +1016,10 @@ pub fn sweep_csv(points: &[PointMetrics]) -> String {
             p.controller,
             p.delay_ms,
             p.jitter_ms,
-            opt(p.rms_error_deg),
-            opt(p.max_steady_error_deg),
-            opt(p.settling_time_s),
-            opt(p.overshoot_deg),
+            csv_field(p.rms_error_deg),
+            csv_field(p.max_steady_error_deg),
+            csv_field(p.settling_time_s),
+            csv_field(p.overshoot_deg),
             p.stable
         ));
     }

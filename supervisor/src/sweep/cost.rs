@@ -175,7 +175,6 @@ fn cost_point(
 
 /// `cost.csv`: [`COST_CSV_HEADER`] and one row per run.
 pub fn cost_csv(points: &[CostPoint]) -> String {
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     let mut s = String::from(COST_CSV_HEADER);
     s.push('\n');
     for p in points {
@@ -185,9 +184,9 @@ pub fn cost_csv(points: &[CostPoint]) -> String {
             p.frame_rate_hz,
             p.latency_ms,
             p.jitter_ms,
-            opt(p.measured_mse_deg2),
-            opt(p.linear_mse_deg2),
-            opt(p.linear_to_measured),
+            super::csv_field(p.measured_mse_deg2),
+            super::csv_field(p.linear_mse_deg2),
+            super::csv_field(p.linear_to_measured),
             p.stable
         ));
     }

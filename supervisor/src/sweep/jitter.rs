@@ -364,7 +364,6 @@ fn controller_entry(
 /// `jitter.csv`: [`JITTER_CSV_HEADER`] and one row per (controller,
 /// latency); an empty field where an adversary found nothing unstable.
 pub fn jitter_csv(controllers: &[JitterController]) -> String {
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     let mut s = String::from(JITTER_CSV_HEADER);
     s.push('\n');
     for c in controllers {
@@ -375,8 +374,8 @@ pub fn jitter_csv(controllers: &[JitterController]) -> String {
                 p.latency_ms,
                 p.iid_uniform_jitter_ms,
                 p.iid_capped,
-                opt(p.worst_case_jitter_ms),
-                opt(p.linear_adversary_jitter_ms),
+                super::csv_field(p.worst_case_jitter_ms),
+                super::csv_field(p.linear_adversary_jitter_ms),
                 p.small_gain_bound_ms,
                 p.predicted_worst_case_jitter_ms,
                 p.constant_margin_jitter_ms,

@@ -8,6 +8,7 @@
 
 use std::path::Path;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -236,26 +237,15 @@ fn jitter_panel(
     // the constant margin, and capped points sit on its top.
     let y_max = margin_ms * 1.3;
     let top = |v: f64| v.min(y_max);
-    let mut chart = ChartBuilder::on(area)
-        .caption(
-            format!("{} (K = {k:.3} 1/s)", c.controller),
-            ("sans-serif", 19),
-        )
-        .margin(10)
-        .margin_right(25)
-        .x_label_area_size(38)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..x_max, 0.0..y_max)?;
-    chart
-        .configure_mesh()
-        .x_desc("constant latency L (ms)")
-        .y_desc("jitter J (ms): delays in [L, L + J]")
-        .label_style(("sans-serif", 14))
-        .axis_desc_style(("sans-serif", 15))
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.0}"))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
+    let mut chart = latency_chart(
+        area,
+        &format!("{} (K = {k:.3} 1/s)", c.controller),
+        "constant latency L (ms)",
+        x_max,
+        ("jitter J (ms): delays in [L, L + J]", y_max, &|y| {
+            format!("{y:.0}")
+        }),
+    )?;
     let curve = |f: &dyn Fn(f64) -> f64| -> Vec<(f64, f64)> {
         (0..=THEORY_SAMPLES)
             .map(|i| margin_ms * i as f64 / THEORY_SAMPLES as f64)
@@ -398,23 +388,13 @@ fn cost_panel(
         .fold(0.0_f64, f64::max)
         .max(1.0)
         * 1.05;
-    let mut chart = ChartBuilder::on(area)
-        .caption(controller, ("sans-serif", 19))
-        .margin(10)
-        .margin_right(25)
-        .x_label_area_size(38)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0.0..x_max, 0.0..y_max)?;
-    chart
-        .configure_mesh()
-        .x_desc("latency L (ms)")
-        .y_desc("mean squared error (deg²)")
-        .label_style(("sans-serif", 14))
-        .axis_desc_style(("sans-serif", 15))
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.3}"))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
+    let mut chart = latency_chart(
+        area,
+        controller,
+        "latency L (ms)",
+        x_max,
+        ("mean squared error (deg²)", y_max, &|y| format!("{y:.3}")),
+    )?;
     for (i, jitter) in distinct(points.iter().copied(), |p| p.jitter_ms)
         .into_iter()
         .enumerate()
@@ -452,4 +432,39 @@ fn cost_panel(
         .border_style(RGBColor(160, 160, 160))
         .draw()?;
     Ok(())
+}
+
+/// A y axis: its description, its top, and how its labels read.
+type YAxis<'f> = (&'f str, f64, &'f dyn Fn(&f64) -> String);
+
+/// A linear chart over latency (0..`x_max`, ms) in `area`, its mesh drawn:
+/// the frame of the jitter and cost panels. `y`: the axis's description,
+/// top and label format.
+fn latency_chart<'a, 'b>(
+    area: &'a DrawingArea<SVGBackend<'b>, Shift>,
+    caption: &str,
+    x_desc: &str,
+    x_max: f64,
+    y: YAxis<'_>,
+) -> Result<ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>, PlotError>
+{
+    let (y_desc, y_max, y_format) = y;
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 19))
+        .margin(10)
+        .margin_right(25)
+        .x_label_area_size(38)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..x_max, 0.0..y_max)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 15))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(y_format)
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    Ok(chart)
 }
