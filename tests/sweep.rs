@@ -420,31 +420,12 @@ fn the_adversarial_camera_is_deterministic_in_lockstep() {
         let out = dir.join(name);
         let out_s = out.display().to_string();
         let instance = unique_instance("adv");
-        let args: Vec<&str> = if mode == "lockstep" {
-            vec![
-                "run",
-                "--mode",
-                "lockstep",
-                "--instance",
-                &instance,
-                "--duration",
-                "8",
-                "--config",
-                &config,
-                "--out",
-                &out_s,
-            ]
+        let mut args: Vec<&str> = if mode == "lockstep" {
+            vec!["run", "--mode", "lockstep", "--instance", &instance]
         } else {
-            vec![
-                "simulate",
-                "--duration",
-                "8",
-                "--config",
-                &config,
-                "--out",
-                &out_s,
-            ]
+            vec!["simulate"]
         };
+        args.extend(["--duration", "8", "--config", &config, "--out", &out_s]);
         let done = run_supervisor(&args, &[]);
         assert_eq!(done.code(), Some(0), "{}", done.stderr);
         outs.push(std::fs::read(out.join("timeseries.csv")).unwrap());
