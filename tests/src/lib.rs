@@ -586,3 +586,61 @@ pub fn assert_identical_timeseries(a: &Path, b: &Path, rows: usize) {
     }
     assert!(x == y, "timeseries.csv differ byte for byte");
 }
+
+/// The repository's root.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ lies in the repository")
+        .to_path_buf()
+}
+
+/// The Python 3 that builds the test environments: `$HAND_STACK_PYTHON`,
+/// else `python3` on the PATH.
+pub fn python3() -> String {
+    std::env::var("HAND_STACK_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// What a finished command printed, for a failure message.
+pub fn output_of(what: &str, out: &std::process::Output) -> String {
+    format!(
+        "{what} exited with {}\n--- stdout ---\n{}\n--- stderr ---\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// The Python interpreter of the test environment `target/NAME` with the
+/// pinned packages of `requirements` (relative to the repository), built
+/// by `tests/setup-venv` when missing (once: it is idempotent and locked).
+/// It needs Python 3.11+ and, the first time, pip's network access; a
+/// failure fails the test saying what to install, nothing is skipped.
+pub fn python_venv(name: &str, requirements: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    // target/<profile>/deps/<test>-<hash> → target
+    let venv = exe
+        .ancestors()
+        .nth(3)
+        .expect("the test executable lies in target/<profile>/deps")
+        .join(name);
+    let setup = Command::new(python3())
+        .arg(repo_root().join("tests/setup-venv"))
+        .arg(&venv)
+        .arg(repo_root().join(requirements))
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot run `{}` ({e}): the Python tests need Python 3.11 or newer with its \
+                 venv module (Debian/Ubuntu: apt-get install python3 python3-venv), or set \
+                 HAND_STACK_PYTHON to a Python 3 interpreter",
+                python3()
+            )
+        });
+    assert!(
+        setup.status.success(),
+        "{}",
+        output_of("tests/setup-venv", &setup)
+    );
+    venv.join("bin/python")
+}

@@ -40,6 +40,11 @@ pub struct Qos {
     pub max_subscribers: usize,
     /// Nodes (processes, or threads with their own node) that may open it.
     pub max_nodes: usize,
+    /// Samples one subscriber may hold at once. The stack's own readers
+    /// copy each sample out and release it, so they need 1; 2 lets a
+    /// reader (a Python script, a viewer) keep the last sample while it
+    /// takes the next. Each one costs the publisher a chunk per subscriber.
+    pub max_borrowed: usize,
 }
 
 impl Qos {
@@ -54,6 +59,7 @@ impl Qos {
         max_publishers: 2,
         max_subscribers: 8,
         max_nodes: 16,
+        max_borrowed: 2,
     };
 
     /// Per-cycle telemetry: the supervisor drains it a few times a second
@@ -65,6 +71,7 @@ impl Qos {
         max_publishers: 2,
         max_subscribers: 4,
         max_nodes: 16,
+        max_borrowed: 2,
     };
 
     /// The plant's per-sample record, read by the recorder only: a buffer
@@ -76,6 +83,7 @@ impl Qos {
         max_publishers: 1,
         max_subscribers: 4,
         max_nodes: 16,
+        max_borrowed: 2,
     };
 
     /// Control requests and replies: rare and small.
@@ -85,12 +93,14 @@ impl Qos {
         max_publishers: 2,
         max_subscribers: 4,
         max_nodes: 16,
+        max_borrowed: 2,
     };
 
     /// Camera images (300 KB each). Every chunk of the publisher's pool
     /// costs a frame of shared memory, and the pool holds, per subscriber,
-    /// its buffer plus one borrowed sample: a buffer of 2 and no history
-    /// keep the pool near 4 MB. A viewer wants the newest frame, not a
+    /// its buffer plus its borrowed samples: a buffer of 2, one borrowed
+    /// sample (a reader holding a frame must release it before it takes
+    /// the next) and no history keep the pool near 4 MB. A viewer wants the newest frame, not a
     /// backlog.
     pub const FRAME: Qos = Qos {
         subscriber_buffer: 2,
@@ -98,6 +108,7 @@ impl Qos {
         max_publishers: 1,
         max_subscribers: 4,
         max_nodes: 16,
+        max_borrowed: 1,
     };
 }
 

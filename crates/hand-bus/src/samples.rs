@@ -155,6 +155,11 @@ pub struct PlantState {
     pub d_t: [f64; 2],
     /// Bitfield of `PlantState::WATCHDOG_SAFE_OUTPUT` etc.
     pub flags: u32,
+    /// Unused, always 0: the 4 bytes up to the next multiple of 8, named so
+    /// that they are written (as padding they would carry whatever the
+    /// stack held, and a reader of the raw sample would see stale memory).
+    /// The layout is unchanged: same offsets, same size.
+    pub reserved: u32,
 }
 
 impl PlantState {
@@ -405,6 +410,8 @@ pub struct CycleTelemetry {
     pub estimate_age_ns: u64,
     /// [`ProcessKind`] as `u32`, see [`CycleTelemetry::process_kind`].
     pub process: u32,
+    /// Unused, always 0 (named padding, see [`PlantState::reserved`]).
+    pub reserved: u32,
 }
 
 impl CycleTelemetry {
@@ -422,6 +429,7 @@ impl CycleTelemetry {
             latency_ns: NOT_MEASURED,
             estimate_age_ns: NOT_MEASURED,
             process: process.as_u32(),
+            reserved: 0,
         }
     }
 

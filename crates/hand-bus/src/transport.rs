@@ -188,7 +188,7 @@ impl Bus {
                 .enable_safe_overflow(true)
                 .history_size(qos.history)
                 .subscriber_max_buffer_size(qos.subscriber_buffer)
-                .subscriber_max_borrowed_samples(1)
+                .subscriber_max_borrowed_samples(qos.max_borrowed)
                 .max_publishers(qos.max_publishers)
                 .max_subscribers(qos.max_subscribers)
                 .max_nodes(qos.max_nodes)

@@ -312,6 +312,7 @@ pub fn make_state(seq: u64, kind: u64) -> PlantState {
         d_n: [f(17), f(18)],
         d_t: [f(19), f(20)],
         flags: tail_sentinel(seq) as u32,
+        reserved: 0,
     }
 }
 
