@@ -54,6 +54,7 @@ mod names;
 mod rt;
 mod telemetry;
 mod transport;
+mod wake;
 
 #[cfg(test)]
 mod shm_tests;

@@ -11,12 +11,18 @@
 //!   flavour used here is single-threaded, so a [`Bus`] and its ports are not
 //!   `Send`: open them in the thread that uses them (a second thread opens
 //!   a second `Bus`).
-//! - **Event beside each topic.** A publish-subscribe service alone can only
-//!   be polled. [`Publisher::publish`] sends the sample and then notifies the
-//!   event; [`Subscriber::wait`] checks the buffer, then sleeps on the
-//!   event. Notifications are latched, so a sample sent between the check
-//!   and the sleep still wakes the sleeper; a notification of a sample
-//!   already read only causes one spurious re-check.
+//! - **A wake-up word beside each topic.** A publish-subscribe service alone
+//!   can only be polled. [`Publisher::publish`] sends the sample and then
+//!   advances the topic's sequence word (a futex in a small shared segment,
+//!   see the `wake` module); a blocking [`Subscriber::wait`] reads the
+//!   word, checks the buffer, and sleeps only while the word still holds
+//!   what it read, so a sample sent between the check and the sleep ends
+//!   the sleep at once. A wake-up for a sample already read only causes one
+//!   spurious re-check.
+//! - **The iceoryx2 event stays.** Each topic keeps its iceoryx2 event
+//!   service, notified when it has listeners, so iceoryx2's own tools and
+//!   bindings can still block on it ([`Subscriber::wait_on_iceoryx2_event`]
+//!   is that wait, kept for them and for the bench's comparison).
 //! - **Fixed iceoryx2 configuration.** Every node is created with iceoryx2's
 //!   built-in default configuration, not a config file found on the
 //!   machine, so that every process of the stack agrees on directories and
@@ -57,6 +63,7 @@ use crate::clock::monotonic_ns;
 use crate::error::BusError;
 use crate::names::{Qos, ServiceNames, Topic};
 use crate::samples::{VisionFrame, FRAME_PAYLOAD_BYTES};
+use crate::wake::{Wake, WakeWord};
 
 /// A type that can travel on the bus: `#[repr(C)]`, `Copy`, derived
 /// `ZeroCopySend`. Every type of [`samples`](crate::samples) is one.
@@ -66,9 +73,9 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> BusSample for T {}
 /// How a [`Subscriber`] waits for the next sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum WaitStrategy {
-    /// Sleep on the iceoryx2 event until the publisher notifies. Costs no
-    /// CPU while waiting; the wake-up goes through the scheduler (tens of
-    /// µs on a loaded machine).
+    /// Sleep on the topic's futex word until the publisher advances it.
+    /// Costs no CPU while waiting; the wake-up goes through the scheduler
+    /// (one system call on each side).
     #[default]
     Block,
     /// Poll the buffer in a busy loop with `spin_loop` hints. Lowest
@@ -150,6 +157,7 @@ impl Bus {
             event,
             publisher,
             notifier,
+            wake: open_wake(topic.name())?,
         })
     }
 
@@ -167,6 +175,7 @@ impl Bus {
             event,
             subscriber,
             listener: std::cell::OnceCell::new(),
+            wake: open_wake(topic.name())?,
         })
     }
 
@@ -384,6 +393,30 @@ fn event_error(service: &str, qos: Qos, e: EventOpenOrCreateError) -> BusError {
     }
 }
 
+/// The wake-up word of `service`, with an error that says what to check.
+fn open_wake(service: &str) -> Result<WakeWord, BusError> {
+    WakeWord::open(service).map_err(|e| {
+        let detail = format!(
+            "{e} ({}/{}); check that {} is writable by this user",
+            crate::wake::SEGMENT_DIR,
+            crate::wake::segment_name(service),
+            crate::wake::SEGMENT_DIR
+        );
+        if e.kind() == std::io::ErrorKind::PermissionDenied {
+            BusError::Permission {
+                service: service.to_owned(),
+                detail,
+            }
+        } else {
+            BusError::Transport {
+                action: "opening the wake-up word",
+                service: service.to_owned(),
+                detail,
+            }
+        }
+    })
+}
+
 fn capacity_or<T>(topic: &Topic<T>, action: &'static str, detail: String) -> BusError {
     if detail.contains("ExceedsMax") {
         BusError::Capacity {
@@ -406,6 +439,7 @@ pub struct Publisher<T: BusSample> {
     event: EventFactory,
     publisher: IoxPublisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
+    wake: WakeWord,
 }
 
 impl<T: BusSample> Debug for Publisher<T> {
@@ -422,11 +456,10 @@ impl<T: BusSample> Publisher<T> {
     /// woken subscriber always finds the sample). Returns the number of
     /// subscribers that received it.
     ///
-    /// The notification is a system call per listener; subscribers that
-    /// only spin never create a listener (see [`Subscriber::wait`]), so
-    /// when none exists the call is skipped and a spinning peer pays no
-    /// kernel entry. A listener created after the sample was sent is safe:
-    /// its owner checks the buffer after creating it, before sleeping.
+    /// The wake-up is one `futex` system call when a subscriber sleeps on
+    /// the topic and none otherwise, so a spinning peer costs no kernel
+    /// entry. The iceoryx2 event is notified only when something listens
+    /// on it (iceoryx2's tools; the stack's subscribers never do).
     pub fn publish(&self, value: T) -> Result<usize, BusError> {
         let err = |action, detail: String| BusError::Transport {
             action,
@@ -441,6 +474,22 @@ impl<T: BusSample> Publisher<T> {
             .write_payload(value)
             .send()
             .map_err(|e| err("sending a sample", e.to_string()))?;
+        self.wake_subscribers()?;
+        Ok(delivered)
+    }
+
+    /// After a send: advances the wake-up word (waking the subscribers that
+    /// sleep on it), and notifies the iceoryx2 event when something listens
+    /// on it.
+    fn wake_subscribers(&self) -> Result<(), BusError> {
+        let err = |action, detail: String| BusError::Transport {
+            action,
+            service: self.service.clone(),
+            detail,
+        };
+        self.wake
+            .notify()
+            .map_err(|e| err("waking the subscribers", e.to_string()))?;
         // Orders the send before the listener count, against the
         // subscriber's fence between creating its listener and checking its
         // buffer: at least one side sees the other (a store-load pair needs
@@ -451,7 +500,7 @@ impl<T: BusSample> Publisher<T> {
                 .notify()
                 .map_err(|e| err("notifying the event", e.to_string()))?;
         }
-        Ok(delivered)
+        Ok(())
     }
 
     /// Subscribers currently connected to the service (of every process).
@@ -550,16 +599,7 @@ impl Publisher<VisionFrame> {
                 .send()
                 .map_err(|e| err("sending a frame", e.to_string()))?
         };
-        // Orders the send before the listener count, against the
-        // subscriber's fence between creating its listener and checking its
-        // buffer: at least one side sees the other (a store-load pair needs
-        // a full fence on both sides, not just acquire/release).
-        core::sync::atomic::fence(core::sync::atomic::Ordering::SeqCst);
-        if self.event.dynamic_config().number_of_listeners() > 0 {
-            self.notifier
-                .notify()
-                .map_err(|e| err("notifying the event", e.to_string()))?;
-        }
+        self.wake_subscribers()?;
         Ok(delivered)
     }
 }
@@ -573,9 +613,10 @@ pub struct Subscriber<T: BusSample> {
     factory: PubSubFactory<ipc::Service, T, ()>,
     event: EventFactory,
     subscriber: IoxSubscriber<ipc::Service, T, ()>,
-    /// Created on the first blocking wait, so that a subscriber that only
-    /// spins costs its publisher no notification.
+    /// Created on the first wait on the iceoryx2 event, so that the
+    /// stack's subscribers cost their publishers no event notification.
     listener: std::cell::OnceCell<Listener<ipc::Service>>,
+    wake: WakeWord,
 }
 
 impl<T: BusSample> Debug for Subscriber<T> {
@@ -714,7 +755,35 @@ impl<T: BusSample> Subscriber<T> {
         Ok(self.listener.get_or_init(|| l))
     }
 
+    /// The stack's blocking wait, on the topic's futex word: read the word,
+    /// check the buffer, sleep only while the word is unchanged (the `wake`
+    /// module says why no wake-up can fall between check and sleep).
     fn block_until(&self, deadline_ns: u64) -> Result<WaitOutcome, BusError> {
+        loop {
+            let seen = self.wake.sequence();
+            if self.has_samples()? {
+                return Ok(WaitOutcome::Ready);
+            }
+            if monotonic_ns() >= deadline_ns {
+                return Ok(WaitOutcome::TimedOut);
+            }
+            match self.wake.wait(seen, deadline_ns) {
+                Ok(Wake::Changed | Wake::TimedOut) => {}
+                Ok(Wake::Interrupted) => return Ok(WaitOutcome::Interrupted),
+                Err(e) => return Err(self.err("waiting on the wake-up word", e.to_string())),
+            }
+        }
+    }
+
+    /// Waits like [`wait`](Self::wait) with [`WaitStrategy::Block`], but on
+    /// the topic's iceoryx2 event instead of its futex word: the wait the
+    /// stack used before, which a process using iceoryx2's own listener
+    /// sees. Kept for the bench, which measures both side by side; the
+    /// first call creates the listener, after which every publish also
+    /// notifies the event.
+    pub fn wait_on_iceoryx2_event(&self, timeout: Duration) -> Result<WaitOutcome, BusError> {
+        let timeout_ns = u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX);
+        let deadline_ns = monotonic_ns().saturating_add(timeout_ns);
         // Create the listener before the first check of the buffer: a
         // sample sent before it existed is then found by that check, and
         // one sent after notifies it.
@@ -805,6 +874,8 @@ pub struct CleanupReport {
     pub failed_dead_nodes: usize,
     /// Nodes whose state could not be read (another user, or damaged).
     pub inaccessible_nodes: usize,
+    /// Wake-up segments (in `/dev/shm`) that no live process held, removed.
+    pub removed_wake_segments: usize,
     /// One line per problem, saying what to do.
     pub warnings: Vec<String>,
 }
@@ -863,7 +934,23 @@ pub fn cleanup_stale_resources() -> Result<CleanupReport, BusError> {
     if !being_removed.is_empty() {
         await_removal_by_another(&being_removed, &mut report);
     }
+    remove_stale_wake_segments(&mut report);
     Ok(report)
+}
+
+/// Removes the wake-up segments no live process holds (their users' locks
+/// died with them); a segment in use is left alone.
+fn remove_stale_wake_segments(report: &mut CleanupReport) {
+    let dir = std::path::Path::new(crate::wake::SEGMENT_DIR);
+    match crate::wake::remove_stale_segments(dir) {
+        Ok(sweep) => report.removed_wake_segments += sweep.removed,
+        Err(e) => report.warnings.push(format!(
+            "cannot list {} for stale wake-up segments ({e}); remove its {}* files \
+             by hand when no stack runs",
+            dir.display(),
+            crate::wake::SEGMENT_PREFIX
+        )),
+    }
 }
 
 /// How long [`cleanup_stale_resources`] waits for another process to finish
