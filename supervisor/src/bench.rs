@@ -140,8 +140,12 @@ pub enum BenchError {
 pub enum Transport {
     /// iceoryx2 publish-subscribe, receiver spinning on the buffer.
     IoxSpin,
-    /// iceoryx2 publish-subscribe with an event, receiver blocking.
+    /// iceoryx2 publish-subscribe, receiver blocking on the topic's futex
+    /// word (the stack's default).
     IoxBlock,
+    /// iceoryx2 publish-subscribe, receiver blocking on the iceoryx2 event
+    /// (the stack's hand-off before the futex word).
+    IoxBlockEvent,
     /// iceoryx2, spin for `spin_ns` then block: the stack's hybrid.
     IoxSpinThenBlock,
     /// A blocking Unix domain socket.
@@ -152,9 +156,10 @@ pub enum Transport {
 
 impl Transport {
     /// Every transport, in report order.
-    pub const ALL: [Transport; 5] = [
+    pub const ALL: [Transport; 6] = [
         Transport::IoxSpin,
         Transport::IoxBlock,
+        Transport::IoxBlockEvent,
         Transport::IoxSpinThenBlock,
         Transport::Uds,
         Transport::Eventfd,
@@ -165,6 +170,7 @@ impl Transport {
         match self {
             Transport::IoxSpin => "iceoryx2-spin",
             Transport::IoxBlock => "iceoryx2-block",
+            Transport::IoxBlockEvent => "iceoryx2-block-event",
             Transport::IoxSpinThenBlock => "iceoryx2-spin-then-block",
             Transport::Uds => "uds",
             Transport::Eventfd => "eventfd",
@@ -175,7 +181,7 @@ impl Transport {
     pub fn strategy(self, spin_ns: u64) -> Option<WaitStrategy> {
         match self {
             Transport::IoxSpin => Some(WaitStrategy::Spin),
-            Transport::IoxBlock => Some(WaitStrategy::Block),
+            Transport::IoxBlock | Transport::IoxBlockEvent => Some(WaitStrategy::Block),
             Transport::IoxSpinThenBlock => Some(WaitStrategy::SpinThenBlock { spin_ns }),
             Transport::Uds | Transport::Eventfd => None,
         }
@@ -194,6 +200,7 @@ impl Transport {
     fn peer_arg(self) -> &'static str {
         match self {
             Transport::IoxSpin | Transport::IoxBlock | Transport::IoxSpinThenBlock => "iceoryx2",
+            Transport::IoxBlockEvent => "iceoryx2-event",
             Transport::Uds => "uds",
             Transport::Eventfd => "eventfd",
         }
@@ -271,6 +278,13 @@ impl BenchCase {
                 v.push(BenchCase::RoundTrip { transport, payload });
             }
         }
+        v.insert(
+            2,
+            BenchCase::RoundTrip {
+                transport: Transport::IoxBlockEvent,
+                payload: Payload::State,
+            },
+        );
         v.push(BenchCase::RoundTrip {
             transport: Transport::Eventfd,
             payload: Payload::Empty,
@@ -698,6 +712,11 @@ struct CaseRun<'a> {
     /// `cycle_done`.
     interleave: bool,
     cycle_done: Vec<(CycleKind, cycle::CycleResult)>,
+    /// Every blocking hand-off of `roundtrip::HANDOFF_GROUP` in the list:
+    /// run them interleaved in slices; the later ones find their results
+    /// in `handoff_done`.
+    handoff_interleave: bool,
+    handoff_done: Vec<(Transport, roundtrip::RoundTripResult)>,
 }
 
 impl<'a> CaseRun<'a> {
@@ -722,6 +741,12 @@ impl<'a> CaseRun<'a> {
             interleave: cases.contains(&BenchCase::Cycle(CycleKind::Periodic))
                 && cases.contains(&BenchCase::Cycle(CycleKind::Bare)),
             cycle_done: Vec::new(),
+            handoff_interleave: roundtrip::HANDOFF_GROUP
+                .iter()
+                .all(|&(transport, payload)| {
+                    cases.contains(&BenchCase::RoundTrip { transport, payload })
+                }),
+            handoff_done: Vec::new(),
         }
     }
 
@@ -771,7 +796,7 @@ impl<'a> CaseRun<'a> {
             peer_exe: self.peer_exe,
             tag: &tag,
         };
-        let r = roundtrip::run(&plan, self.pb)?;
+        let r = self.round_trip_result(&plan)?;
         let count = r.hist.len();
         if count != opts.samples {
             return Err(BenchError::Case {
@@ -797,6 +822,58 @@ impl<'a> CaseRun<'a> {
             stack_role: None,
         });
         Ok(())
+    }
+
+    /// The result of round trip `plan`: run alone, or, for a blocking
+    /// hand-off, kept from (or run now with) the interleaved slices of the
+    /// whole hand-off group.
+    fn round_trip_result(
+        &mut self,
+        plan: &roundtrip::RoundTripPlan<'_>,
+    ) -> Result<roundtrip::RoundTripResult, BenchError> {
+        let in_group = roundtrip::HANDOFF_GROUP
+            .iter()
+            .any(|&(t, p)| t == plan.transport && p == plan.payload);
+        if !(self.handoff_interleave && in_group) {
+            return roundtrip::run(plan, self.pb);
+        }
+        if let Some(k) = self
+            .handoff_done
+            .iter()
+            .position(|(t, _)| *t == plan.transport)
+        {
+            return Ok(self.handoff_done.swap_remove(k).1);
+        }
+        let ids: Vec<String> = roundtrip::HANDOFF_GROUP
+            .iter()
+            .map(|&(transport, payload)| BenchCase::RoundTrip { transport, payload }.id())
+            .collect();
+        let tags: Vec<String> = ids.iter().map(|id| format!("{}-{id}", plan.tag)).collect();
+        let plans: Vec<roundtrip::RoundTripPlan<'_>> = roundtrip::HANDOFF_GROUP
+            .iter()
+            .zip(ids.iter().zip(&tags))
+            .map(
+                |(&(transport, payload), (id, tag))| roundtrip::RoundTripPlan {
+                    case: id,
+                    transport,
+                    payload,
+                    tag,
+                    ..*plan
+                },
+            )
+            .collect();
+        let slices = if self.opts.quick { 5 } else { 10 };
+        let mut results = roundtrip::run_interleaved(&plans, slices, self.pb)?;
+        let mine = results.remove(
+            plans
+                .iter()
+                .position(|p| p.transport == plan.transport)
+                .expect("the plan is in its group"),
+        );
+        let others = plans.iter().filter(|p| p.transport != plan.transport);
+        self.handoff_done
+            .extend(others.map(|p| p.transport).zip(results));
+        Ok(mine)
     }
 
     /// Case 2: the cycle loop `kind`, with the other loop when both run.

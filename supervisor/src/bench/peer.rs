@@ -25,6 +25,7 @@ use super::payload::{
     stamp, word_buffer, BenchFrame, FRAME_WORDS,
 };
 use super::proc::process_cpu_s;
+use super::roundtrip::EventStateEnd;
 use super::sock::{
     as_bytes, as_bytes_mut, efd_read, efd_write, recv_msg, send_msg, set_recv_timeout, SockKind,
 };
@@ -46,6 +47,8 @@ struct Args {
 #[derive(Clone, Copy, ValueEnum)]
 enum TransportArg {
     Iceoryx2,
+    /// iceoryx2 state topics, waiting on the iceoryx2 event.
+    Iceoryx2Event,
     Uds,
     Eventfd,
 }
@@ -215,6 +218,20 @@ fn roundtrip(
                 got: None,
             })?
         }
+        (TransportArg::Iceoryx2Event, PayloadArg::State) => {
+            let tx = ServiceNames::new(&need(tx, "tx")?).map_err(|e| e.to_string())?;
+            let rx = ServiceNames::new(&need(rx, "rx")?).map_err(|e| e.to_string())?;
+            let bus = Bus::open(tx.instance(), "peer").map_err(|e| e.to_string())?;
+            serve(&mut EventStateEnd::new(
+                bus.publisher(&tx.plant_state())
+                    .map_err(|e| e.to_string())?,
+                bus.subscriber(&rx.plant_state())
+                    .map_err(|e| e.to_string())?,
+            ))?
+        }
+        (TransportArg::Iceoryx2Event, _) => {
+            return Err("iceoryx2-event runs with the state payload only".into())
+        }
         (TransportArg::Iceoryx2, PayloadArg::None) => {
             return Err("an iceoryx2 case needs a payload".into())
         }
@@ -282,6 +299,31 @@ impl EchoSide for StateEnd {
 
     fn reply(&mut self, _seq: u64, kind: u64) -> Result<(), String> {
         // The echo is make_state(seq) with the kind: whole on every message.
+        self.out.watchdog_trips = kind;
+        self.send()?;
+        Ok(())
+    }
+}
+
+impl EchoSide for EventStateEnd {
+    fn prepare(&mut self, seq: u64) -> Result<(), String> {
+        self.out = make_state(seq, kind::NORMAL);
+        Ok(())
+    }
+
+    fn receive(&mut self) -> Result<(u64, u64), String> {
+        if self.wait_receive(SLICE, SLICES)? {
+            read_state_header(&self.got)
+        } else {
+            Err("no message for 30 s".into())
+        }
+    }
+
+    fn verify_body(&mut self, seq: u64) -> Result<(), String> {
+        check_state(&self.got, seq, self.got.watchdog_trips, true)
+    }
+
+    fn reply(&mut self, _seq: u64, kind: u64) -> Result<(), String> {
         self.out.watchdog_trips = kind;
         self.send()?;
         Ok(())

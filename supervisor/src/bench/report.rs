@@ -273,6 +273,7 @@ impl Comparisons {
                         key,
                         1.5,
                     );
+                    self.s2a_over_handoff_and_compute(measured, &m.row, rt);
                 }
                 Some(StackRole::WakeUp) => {
                     let key = format!("{}_p99_over_bare_p99", snake(&m.row.name));
@@ -292,6 +293,27 @@ impl Comparisons {
                 1.5,
             );
         }
+    }
+
+    /// Sensor-to-actuator against what it is made of: the hand-off round
+    /// trip of its strategy plus the controller's compute (both p50).
+    fn s2a_over_handoff_and_compute(&mut self, measured: &[Measured], s2a: &CaseRow, rt: &str) {
+        let key = format!("{}_p50_over_roundtrip_plus_compute_p50", snake(&s2a.name));
+        let compute = measured
+            .iter()
+            .find(|x| x.row.name == "stack-controller-compute")
+            .map(|x| x.row.p50_ns);
+        if let (Some(r), Some(c)) = (find(measured, rt, Payload::State.bytes()), compute) {
+            self.put(&key, s2a.p50_ns, r.p50_ns + c);
+        }
+        self.target(
+            format!(
+                "{} p50 / ({rt} state round trip p50 + controller compute p50)",
+                s2a.name
+            ),
+            key,
+            1.5,
+        );
     }
 
     /// The ratios, and each target met, missed or not measured.

@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use hand_bus::{monotonic_ns, Bus, ServiceNames, WaitStrategy};
+use hand_bus::{monotonic_ns, Bus, PlantState, ServiceNames, WaitOutcome, WaitStrategy};
 use hdrhistogram::Histogram;
 use indicatif::ProgressBar;
 
@@ -88,6 +88,10 @@ pub(super) fn run(
     match (plan.transport, plan.payload) {
         (Transport::Eventfd, _) => run_eventfd(plan, args, pb),
         (Transport::Uds, _) => run_uds(plan, args, pb),
+        (Transport::IoxBlockEvent, Payload::State) => run_iox_state_event(plan, args, pb),
+        (Transport::IoxBlockEvent, _) => Err(BenchError::Options(
+            "iceoryx2-block-event runs with the state sample only".into(),
+        )),
         (_, Payload::State) => run_iox_state(plan, args, pb),
         (_, Payload::Frame) => run_iox_frame(plan, args, pb),
         (_, Payload::Empty) => Err(BenchError::Options(format!(
@@ -211,6 +215,105 @@ fn run_iox_state(
     drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
 }
 
+/// The state sample over `hand_bus`, both ends blocking on the topics'
+/// iceoryx2 events instead of their futex words: the stack's hand-off
+/// before the futex, measured beside it.
+fn run_iox_state_event(
+    plan: &RoundTripPlan<'_>,
+    mut args: Vec<String>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let ping = ServiceNames::new(&format!("{}-ping", plan.tag))?;
+    let pong = ServiceNames::new(&format!("{}-pong", plan.tag))?;
+    let bus = Bus::open(ping.instance(), "bench")?;
+    let tx = bus.publisher(&ping.plant_state())?;
+    let rx = bus.subscriber(&pong.plant_state())?;
+    args.extend([
+        "--tx".to_owned(),
+        pong.instance().to_owned(),
+        "--rx".to_owned(),
+        ping.instance().to_owned(),
+    ]);
+    let peer = spawn_connected(plan, &args, || {
+        tx.subscriber_count() >= 1 && rx.publisher_count() >= 1
+    })?;
+    let mut side = EventStateEnd::new(tx, rx);
+    let detail = "hand_bus Publisher/Subscriber on plant_state topics, both ends blocking on the iceoryx2 event (Subscriber::wait_on_iceoryx2_event: ppoll on the listener's socket, then its try_wait), the stack's hand-off before the futex word".to_owned();
+    drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+}
+
+/// One end of the state ping-pong that waits on the iceoryx2 event.
+pub(super) struct EventStateEnd {
+    tx: hand_bus::Publisher<PlantState>,
+    rx: hand_bus::Subscriber<PlantState>,
+    /// The sample to send next.
+    pub out: PlantState,
+    /// The sample received last.
+    pub got: PlantState,
+}
+
+impl EventStateEnd {
+    pub(super) fn new(
+        tx: hand_bus::Publisher<PlantState>,
+        rx: hand_bus::Subscriber<PlantState>,
+    ) -> Self {
+        Self {
+            tx,
+            rx,
+            out: PlantState::default(),
+            got: PlantState::default(),
+        }
+    }
+
+    /// Publishes `out`; how many subscribers it reached.
+    #[inline]
+    pub(super) fn send(&self) -> Result<usize, String> {
+        self.tx.publish(self.out).map_err(|e| e.to_string())
+    }
+
+    /// Waits up to `slices` times `slice` on the event and keeps the sample
+    /// in `got` (true), or none came (false).
+    #[inline]
+    pub(super) fn wait_receive(&mut self, slice: Duration, slices: u32) -> Result<bool, String> {
+        for _ in 0..slices {
+            let outcome = self
+                .rx
+                .wait_on_iceoryx2_event(slice)
+                .map_err(|e| e.to_string())?;
+            if outcome == WaitOutcome::Ready {
+                if let Some(s) = self.rx.receive().map_err(|e| e.to_string())? {
+                    self.got = s;
+                    return Ok(true);
+                }
+            }
+        }
+        Ok(false)
+    }
+}
+
+impl PingSide for EventStateEnd {
+    fn prepare(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        self.out = make_state(seq, kind);
+        Ok(())
+    }
+
+    #[inline]
+    fn exchange(&mut self) -> Result<(), String> {
+        if self.send()? == 0 {
+            return Err("the peer's subscriber is gone".into());
+        }
+        if self.wait_receive(WAIT_SLICE, WAIT_SLICES)? {
+            Ok(())
+        } else {
+            Err("no echo within 10 s".into())
+        }
+    }
+
+    fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String> {
+        check_state(&self.got, seq, kind, kind & kind::CHECK != 0)
+    }
+}
+
 /// The frame over iceoryx2 directly, written in the loan.
 fn run_iox_frame(
     plan: &RoundTripPlan<'_>,
@@ -240,6 +343,85 @@ fn run_iox_frame(
         strategy_text(strategy)
     );
     drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+}
+
+/// The blocking hand-offs compared in interleaved slices: the stack's
+/// futex word, the iceoryx2 event, and the eventfd floor.
+pub(super) const HANDOFF_GROUP: [(Transport, Payload); 3] = [
+    (Transport::IoxBlock, Payload::State),
+    (Transport::IoxBlockEvent, Payload::State),
+    (Transport::Eventfd, Payload::Empty),
+];
+
+/// Runs `plans` in `slices` rounds, each round one slice of every plan in
+/// turn (a fresh peer per slice, each with the plan's warm-up), so that
+/// the cases see the same machine; merges each plan's slices and adds the
+/// medians of the slices' p50 and p99 to its detail. `plans[i].samples` is
+/// split over the slices; the merged histogram holds exactly that many.
+pub(super) fn run_interleaved(
+    plans: &[RoundTripPlan<'_>],
+    slices: u64,
+    pb: &ProgressBar,
+) -> Result<Vec<RoundTripResult>, BenchError> {
+    let slices = slices.max(1);
+    let mut merged: Vec<Option<RoundTripResult>> = plans.iter().map(|_| None).collect();
+    let mut figures: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); plans.len()];
+    for k in 0..slices {
+        for (i, plan) in plans.iter().enumerate() {
+            let n = plan.samples / slices + u64::from(k < plan.samples % slices);
+            let tag = format!("{}-s{k}", plan.tag);
+            let slice = RoundTripPlan {
+                samples: n,
+                tag: &tag,
+                ..*plan
+            };
+            let r = run(&slice, pb)?;
+            figures[i]
+                .0
+                .push(r.hist.value_at_quantile(0.5) as f64 / 1e3);
+            figures[i]
+                .1
+                .push(r.hist.value_at_quantile(0.99) as f64 / 1e3);
+            merged[i] = Some(match merged[i].take() {
+                None => r,
+                Some(mut m) => {
+                    m.hist.add(&r.hist).map_err(|e| BenchError::Case {
+                        case: plan.case.to_owned(),
+                        detail: format!("merging slice {k}: {e}"),
+                    })?;
+                    m.cpu_bench_s += r.cpu_bench_s;
+                    m.cpu_peer_s += r.cpu_peer_s;
+                    m.wall_s += r.wall_s;
+                    m
+                }
+            });
+        }
+    }
+    Ok(merged
+        .into_iter()
+        .zip(figures)
+        .map(|(m, (p50, p99))| {
+            let mut m = m.expect("every plan ran at least one slice");
+            m.detail = format!(
+                "{}; {slices} slices interleaved with the other blocking hand-offs, slice medians p50 {:.2} µs, p99 {:.2} µs",
+                m.detail,
+                median(p50),
+                median(p99)
+            );
+            m
+        })
+        .collect())
+}
+
+/// The median of `v` (the mean of the middle two for an even count).
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => v[n / 2],
+        _ => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
 }
 
 fn result(
@@ -272,7 +454,7 @@ fn strategy_args(strategy: WaitStrategy) -> Vec<String> {
 fn strategy_text(strategy: WaitStrategy) -> String {
     match strategy {
         WaitStrategy::Spin => "both ends spin on the buffer".into(),
-        WaitStrategy::Block => "both ends block on the iceoryx2 event".into(),
+        WaitStrategy::Block => "both ends block on the topics' futex words".into(),
         WaitStrategy::SpinThenBlock { spin_ns } => {
             format!(
                 "both ends spin {} µs, then block on the event",
