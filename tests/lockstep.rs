@@ -124,3 +124,30 @@ fn a_lost_grasp_stops_lockstep_where_simulate_stops() {
     assert_identical_timeseries(run_out, sim_out, rows);
     assert!(run.stderr.contains("grasp lost"), "{}", run.stderr);
 }
+
+/// The blocking hand-off's wake-up segments (one per topic, in /dev/shm)
+/// live as long as their ports: a finished run leaves none of its own.
+#[test]
+fn a_finished_lockstep_run_leaves_no_wake_up_segment() {
+    let dir = TempDir::new("ls-wake");
+    let instance = unique_instance("ls-wake");
+    let out = dir.join("run");
+    let args = run_args(&out, "lockstep", "1", None, &instance);
+    let finished = run_supervisor(&strs(&args), &[]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    assert_eq!(summary(&out)["run"]["rows_written"], 1000);
+    let names = hand_bus::ServiceNames::new(&instance).unwrap();
+    let topics = [
+        names.plant_state().name().to_owned(),
+        names.plant_record().name().to_owned(),
+        names.vision_estimate().name().to_owned(),
+        names.controller_command().name().to_owned(),
+        names.supervisor_control().name().to_owned(),
+    ];
+    let left: Vec<_> = topics
+        .iter()
+        .map(|t| hand_bus::wake_segment_path(t))
+        .filter(|p| p.exists())
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}

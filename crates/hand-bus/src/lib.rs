@@ -77,3 +77,4 @@ pub use transport::{
     cleanup_stale_resources, Bus, BusSample, CleanupReport, Publisher, Subscriber, WaitOutcome,
     WaitStrategy,
 };
+pub use wake::segment_path as wake_segment_path;

@@ -417,6 +417,9 @@ fn cleanup_removes_what_a_crashed_process_left() {
     // the report's counts are not asserted; the effect is.)
     let report = cleanup_stale_resources().unwrap();
     assert_eq!(report.failed_dead_nodes, 0, "{report:?}");
+    // Its wake-up segment, which no live process holds, is gone too.
+    let segment = wake_segment_path(&format!("{instance}/plant/state"));
+    assert!(!segment.exists(), "{segment:?} outlived the cleanup");
 
     // …and after the cleanup the name is free for any layout.
     let bus = Bus::open(&instance, "new-build").unwrap();
@@ -424,6 +427,76 @@ fn cleanup_removes_what_a_crashed_process_left() {
         Topic::new(bus.names().plant_state().name().to_owned(), Qos::STREAM);
     let sub = bus.subscriber(&other_layout).unwrap();
     assert_eq!(sub.publisher_count(), 0, "the dead publisher is gone");
+}
+
+/// How many round trips the cross-process echo makes.
+const ECHOES: u64 = 500;
+
+/// Not a test by itself: run as a child process by
+/// `blocking_hand_off_between_processes_loses_no_wake_up`. It answers each
+/// of [`ECHOES`] states with its command, blocking on the futex word.
+#[test]
+#[ignore = "helper run in a child process"]
+fn echo_helper() {
+    let Ok(instance) = std::env::var("HAND_BUS_ECHO_INSTANCE") else {
+        return;
+    };
+    let bus = Bus::open(&instance, "echo").unwrap();
+    let states = bus.subscriber(&bus.names().plant_state()).unwrap();
+    let commands = bus.publisher(&bus.names().controller_command()).unwrap();
+    for k in 0..ECHOES {
+        let s = states
+            .wait_receive(WaitStrategy::Block, PATIENCE)
+            .unwrap()
+            .unwrap_or_else(|| panic!("state {k} never woke the echo"));
+        assert_eq!(s, state(k), "state {k}");
+        assert_eq!(commands.publish(command_for(&s, k)).unwrap(), 1);
+    }
+}
+
+/// Both ends block on the futex words of segments shared by two
+/// processes: every one of [`ECHOES`] round trips completes with its exact
+/// values, so no wake-up was lost across the process boundary; and the
+/// last user removes each segment.
+#[test]
+fn blocking_hand_off_between_processes_loses_no_wake_up() {
+    let instance = unique_instance("echo");
+    let bus = Bus::open(&instance, "plant").unwrap();
+    let states = bus.publisher(&bus.names().plant_state()).unwrap();
+    let commands = bus.subscriber(&bus.names().controller_command()).unwrap();
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "shm_tests::echo_helper",
+            "--exact",
+            "--ignored",
+            "--test-threads=1",
+        ])
+        .env("HAND_BUS_ECHO_INSTANCE", &instance)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let began = std::time::Instant::now();
+    while states.subscriber_count() == 0 || commands.publisher_count() == 0 {
+        assert!(began.elapsed() < PATIENCE, "the echo never connected");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    for k in 0..ECHOES {
+        let s = state(k);
+        assert_eq!(states.publish(s).unwrap(), 1);
+        let c = commands
+            .wait_receive(WaitStrategy::Block, PATIENCE)
+            .unwrap()
+            .unwrap_or_else(|| panic!("command {k} never woke the plant"));
+        assert_eq!(c, command_for(&s, k), "command {k}");
+    }
+    assert!(child.wait().unwrap().success(), "the echo failed");
+    let segment = wake_segment_path(states.service_name());
+    assert!(segment.exists(), "this process still holds {segment:?}");
+    drop((states, commands));
+    assert!(
+        !segment.exists(),
+        "the last user did not remove {segment:?}"
+    );
 }
 
 /// A frame is rendered in place into the loan and read in place by the

@@ -58,6 +58,12 @@ pub(crate) fn segment_name(service: &str) -> String {
     format!("{SEGMENT_PREFIX}{}", service.replace('/', "."))
 }
 
+/// Where the wake-up segment of service `service` lives (for tools and
+/// tests that check what a run leaves behind).
+pub fn segment_path(service: &str) -> PathBuf {
+    Path::new(SEGMENT_DIR).join(segment_name(service))
+}
+
 /// The shared words. Zero-filled by `ftruncate` when the file is created,
 /// which is the valid initial state.
 #[repr(C, align(64))]
@@ -105,7 +111,7 @@ impl core::fmt::Debug for WakeWord {
 impl WakeWord {
     /// Opens (or creates) the segment of `service` in [`SEGMENT_DIR`].
     pub(crate) fn open(service: &str) -> io::Result<Self> {
-        Self::open_at(&Path::new(SEGMENT_DIR).join(segment_name(service)))
+        Self::open_at(&segment_path(service))
     }
 
     /// Opens (or creates) the segment at `path`, holding a shared lock on
