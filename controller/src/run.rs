@@ -119,20 +119,40 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     Ok(done)
 }
 
-/// Waits for the next state (oldest first). `None` on stop or on the
-/// plant's `STOPPING` state.
-fn next_state(
-    states: &Subscriber<PlantState>,
+/// Lockstep: the next state, oldest first; `None` on stop or on the
+/// plant's `STOPPING` state. While vision is due to answer the state
+/// expected next, this sleeps on vision's estimate topic, not on the state
+/// topic: vision publishes its answer to state k only after the plant
+/// published k, so that one wake-up finds both, where sleeping on the
+/// state woke this process twice per sample (for the state, then again
+/// for the estimate). It sleeps on the state topic where vision will not
+/// answer: vision down at `expected`, the plant's last state (`STOPPING`,
+/// after `total`), or an estimate already waiting. A state vision does not
+/// answer after all (a lost grasp's `STOPPING`) is found at the wait's
+/// time out; the values are the same either way.
+fn next_state_lockstep(
+    ports: &Ports,
+    plan: &FaultPlan,
+    (expected, total): (u64, u64),
     strategy: hand_bus::WaitStrategy,
 ) -> Result<Option<PlantState>, ChildError> {
     loop {
-        if let Some(s) = states.receive()? {
+        if let Some(s) = ports.states.receive()? {
             return Ok((!s.has_flag(PlantState::STOPPING)).then_some(s));
         }
         if stop_requested() {
             return Ok(None);
         }
-        states.wait(strategy, Duration::from_millis(100))?;
+        let vision_answers = expected < total
+            && !matches!(
+                plan.activity(FaultProcess::Vision, expected),
+                Activity::Down { .. }
+            );
+        if vision_answers && !ports.estimates.has_samples()? {
+            ports.estimates.wait(strategy, Duration::from_millis(100))?;
+        } else {
+            ports.states.wait(strategy, Duration::from_millis(100))?;
+        }
     }
 }
 
@@ -225,8 +245,11 @@ fn lockstep(
     let mut newest: Option<VisionEstimate> = None;
     let mut seen: Option<u64> = None;
     let mut resumed = false;
-    while let Some(state) = next_state(&ports.states, strategy)? {
+    let total = cfg.total_samples();
+    let mut expected = 0;
+    while let Some(state) = next_state_lockstep(ports, &plan, (expected, total), strategy)? {
         let k = state.seq;
+        expected = k + 1;
         if back_from.as_ref().is_some_and(|w| k < w.end) {
             continue; // still down: the plant holds these samples
         }
