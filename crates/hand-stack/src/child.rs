@@ -490,12 +490,11 @@ pub fn apply_realtime(
     }
 }
 
-/// Gets a subscriber ready to block, at start-up: the bus creates a
-/// subscriber's event listener on its first blocking wait (a subscriber
-/// that only spins never needs one), and creating it allocates, as does
-/// the publisher's first notification after a new listener appeared. A
-/// zero-timeout blocking wait here does both before the run, so that the
-/// cycles do not. Nothing to do for [`WaitStrategy::Spin`].
+/// Gets a subscriber ready to block, at start-up: a zero-timeout blocking
+/// wait runs the blocking path once before the run (the wake-up word is
+/// mapped when the subscriber is opened, so nothing in it allocates today;
+/// this keeps any first-use cost of a wait out of the cycles). Nothing to
+/// do for [`WaitStrategy::Spin`].
 pub fn prepare_wait<T: hand_bus::BusSample>(
     sub: &Subscriber<T>,
     strategy: WaitStrategy,
