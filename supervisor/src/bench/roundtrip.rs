@@ -340,7 +340,9 @@ fn run_iox_frame(
     };
     let detail = format!(
         "iceoryx2 loan_uninit, written in place, send + notify; {}",
-        strategy_text(strategy)
+        // The frame's ports wait on their iceoryx2 event, not on hand_bus's
+        // futex word.
+        strategy_text(strategy).replace("the topics' futex words", "the iceoryx2 event")
     );
     drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
 }
