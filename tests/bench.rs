@@ -58,6 +58,7 @@ fn quick_bench_writes_a_consistent_report() {
             expected.push((format!("{t}-{p}"), SAMPLES));
         }
     }
+    expected.push(("iceoryx2-block-event-state".into(), SAMPLES));
     expected.push(("eventfd".into(), SAMPLES));
     expected.push(("periodic-cycle".into(), opts.cycles()));
     expected.push(("bare-loop".into(), opts.cycles()));
@@ -102,6 +103,21 @@ fn quick_bench_writes_a_consistent_report() {
         );
         let hgrm = out.join(format!("{id}.hgrm"));
         assert_eq!(hgrm_total_count(&hgrm), *count, "{}", hgrm.display());
+    }
+    // The blocking hand-offs ran in interleaved slices, merged to exactly
+    // the samples asked for (checked above).
+    for id in [
+        "iceoryx2-block-state",
+        "iceoryx2-block-event-state",
+        "eventfd",
+    ] {
+        let c = cases.iter().find(|c| c["id"] == id).unwrap();
+        assert!(
+            c["detail"]
+                .as_str()
+                .is_some_and(|d| d.contains("slices interleaved")),
+            "{id}: {c}"
+        );
     }
     let state_bytes = std::mem::size_of::<hand_bus::PlantState>() as u64;
     for (id, bytes) in [
