@@ -29,6 +29,24 @@ fn u(v: &Value, k: &str) -> u64 {
         .unwrap_or_else(|| panic!("{k} missing or not an integer in {v}"))
 }
 
+/// The blocking hand-offs ran in interleaved slices (their counts, merged
+/// to exactly the samples asked for, are checked with every case).
+fn assert_handoffs_interleaved(cases: &[Value]) {
+    for id in [
+        "iceoryx2-block-state",
+        "iceoryx2-block-event-state",
+        "eventfd",
+    ] {
+        let c = cases.iter().find(|c| c["id"] == id).unwrap();
+        assert!(
+            c["detail"]
+                .as_str()
+                .is_some_and(|d| d.contains("slices interleaved")),
+            "{id}: {c}"
+        );
+    }
+}
+
 #[test]
 fn quick_bench_writes_a_consistent_report() {
     let _serial = serial();
@@ -104,21 +122,7 @@ fn quick_bench_writes_a_consistent_report() {
         let hgrm = out.join(format!("{id}.hgrm"));
         assert_eq!(hgrm_total_count(&hgrm), *count, "{}", hgrm.display());
     }
-    // The blocking hand-offs ran in interleaved slices, merged to exactly
-    // the samples asked for (checked above).
-    for id in [
-        "iceoryx2-block-state",
-        "iceoryx2-block-event-state",
-        "eventfd",
-    ] {
-        let c = cases.iter().find(|c| c["id"] == id).unwrap();
-        assert!(
-            c["detail"]
-                .as_str()
-                .is_some_and(|d| d.contains("slices interleaved")),
-            "{id}: {c}"
-        );
-    }
+    assert_handoffs_interleaved(cases);
     let state_bytes = std::mem::size_of::<hand_bus::PlantState>() as u64;
     for (id, bytes) in [
         ("uds-state", state_bytes),
