@@ -54,6 +54,7 @@ mod names;
 mod rt;
 mod telemetry;
 mod transport;
+mod wake;
 
 #[cfg(test)]
 mod shm_tests;
@@ -76,3 +77,4 @@ pub use transport::{
     cleanup_stale_resources, Bus, BusSample, CleanupReport, Publisher, Subscriber, WaitOutcome,
     WaitStrategy,
 };
+pub use wake::segment_path as wake_segment_path;
