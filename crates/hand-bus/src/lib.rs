@@ -68,8 +68,9 @@ pub use lock::{lock_dir, RoleLock};
 pub use names::{Qos, ServiceNames, Topic, DEFAULT_INSTANCE, MAX_INSTANCE_LEN};
 pub use rt::{apply_rt, cpu_dma_latency_in_force, RtConfig, RtReport};
 pub use samples::{
-    ControlReply, ControlRequest, CycleTelemetry, PlantRecord, PlantState, ProcessKind,
-    TorqueCommand, VisionEstimate, VisionFrame, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,
+    ControlReply, ControlRequest, CycleTelemetry, HistogramAggregate, PlantRecord, PlantState,
+    ProcessAggregate, ProcessKind, StackAggregates, TorqueCommand, VisionEstimate, VisionFrame,
+    AGGREGATE_HISTOGRAMS, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,
 };
 pub use telemetry::TelemetryPublisher;
 pub use transport::{

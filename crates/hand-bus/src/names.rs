@@ -13,7 +13,7 @@ use core::marker::PhantomData;
 use crate::error::BusError;
 use crate::samples::{
     ControlReply, ControlRequest, CycleTelemetry, PlantRecord, PlantState, ProcessKind,
-    TorqueCommand, VisionEstimate, VisionFrame,
+    StackAggregates, TorqueCommand, VisionEstimate, VisionFrame,
 };
 
 /// Instance used when the operator gives none.
@@ -83,6 +83,17 @@ impl Qos {
         subscriber_buffer: 16,
         history: 0,
         max_publishers: 2,
+        max_subscribers: 4,
+        max_nodes: 16,
+    };
+
+    /// The supervisor's aggregates, once a second, for the live viewers
+    /// (`supervisor top`, at most four at once): a viewer wants the newest
+    /// snapshot, and history 1 hands it at once to one that attaches.
+    pub const AGGREGATES: Qos = Qos {
+        subscriber_buffer: 2,
+        history: 1,
+        max_publishers: 1,
         max_subscribers: 4,
         max_nodes: 16,
     };
@@ -218,6 +229,15 @@ impl ServiceNames {
         Topic::new(self.name(ProcessKind::Supervisor, "control"), Qos::CONTROL)
     }
 
+    /// `<instance>/supervisor/aggregates`: the supervisor's
+    /// [`StackAggregates`], once a second.
+    pub fn supervisor_aggregates(&self) -> Topic<StackAggregates> {
+        Topic::new(
+            self.name(ProcessKind::Supervisor, "aggregates"),
+            Qos::AGGREGATES,
+        )
+    }
+
     /// `<instance>/<process>/control_reply`: the [`ControlReply`]s of the
     /// process that handles control requests (vision).
     pub fn control_reply(&self, process: ProcessKind) -> Topic<ControlReply> {
@@ -270,6 +290,10 @@ mod tests {
             n.control_reply(ProcessKind::Vision).name(),
             "hand/vision/control_reply"
         );
+        assert_eq!(
+            n.supervisor_aggregates().name(),
+            "hand/supervisor/aggregates"
+        );
         assert_eq!(n.plant_state().qos(), Qos::STREAM);
         assert_eq!(n.telemetry(ProcessKind::Plant).qos(), Qos::TELEMETRY);
     }
@@ -313,6 +337,7 @@ mod tests {
             Qos::TELEMETRY,
             Qos::CONTROL,
             Qos::FRAME,
+            Qos::AGGREGATES,
         ] {
             assert!(q.history <= q.subscriber_buffer);
             assert!(q.subscriber_buffer >= 1 && q.max_subscribers >= 1);

@@ -602,6 +602,143 @@ impl core::fmt::Debug for VisionFrame {
     }
 }
 
+/// Names of the histograms of [`StackAggregates::histograms`], in its
+/// order (each is `histograms/NAME.hgrm` of the run's report).
+pub const AGGREGATE_HISTOGRAMS: [&str; 8] = [
+    "plant_wakeup",
+    "vision_wakeup",
+    "controller_wakeup",
+    "plant_compute",
+    "vision_compute",
+    "controller_compute",
+    "sensor_to_actuator",
+    "estimate_age",
+];
+
+/// What the supervisor knows of one child process, in a [`StackAggregates`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("hand_bus::ProcessAggregate@v2")]
+#[repr(C)]
+pub struct ProcessAggregate {
+    /// One of the `ProcessAggregate::STATE_*` values.
+    pub state: u32,
+    /// 1 when the process obtained SCHED_FIFO, 0 otherwise.
+    pub fifo_granted: u32,
+    /// Cycles whose telemetry the supervisor recorded (the report's
+    /// `processes.NAME.telemetry_records`).
+    pub cycles: u64,
+    /// Deadline misses (overruns) it reported.
+    pub deadline_misses: u64,
+    /// Cycles whose telemetry never came.
+    pub sequence_gaps: u64,
+    /// Times it was restarted.
+    pub restarts: u64,
+    /// Plant: watchdog trips; others: 0.
+    pub watchdog_trips: u64,
+    /// Plant: episodes on its hold (no fresh command); others: 0.
+    pub hold_episodes: u64,
+    /// Times it went silent (no telemetry for the heartbeat timeout).
+    pub silences: u64,
+}
+
+impl ProcessAggregate {
+    /// Started, not yet `READY`.
+    pub const STATE_STARTING: u32 = 0;
+    /// Running and heard from.
+    pub const STATE_RUNNING: u32 = 1;
+    /// No telemetry for the heartbeat timeout (held, not killed).
+    pub const STATE_SILENT: u32 = 2;
+    /// Exited; restarted if the policy allows.
+    pub const STATE_DOWN: u32 = 3;
+    /// Stopped at the end of the run.
+    pub const STATE_STOPPED: u32 = 4;
+
+    /// The state as a word for displays.
+    pub const fn state_text(&self) -> &'static str {
+        match self.state {
+            Self::STATE_STARTING => "starting",
+            Self::STATE_RUNNING => "running",
+            Self::STATE_SILENT => "silent",
+            Self::STATE_DOWN => "down",
+            Self::STATE_STOPPED => "stopped",
+            _ => "unknown",
+        }
+    }
+}
+
+/// One latency histogram in a [`StackAggregates`]: since the start and over
+/// the newest closed one-second interval, ns (0 when empty).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("hand_bus::HistogramAggregate@v2")]
+#[repr(C)]
+pub struct HistogramAggregate {
+    /// Values since the start.
+    pub count: u64,
+    /// Median since the start.
+    pub p50_ns: u64,
+    /// 99th percentile since the start.
+    pub p99_ns: u64,
+    /// Largest value since the start.
+    pub max_ns: u64,
+    /// The second of the run the last interval covers.
+    pub last_second: u64,
+    /// Values in the last interval.
+    pub last_count: u64,
+    /// Median of the last interval.
+    pub last_p50_ns: u64,
+    /// 99th percentile of the last interval.
+    pub last_p99_ns: u64,
+    /// Largest value of the last interval.
+    pub last_max_ns: u64,
+}
+
+/// The supervisor's aggregates of a running stack, published once a second
+/// on `<instance>/supervisor/aggregates` (and once more, flagged
+/// [`StackAggregates::PHASE_FINISHED`], with the report's own figures when
+/// the report is written), so that a viewer attaching mid-run sees the
+/// whole run.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("hand_bus::StackAggregates@v2")]
+#[repr(C)]
+pub struct StackAggregates {
+    /// Number of this snapshot, +1 per snapshot.
+    pub seq: u64,
+    /// The run's time by the plant (its newest state), ns.
+    pub run_time_ns: u64,
+    /// The run's configured length, ns.
+    pub duration_ns: u64,
+    /// Rows of the timeseries written so far.
+    pub rows_written: u64,
+    /// Per child: plant, vision, controller.
+    pub processes: [ProcessAggregate; 3],
+    /// Per histogram, in the order of [`AGGREGATE_HISTOGRAMS`].
+    pub histograms: [HistogramAggregate; 8],
+    /// The camera latency in force at the newest row, ms (NaN before one).
+    pub vision_delay_ms: f64,
+    /// The age of the estimate the controller used at the newest row, ms.
+    pub estimate_age_ms: f64,
+    /// The loop gain K from the model's static gain, s⁻¹ (NaN if none).
+    pub loop_gain_per_s: f64,
+    /// The predicted critical delay π/(2K), ms (NaN if none).
+    pub predicted_critical_delay_ms: f64,
+    /// `PHASE_*`.
+    pub phase: u32,
+    /// 0 real time, 1 lockstep.
+    pub mode: u32,
+    /// 0 STP, 1 integral.
+    pub controller: u32,
+    /// Always 0 (written, so no stale memory travels in the padding).
+    pub reserved: u32,
+}
+
+impl StackAggregates {
+    /// The run is recording.
+    pub const PHASE_RUNNING: u32 = 1;
+    /// The run is over and its report written; the figures are the
+    /// report's.
+    pub const PHASE_FINISHED: u32 = 2;
+}
+
 // Layout guards: a change of any sample type makes these fail to compile.
 // Bump LAYOUT_VERSION and the `type_name`s, then write the new sizes here.
 const _: () = assert!(core::mem::size_of::<PlantState>() == 7 * 8 + 3 * 8 + 16 * 8 + 4 * 8 + 8);
@@ -615,6 +752,12 @@ const _: () = assert!(core::mem::size_of::<CycleTelemetry>() == 9 * 8 + 8);
 const _: () = assert!(core::mem::size_of::<ControlRequest>() == 4 * 8);
 const _: () = assert!(core::mem::size_of::<ControlReply>() == 6 * 8 + 8);
 const _: () = assert!(core::mem::size_of::<VisionFrame>() == 2 * 8 + 2 * 4 + FRAME_PAYLOAD_BYTES);
+const _: () = assert!(core::mem::size_of::<ProcessAggregate>() == 2 * 4 + 7 * 8);
+const _: () = assert!(core::mem::size_of::<HistogramAggregate>() == 9 * 8);
+const _: () = assert!(
+    core::mem::size_of::<StackAggregates>()
+        == 4 * 8 + 3 * (2 * 4 + 7 * 8) + 8 * 9 * 8 + 4 * 8 + 4 * 4
+);
 
 #[cfg(test)]
 mod tests {
@@ -638,6 +781,9 @@ mod tests {
             name::<ControlRequest>(),
             name::<ControlReply>(),
             name::<VisionFrame>(),
+            name::<ProcessAggregate>(),
+            name::<HistogramAggregate>(),
+            name::<StackAggregates>(),
         ] {
             assert!(n.starts_with("hand_bus::"), "{n}");
             assert!(n.ends_with(&suffix), "{n} lacks {suffix}");

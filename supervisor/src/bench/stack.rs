@@ -129,6 +129,7 @@ impl StackRunner for RealtimeStack {
             config: cfg.clone(),
             out: out.clone(),
             mode: Mode::Realtime,
+            linger: Default::default(),
         };
         // The run prints its own lines (and a progress line on a
         // terminal); keep the bench's bar out of their way.

@@ -66,6 +66,7 @@ use hand_stack::signals;
 use crate::report::{RunDir, TimeseriesWriter};
 
 mod children;
+mod live;
 mod phases;
 mod ports;
 mod progress;
@@ -74,6 +75,7 @@ mod report;
 
 pub use crate::process::BIN_DIR_ENV;
 pub use children::{ChildFailure, CHILD_BINARIES, STOP_GRACE};
+pub use live::{Linger, Viewer, PUBLISH_PERIOD};
 pub use phases::{END_GRACE_NS, SAFE_OUTPUT_MARGIN, SETUP_TIMEOUT, START_LEAD_NS};
 pub use report::RunOutcome;
 
@@ -108,6 +110,8 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Real time or lockstep.
     pub mode: Mode,
+    /// What the run does for its live viewers once the report is written.
+    pub linger: Linger,
 }
 
 /// Runs the stack; see the module documentation. Refusals come back as
@@ -136,6 +140,8 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     dir.write_config(cfg)?;
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     let mut rec = Recorder::new(cfg, mode, writer);
+    let histograms_dir = dir.dir.join("histograms");
+    let live = live::Live::open(&bus, cfg, histograms_dir.clone())?;
 
     let setup_began = monotonic_ns();
     let (mut children, failed_start) =
@@ -144,6 +150,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let end = phases::run_phases(
         cfg,
         &ports,
+        (&live, &opts.linger),
         &mut rec,
         &mut children,
         failed_start,
@@ -152,7 +159,11 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     // A full disk stopped the run: the report says how far it got, and
     // the run fails with the one message that says what to do.
     let write_failure = rec.write_failure.clone();
+    live::finish_intervals(&mut rec.hist, &histograms_dir, mode);
+    let last = live.snapshot(&rec, &children, hand_bus::StackAggregates::PHASE_FINISHED);
     let outcome = report::write_report(cfg, &start, &dir, rec, &children, end);
+    // The viewers read the report's own figures before the run exits.
+    live.linger(last, &opts.linger);
     match (write_failure, outcome) {
         (None, outcome) => Ok(outcome?),
         (Some(why), Ok(_)) => Err(RunError::Io(std::io::Error::other(why))),

@@ -10,6 +10,7 @@ use hand_stack::config::{Mode, StackConfig};
 use hand_stack::signals;
 
 use super::children::{ChildFailure, Children, CONTROLLER, PLANT, VISION};
+use super::live::{Linger, Live};
 use super::ports::Ports;
 use super::progress::Progress;
 use super::recorder::Recorder;
@@ -75,6 +76,7 @@ enum Halt {
 pub(super) fn run_phases(
     cfg: &StackConfig,
     ports: &Ports,
+    (live, linger): (&Live, &Linger),
     rec: &mut Recorder,
     children: &mut Children,
     failed_start: Option<ChildFailure>,
@@ -89,9 +91,9 @@ pub(super) fn run_phases(
     let halt = match halt {
         Some(h) => Some(h),
         None => {
-            t0 = start(rec, children);
+            t0 = start(rec, children, live);
             wall = Instant::now();
-            record(cfg, ports, rec, children, t0)
+            record(cfg, (ports, live, linger), rec, children, t0)
         }
     };
     let wall_s = wall.elapsed().as_secs_f64();
@@ -159,7 +161,12 @@ fn wait_until_ready(ports: &Ports, children: &mut Children, began_ns: u64) -> Op
 }
 
 /// Sets the run's start `t0`, sends it to every child, and returns it.
-fn start(rec: &mut Recorder, children: &mut Children) -> u64 {
+fn start(rec: &mut Recorder, children: &mut Children, live: &Live) -> u64 {
+    let lead = match rec.mode {
+        Mode::Realtime => Duration::from_nanos(START_LEAD_NS),
+        Mode::Lockstep => Duration::ZERO,
+    };
+    live.open_interval_logs(rec, lead);
     let (t0, epoch_ns) = match rec.mode {
         Mode::Realtime => {
             let t0 = monotonic_ns() + START_LEAD_NS;
@@ -178,7 +185,7 @@ fn start(rec: &mut Recorder, children: &mut Children) -> u64 {
 /// child fails, or a signal arrives.
 fn record(
     cfg: &StackConfig,
-    ports: &Ports,
+    (ports, live, linger): (&Ports, &Live, &Linger),
     rec: &mut Recorder,
     children: &mut Children,
     t0: u64,
@@ -207,6 +214,7 @@ fn record(
             }
         }
         children.handle_events();
+        live.tick(rec, children, linger);
 
         if rec.complete()
             || (mode == Mode::Realtime

@@ -13,7 +13,8 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
-use crate::histogram::LatencyRecorder;
+use super::live::HoldCounter;
+use crate::interval::WindowedRecorder;
 use crate::report::{timeseries_row, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
 
 /// What a child's telemetry said about its cycles during the run.
@@ -30,10 +31,10 @@ pub(super) struct ProcessStats {
 
 /// The latency histograms of the run, in ns.
 pub(super) struct Histograms {
-    wakeup: [LatencyRecorder; 3],
-    compute: [LatencyRecorder; 3],
-    sensor_to_actuator: LatencyRecorder,
-    estimate_age: LatencyRecorder,
+    wakeup: [WindowedRecorder; 3],
+    compute: [WindowedRecorder; 3],
+    sensor_to_actuator: WindowedRecorder,
+    estimate_age: WindowedRecorder,
     /// Plant cycles whose command did not arrive before the next deadline.
     pub(super) commands_late: u64,
 }
@@ -43,8 +44,8 @@ impl Histograms {
         Self {
             wakeup: Default::default(),
             compute: Default::default(),
-            sensor_to_actuator: LatencyRecorder::new(),
-            estimate_age: LatencyRecorder::new(),
+            sensor_to_actuator: WindowedRecorder::new(),
+            estimate_age: WindowedRecorder::new(),
             commands_late: 0,
         }
     }
@@ -60,6 +61,38 @@ impl Histograms {
             ("controller_compute", self.compute[CONTROLLER].histogram()),
             ("sensor_to_actuator", self.sensor_to_actuator.histogram()),
             ("estimate_age", self.estimate_age.histogram()),
+        ]
+    }
+
+    /// Every histogram with its intervals, in the order of [`Histograms::named`].
+    pub(super) fn windowed_mut(&mut self) -> [(&'static str, &mut WindowedRecorder); 8] {
+        let [pw, vw, cw] = &mut self.wakeup;
+        let [pc, vc, cc] = &mut self.compute;
+        [
+            ("plant_wakeup", pw),
+            ("vision_wakeup", vw),
+            ("controller_wakeup", cw),
+            ("plant_compute", pc),
+            ("vision_compute", vc),
+            ("controller_compute", cc),
+            ("sensor_to_actuator", &mut self.sensor_to_actuator),
+            ("estimate_age", &mut self.estimate_age),
+        ]
+    }
+
+    /// Every histogram with its intervals, in the order of [`Histograms::named`].
+    pub(super) fn windowed(&self) -> [&WindowedRecorder; 8] {
+        let [pw, vw, cw] = &self.wakeup;
+        let [pc, vc, cc] = &self.compute;
+        [
+            pw,
+            vw,
+            cw,
+            pc,
+            vc,
+            cc,
+            &self.sensor_to_actuator,
+            &self.estimate_age,
         ]
     }
 }
@@ -130,6 +163,9 @@ pub(super) struct Recorder {
     last_state_seq: Option<u64>,
     /// Plant states that never arrived.
     pub(super) state_gaps: u64,
+    /// The plant's hold episodes, as its states show them (for the live
+    /// view; the report takes the plant's own count).
+    pub(super) holds: HoldCounter,
     /// Why `timeseries.csv` could not be written, once it could not: the
     /// run then stops, and no row is tried again.
     pub(super) write_failure: Option<String>,
@@ -168,6 +204,7 @@ impl Recorder {
             drives_stopped_seq: None,
             last_state_seq: None,
             state_gaps: 0,
+            holds: HoldCounter::default(),
             write_failure: None,
         }
     }
@@ -195,6 +232,12 @@ impl Recorder {
             || self.drives_stopped_seq.is_some()
     }
 
+    /// Watchdog trips the plant's states counted so far (the report's
+    /// `watchdog.trips_total`).
+    pub(super) fn watchdog_trips(&self) -> u64 {
+        self.watchdog.trips_total
+    }
+
     /// Whether the plant has reported its safe output after the last
     /// command it applied.
     pub(super) fn at_safe_output(&self) -> bool {
@@ -207,6 +250,7 @@ impl Recorder {
             self.state_gaps += s.seq.saturating_sub(last + 1);
         }
         self.last_state_seq = Some(s.seq);
+        self.holds.observe(&s);
         let w = &mut self.watchdog;
         w.trips_total = w.trips_total.max(s.watchdog_trips);
         w.refused_commands = w.refused_commands.max(s.refused_commands);
@@ -309,19 +353,24 @@ impl Recorder {
         p.last_cycle = Some(r.cycle);
         p.deadline_misses = p.deadline_misses.max(r.overruns);
         p.records += 1;
+        // The cycle's time on the run's axis files it into its second.
+        let t = match self.mode {
+            Mode::Realtime => r.deadline_ns.saturating_sub(self.epoch_ns),
+            Mode::Lockstep => r.cycle.saturating_mul(self.period_ns),
+        };
         if self.mode == Mode::Realtime {
-            self.hist.wakeup[index].record_signed(r.wake_ns as i64 - r.deadline_ns as i64);
+            self.hist.wakeup[index].record_signed_at(t, r.wake_ns as i64 - r.deadline_ns as i64);
         }
-        self.hist.compute[index].record(r.compute_ns);
+        self.hist.compute[index].record_at(t, r.compute_ns);
         if index == PLANT {
             if r.latency_ns == NOT_MEASURED {
                 self.hist.commands_late += 1;
             } else {
-                self.hist.sensor_to_actuator.record(r.latency_ns);
+                self.hist.sensor_to_actuator.record_at(t, r.latency_ns);
             }
         }
         if index == CONTROLLER && r.estimate_age_ns != NOT_MEASURED {
-            self.hist.estimate_age.record(r.estimate_age_ns);
+            self.hist.estimate_age.record_at(t, r.estimate_age_ns);
         }
     }
 }
