@@ -48,6 +48,12 @@ enum Command {
     /// its grasp and its limits; 1: one did not (see faults.md); 2:
     /// refused.
     Faults(cli::faults::FaultsArgs),
+    /// A live view of a running stack: its processes, latency histograms
+    /// (last second and since the start), θ_o and the joint errors, the
+    /// camera timing and the delay headroom; keys change the camera delay
+    /// (as `inject`) and quit. --once prints one snapshot. Exit code 0;
+    /// 1: no stack of that name runs.
+    Top(cli::top::TopArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,5 +64,6 @@ fn main() -> ExitCode {
         Command::Inject(args) => cli::inject::handle(args),
         Command::Bench(args) => cli::bench::handle(args),
         Command::Faults(args) => cli::faults::handle(args),
+        Command::Top(args) => cli::top::handle(args),
     }
 }

@@ -8,6 +8,7 @@ pub mod inject;
 pub mod run;
 pub mod simulate;
 pub mod sweep;
+pub mod top;
 
 use std::path::Path;
 use std::process::ExitCode;

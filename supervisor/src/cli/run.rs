@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use clap::Args;
 use hand_stack::config::{CanTransportKind, Mode, PlantBackend, StackConfig};
 use supervisor::hardware::DriveEmulator;
-use supervisor::run::{run, RunError, RunOptions, RunOutcome};
+use supervisor::run::{run, Linger, RunError, RunOptions, RunOutcome, Viewer};
 
 use super::{load_config, ControllerArg, Overrides, REFUSED};
 
@@ -34,6 +34,19 @@ pub struct RunArgs {
     /// Which controller runs [default: the configuration's, stp].
     #[arg(long, value_enum)]
     controller: Option<ControllerArg>,
+    /// Open the live view (`supervisor top`) on this terminal for the
+    /// run. The run goes on as usual: its own lines go to DIR/supervisor.log
+    /// while the view is open; quitting the view (q) mid-run leaves the run
+    /// going (its lines come back to the terminal). Once the report is
+    /// written the view shows its final figures, and the run exits when the
+    /// view is quit.
+    #[arg(long)]
+    top: bool,
+    /// Seconds to keep the final figures published for viewers after the
+    /// report is written (`supervisor top --once` then reads the report's
+    /// own figures); SIGINT or SIGTERM ends the wait.
+    #[arg(long, value_name = "SECONDS")]
+    linger: Option<f64>,
     #[command(flatten)]
     drives: DriveArgs,
 }
@@ -161,12 +174,24 @@ pub fn handle(args: RunArgs) -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    let linger = match linger_of(args.top, args.linger, cfg.instance(), &args.out) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("supervisor: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let opts = RunOptions {
         config: cfg,
         out: args.out,
         mode: args.mode,
+        linger,
     };
-    match run(&opts) {
+    let result = run(&opts);
+    if let Linger::UntilViewerQuits(v) = &opts.linger {
+        v.close();
+    }
+    match result {
         Ok(outcome) => {
             print_outcome(&outcome);
             ExitCode::from(outcome.exit_code())
@@ -180,6 +205,29 @@ pub fn handle(args: RunArgs) -> ExitCode {
             }
         }
     }
+}
+
+/// What the run does for its viewers: `--top` starts one on this terminal
+/// (its lines go to `DIR/supervisor.log` meanwhile), `--linger` keeps the
+/// final figures published.
+fn linger_of(
+    top: bool,
+    linger_s: Option<f64>,
+    instance: &str,
+    out: &std::path::Path,
+) -> Result<Linger, String> {
+    if top {
+        std::fs::create_dir_all(out)
+            .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+        let log = out.join("supervisor.log");
+        let viewer = Viewer::start(instance, &log)
+            .map_err(|e| format!("cannot start the live view: {e}"))?;
+        return Ok(Linger::UntilViewerQuits(std::sync::Arc::new(viewer)));
+    }
+    Ok(match linger_s {
+        Some(s) if s > 0.0 => Linger::For(std::time::Duration::from_secs_f64(s.min(86_400.0))),
+        _ => Linger::No,
+    })
 }
 
 /// The run's numbers and report on stdout; its failure, stop or
