@@ -201,7 +201,8 @@ impl Live {
         let last = rec.rows.last();
         StackAggregates {
             seq: 0,
-            run_time_ns: (rec.run_time_s() * 1e9) as u64,
+            // The plant's last states come after the run's end.
+            run_time_ns: ((rec.run_time_s() * 1e9) as u64).min(self.duration_ns),
             duration_ns: self.duration_ns,
             rows_written: rec.rows.len() as u64,
             processes: process_aggregates(rec, children, phase),

@@ -31,7 +31,7 @@ pub struct TopOptions {
     pub wait: Duration,
 }
 
-const KEYS: &str = "q quit  +/- camera delay 10 ms  ]/[ 100 ms";
+const KEYS: &str = "q quit, +/- delay 10 ms, ]/[ 100 ms";
 
 /// The view's state between frames.
 struct App {
@@ -113,7 +113,7 @@ impl App {
         self.trace.push(p.state, p.command);
         if let Some(rx) = &self.pending {
             if let Ok(answer) = rx.try_recv() {
-                self.status = format!("{answer}  |  {KEYS}");
+                self.status = format!("{answer} | {KEYS}");
                 self.pending = None;
             }
         }
@@ -152,7 +152,7 @@ impl App {
     /// Asks for the delay in force (or the one asked last) plus `step_ms`.
     fn change_delay(&mut self, step_ms: f64) {
         if self.pending.is_some() {
-            self.status = format!("waiting for the stack's answer  |  {KEYS}");
+            self.status = format!("waiting for the stack's answer | {KEYS}");
             return;
         }
         let now = self
@@ -173,7 +173,7 @@ impl App {
             let _ = tx.send(inject_answer(&opts));
         });
         self.pending = Some(rx);
-        self.status = format!("asked for {delay_ms} ms  |  {KEYS}");
+        self.status = format!("asked for {delay_ms} ms | {KEYS}");
     }
 }
 
@@ -182,9 +182,9 @@ fn inject_answer(opts: &InjectOptions) -> String {
     match inject(opts) {
         Ok(InjectOutcome::Accepted(r)) => {
             let warn = margin_warning(opts.delay_ms, &r)
-                .map(|_| " (above half the critical delay: expect ringing)")
+                .map(|_| " (> half the critical delay: expect ringing)")
                 .unwrap_or_default();
-            format!("accepted: {}{warn}", timing_text(&r))
+            format!("accepted: delay {} ms{warn}", r.delay_ms)
         }
         Ok(InjectOutcome::Refused(r, why)) => {
             format!("refused: {why}; keeps {}", timing_text(&r))

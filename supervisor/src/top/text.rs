@@ -129,16 +129,16 @@ pub fn camera_line(a: &StackAggregates) -> String {
     )
 }
 
-/// The header line of both displays.
+/// The header line of both displays (the view's fits 80 columns with an
+/// instance name of up to 20 characters).
 pub fn header_line(instance: &str, a: &StackAggregates) -> String {
     format!(
-        "stack {instance}: {}, {}, {}, t {:.1}/{:.1} s, rows {}, snapshot {}",
+        "{instance}: {}, {}, {}, t {:.1}/{:.1} s, #{}",
         phase_text(a),
         mode_text(a),
         controller_text(a),
         a.run_time_ns as f64 * 1e-9,
         a.duration_ns as f64 * 1e-9,
-        a.rows_written,
         a.seq
     )
 }
@@ -156,7 +156,7 @@ pub fn snapshot_text(
     measured_critical_ms: Option<f64>,
 ) -> String {
     let mut out = String::new();
-    let _ = writeln!(out, "{}", header_line(instance, a));
+    let _ = writeln!(out, "{}, rows {}", header_line(instance, a), a.rows_written);
     let _ = writeln!(
         out,
         "{:<11} {:<8} {:>9} {:>7} {:>5} {:>8} {:>8} {:>5} {:>8} {:>4}",
@@ -255,7 +255,10 @@ mod tests {
         let text = snapshot_text("hand", &a, None);
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 1 + 4 + 9 + 2, "{text}");
-        assert!(lines[0].starts_with("stack hand: running, real time, stp, t 3.5/21.0 s"));
+        assert_eq!(
+            lines[0],
+            "hand: running, real time, stp, t 3.5/21.0 s, #7, rows 0"
+        );
         let plant: Vec<&str> = lines[2].split_whitespace().collect();
         assert_eq!(
             plant,
