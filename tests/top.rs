@@ -108,6 +108,8 @@ fn assert_once_equals_the_report(text: &str, s: &serde_json::Value) {
     }
 }
 
+/// A run whose controller is killed and restarted 0.7 s in, so that the
+/// restarts, the watchdog and the hold have something to count.
 #[test]
 fn once_prints_the_reports_own_figures_after_the_run() {
     let _serial = serial();
@@ -117,13 +119,25 @@ fn once_prints_the_reports_own_figures_after_the_run() {
     let mut args = run_args(&out, "realtime", "3", None, &instance);
     args.extend(["--linger".into(), "60".into()]);
     let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
+    let [_, _, controller] = parse_pids(&sup.line_containing("pids plant"));
     sup.line_containing("run started");
     // Mid-run: a running snapshot whose counters only grow after it.
     let (code, mid, err) = once(&instance);
     assert_eq!(code, Some(0), "{err}");
     assert!(mid.contains(": running, real time, stp"), "{mid}");
+    std::thread::sleep(Duration::from_millis(700));
+    // SAFETY: kill with the pid the supervisor reported for its child.
+    assert_eq!(unsafe { libc::kill(controller, libc::SIGKILL) }, 0);
     let text = final_once(&instance);
     let s = summary(&out);
+    assert_eq!(
+        s["restarts"].as_array().unwrap().len(),
+        1,
+        "{}",
+        s["restarts"]
+    );
+    assert!(s["watchdog"]["trips_total"].as_u64().unwrap() >= 1);
+    assert!(s["hold"]["episodes_total"].as_u64().unwrap() >= 1);
     assert_once_equals_the_report(&text, &s);
     let mid_cycles: u64 = mid
         .lines()
