@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 use hand_bus::{
-    Bus, BusError, HistogramAggregate, PlantState, ProcessAggregate, Publisher, StackAggregates,
+    Bus, BusError, HistogramAggregate, ProcessAggregate, Publisher, StackAggregates,
     AGGREGATE_HISTOGRAMS,
 };
 use hand_stack::config::{ControllerKind, Mode, StackConfig};
@@ -372,47 +372,5 @@ pub(super) fn finish_intervals(hist: &mut Histograms, dir: &Path, mode: Mode) {
         crate::interval_plot::plot_per_second(&series, &dir.join("latency_per_second.svg"), &title)
     {
         eprintln!("supervisor: latency_per_second.svg was not drawn: {e}");
-    }
-}
-
-/// Counts the plant's hold episodes from its states: each run of states
-/// flagged [`PlantState::HOLDING`] is one.
-#[derive(Debug, Default)]
-pub(super) struct HoldCounter {
-    holding: bool,
-    episodes: u64,
-}
-
-impl HoldCounter {
-    /// Takes the next state.
-    pub(super) fn observe(&mut self, s: &PlantState) {
-        let holding = s.has_flag(PlantState::HOLDING);
-        if holding && !self.holding {
-            self.episodes += 1;
-        }
-        self.holding = holding;
-    }
-
-    /// Episodes begun so far.
-    pub(super) fn episodes(&self) -> u64 {
-        self.episodes
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn each_run_of_holding_states_is_one_episode() {
-        let mut h = HoldCounter::default();
-        let flags = [0, 16, 16, 0, 16, 0, 0, 16];
-        for f in flags {
-            h.observe(&PlantState {
-                flags: f,
-                ..Default::default()
-            });
-        }
-        assert_eq!(h.episodes(), 3);
     }
 }

@@ -13,9 +13,32 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
-use super::live::HoldCounter;
 use crate::interval::WindowedRecorder;
 use crate::report::{timeseries_row, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
+
+/// Counts the plant's hold episodes from its states: each run of states
+/// flagged [`PlantState::HOLDING`] is one.
+#[derive(Debug, Default)]
+pub(super) struct HoldCounter {
+    holding: bool,
+    episodes: u64,
+}
+
+impl HoldCounter {
+    /// Takes the next state.
+    pub(super) fn observe(&mut self, s: &PlantState) {
+        let holding = s.has_flag(PlantState::HOLDING);
+        if holding && !self.holding {
+            self.episodes += 1;
+        }
+        self.holding = holding;
+    }
+
+    /// Episodes begun so far.
+    pub(super) fn episodes(&self) -> u64 {
+        self.episodes
+    }
+}
 
 /// What a child's telemetry said about its cycles during the run.
 #[derive(Default)]
@@ -372,5 +395,23 @@ impl Recorder {
         if index == CONTROLLER && r.estimate_age_ns != NOT_MEASURED {
             self.hist.estimate_age.record_at(t, r.estimate_age_ns);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_run_of_holding_states_is_one_episode() {
+        let mut h = HoldCounter::default();
+        let flags = [0, 16, 16, 0, 16, 0, 0, 16];
+        for f in flags {
+            h.observe(&PlantState {
+                flags: f,
+                ..Default::default()
+            });
+        }
+        assert_eq!(h.episodes(), 3);
     }
 }
