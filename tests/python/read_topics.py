@@ -64,7 +64,7 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--instance", required=True)
     parser.add_argument("--out", required=True)
-    parser.add_argument("--topics", default="plant/state,plant/record,vision/estimate")
+    parser.add_argument("--topics", default="plant/state,plant/record,vision/estimate,supervisor/aggregates")
     parser.add_argument("--wait-s", type=float, default=60.0)
     parser.add_argument("--quiet-s", type=float, default=1.0)
     args = parser.parse_args()

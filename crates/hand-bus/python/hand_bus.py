@@ -63,7 +63,7 @@ class _Sample(ctypes.Structure):
             if isinstance(value, _Sample):
                 value = value.to_dict()
             elif isinstance(value, ctypes.Array):
-                value = list(value)
+                value = [v.to_dict() if isinstance(v, _Sample) else v for v in value]
             out[name] = value
         return out
 
@@ -222,6 +222,63 @@ class ControlReply(_Sample):
     ]
 
 
+@_named("ProcessAggregate")
+class ProcessAggregate(_Sample):
+    """One process in the supervisor's aggregates."""
+
+    _fields_ = [
+        ("state", _u32),
+        ("fifo_granted", _u32),
+        ("cycles", _u64),
+        ("deadline_misses", _u64),
+        ("sequence_gaps", _u64),
+        ("restarts", _u64),
+        ("watchdog_trips", _u64),
+        ("hold_episodes", _u64),
+        ("silences", _u64),
+    ]
+
+
+@_named("HistogramAggregate")
+class HistogramAggregate(_Sample):
+    """One latency histogram in the supervisor's aggregates (ns)."""
+
+    _fields_ = [
+        ("count", _u64),
+        ("p50_ns", _u64),
+        ("p99_ns", _u64),
+        ("max_ns", _u64),
+        ("last_second", _u64),
+        ("last_count", _u64),
+        ("last_p50_ns", _u64),
+        ("last_p99_ns", _u64),
+        ("last_max_ns", _u64),
+    ]
+
+
+@_named("StackAggregates")
+class StackAggregates(_Sample):
+    """The supervisor's figures of the run, once a second
+    (`<instance>/supervisor/aggregates`, what `supervisor top` shows)."""
+
+    _fields_ = [
+        ("seq", _u64),
+        ("run_time_ns", _u64),
+        ("duration_ns", _u64),
+        ("rows_written", _u64),
+        ("processes", ProcessAggregate * 3),
+        ("histograms", HistogramAggregate * 8),
+        ("vision_delay_ms", _f64),
+        ("estimate_age_ms", _f64),
+        ("loop_gain_per_s", _f64),
+        ("predicted_critical_delay_ms", _f64),
+        ("phase", _u32),
+        ("mode", _u32),
+        ("controller", _u32),
+        ("reserved", _u32),
+    ]
+
+
 @dataclass(frozen=True)
 class Topic:
     """A topic of every instance: `<instance>/<process>/<name>` of `sample`."""
@@ -244,6 +301,7 @@ VISION_TELEMETRY = Topic("vision", "telemetry", CycleTelemetry)
 CONTROLLER_TELEMETRY = Topic("controller", "telemetry", CycleTelemetry)
 SUPERVISOR_CONTROL = Topic("supervisor", "control", ControlRequest)
 VISION_CONTROL_REPLY = Topic("vision", "control_reply", ControlReply)
+SUPERVISOR_AGGREGATES = Topic("supervisor", "aggregates", StackAggregates)
 
 #: Every topic a reader can open, by `<process>/<name>`.
 TOPICS = {
@@ -259,6 +317,7 @@ TOPICS = {
         CONTROLLER_TELEMETRY,
         SUPERVISOR_CONTROL,
         VISION_CONTROL_REPLY,
+        SUPERVISOR_AGGREGATES,
     )
 }
 
@@ -268,7 +327,8 @@ class StackNotRunning(RuntimeError):
 
 
 def subscribe(node, instance: str, topic: Topic, buffer_size: int = 64):
-    """A subscriber on `topic` of the running stack `instance`.
+    """A subscriber on `topic` of the running stack `instance`, holding up
+    to `buffer_size` samples (or the topic's limit, if smaller).
 
     Opens the existing service (it never creates one: a reader must not
     leave services behind). Raises `StackNotRunning` when the instance has
@@ -291,7 +351,10 @@ def subscribe(node, instance: str, topic: Topic, buffer_size: int = 64):
                 "crates/hand-bus/src/samples.rs; use the hand_bus.py of that version"
             ) from e
         raise
-    return service.subscriber_builder().buffer_size(buffer_size).create()
+    # Each topic has its own largest buffer (the aggregates keep 2): ask
+    # for no more than the service allows.
+    allowed = service.static_config.subscriber_max_buffer_size
+    return service.subscriber_builder().buffer_size(min(buffer_size, allowed)).create()
 
 
 def samples(subscriber) -> Iterator[_Sample]:
