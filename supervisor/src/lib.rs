@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod campaign;
+pub mod doctor;
 pub mod fault_driver;
 pub mod files;
 pub mod hardware;

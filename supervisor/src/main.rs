@@ -48,6 +48,12 @@ enum Command {
     /// its grasp and its limits; 1: one did not (see faults.md); 2:
     /// refused.
     Faults(cli::faults::FaultsArgs),
+    /// Checks this machine's readiness for real-time runs: preemption
+    /// model, rtprio and memlock limits, /dev/cpu_dma_latency, isolated
+    /// CPUs, governor, SMT, swap, virtualisation, timer slack; for each
+    /// what it found and what to change. Exit code 0: nothing blocks a
+    /// real-time run; 1: something does.
+    Doctor(cli::doctor::DoctorArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,5 +64,6 @@ fn main() -> ExitCode {
         Command::Inject(args) => cli::inject::handle(args),
         Command::Bench(args) => cli::bench::handle(args),
         Command::Faults(args) => cli::faults::handle(args),
+        Command::Doctor(args) => cli::doctor::handle(args),
     }
 }

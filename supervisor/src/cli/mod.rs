@@ -3,6 +3,7 @@
 //! configuration with its command-line overrides).
 
 pub mod bench;
+pub mod doctor;
 pub mod faults;
 pub mod inject;
 pub mod run;

@@ -134,6 +134,11 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     // Refused before anything starts: the directory cannot hold a report.
     let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
     dir.write_config(cfg)?;
+    // The machine's readiness for real time, once, where it matters.
+    let doctor = (mode == Mode::Realtime).then(crate::doctor::diagnose_this_machine);
+    if let Some(d) = &doctor {
+        eprintln!("supervisor: doctor: {}", d.one_line());
+    }
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     let mut rec = Recorder::new(cfg, mode, writer);
 
@@ -152,7 +157,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     // A full disk stopped the run: the report says how far it got, and
     // the run fails with the one message that says what to do.
     let write_failure = rec.write_failure.clone();
-    let outcome = report::write_report(cfg, &start, &dir, rec, &children, end);
+    let outcome = report::write_report(cfg, &start, &dir, rec, &children, end, doctor.as_ref());
     match (write_failure, outcome) {
         (None, outcome) => Ok(outcome?),
         (Some(why), Ok(_)) => Err(RunError::Io(std::io::Error::other(why))),

@@ -19,6 +19,7 @@ use serde_json::{json, Value};
 use super::children::{exit_text, ChildFailure, Children, Restart, CONTROLLER, PLANT, VISION};
 use super::phases::RunEnd;
 use super::recorder::{ProcessStats, Recorder};
+use crate::doctor::{Diagnosis, Verdict};
 use crate::histogram::{write_hgrm, HistStats};
 use crate::plot::{plot_fig3, plot_percentiles};
 use crate::report::{
@@ -98,6 +99,7 @@ pub(super) fn write_report(
     rec: Recorder,
     children: &Children,
     end: RunEnd,
+    doctor: Option<&Diagnosis>,
 ) -> io::Result<RunOutcome> {
     let mode = rec.mode;
     let lost_at_s = rec.grasp_lost_seq.map(|seq| rec.seconds_at(seq));
@@ -165,6 +167,9 @@ pub(super) fn write_report(
         processes_section(children, &procs),
     )?;
     insert(&mut summary, "watchdog", &watchdog)?;
+    if let Some(d) = doctor {
+        insert(&mut summary, "doctor", doctor_section(d))?;
+    }
     let counts = RowCounts {
         expected: grasp_lost_seq.map_or(samples, |s| s.min(samples)),
         written: summary.samples,
@@ -197,6 +202,17 @@ pub(super) fn write_report(
             .iter()
             .map(|c| (c.name().to_owned(), c.done.as_ref().and_then(|d| d.cpu_s)))
             .collect(),
+    })
+}
+
+/// The `doctor` section: `supervisor doctor`'s one-line verdict of the
+/// machine at the run's start, and the checks behind it.
+fn doctor_section(d: &Diagnosis) -> Value {
+    json!({
+        "verdict": d.one_line(),
+        "ready": d.ready(),
+        "blocked_by": d.named(Verdict::Blocks),
+        "degraded_by": d.named(Verdict::Degrades),
     })
 }
 
@@ -376,6 +392,7 @@ fn processes_section(children: &Children, procs: &[ProcessStats; 3]) -> Value {
                 "memory_locked": rt.memory_locked,
                 "affinity_set": rt.affinity_set,
                 "cpu_dma_latency_us": rt.cpu_dma_latency_us,
+                "timer_slack_ns": rt.timer_slack_ns,
                 "rt_warnings": rt.warnings,
                 "telemetry_records": p.records,
                 "deadline_misses": p.deadline_misses.max(d.deadline_misses),
