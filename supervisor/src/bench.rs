@@ -335,6 +335,10 @@ pub struct BenchOptions {
     /// cycles, cyclictest, the stack) runs under the same set-up as the
     /// stack's default; `None`: none (the machine's own idle states).
     pub cpu_dma_latency_us: Option<u32>,
+    /// The timer slack the bench sets on itself at its start, ns, which
+    /// every peer process and cyclictest inherit (the stack's default,
+    /// `[realtime] timer_slack_ns`); `None`: the kernel's default.
+    pub timer_slack_ns: Option<u64>,
 }
 
 impl BenchOptions {
@@ -357,6 +361,7 @@ impl BenchOptions {
             cases: None,
             progress: true,
             cpu_dma_latency_us: Some(0),
+            timer_slack_ns: Some(1),
         }
     }
 
@@ -620,9 +625,11 @@ pub fn run_bench_with(
     })?;
     let peer_exe = proc::find_peer(opts.peer.as_deref())?;
     let mut notes = Vec::new();
-    // Held by this process until it exits: every case below runs under it.
+    // Held by this process until it exits, and the timer slack inherited
+    // by every process it starts: every case below runs under them.
     let pm_qos = hand_bus::apply_rt(&hand_bus::RtConfig {
         cpu_dma_latency_us: opts.cpu_dma_latency_us,
+        timer_slack_ns: opts.timer_slack_ns,
         ..hand_bus::RtConfig::default()
     });
     notes.extend(pm_qos.warnings);
@@ -632,6 +639,7 @@ pub fn run_bench_with(
     }
     let mut machine = MachineInfo::probe(opts);
     machine.cpu_dma_latency_us = pm_qos.cpu_dma_latency_us;
+    machine.timer_slack_ns = pm_qos.timer_slack_ns;
     let cases = opts.cases.clone().unwrap_or_else(BenchCase::all);
     let stack_units = stack
         .as_deref()

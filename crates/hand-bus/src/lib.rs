@@ -66,7 +66,7 @@ pub use cycle::{
 pub use error::BusError;
 pub use lock::{lock_dir, RoleLock};
 pub use names::{Qos, ServiceNames, Topic, DEFAULT_INSTANCE, MAX_INSTANCE_LEN};
-pub use rt::{apply_rt, cpu_dma_latency_in_force, RtConfig, RtReport};
+pub use rt::{apply_rt, cpu_dma_latency_in_force, timer_slack_ns, RtConfig, RtReport};
 pub use samples::{
     ControlReply, ControlRequest, CycleTelemetry, PlantRecord, PlantState, ProcessKind,
     TorqueCommand, VisionEstimate, VisionFrame, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,

@@ -1,5 +1,5 @@
 //! Real-time set-up of a process: `SCHED_FIFO`, locked memory, CPU
-//! affinity, and a PM QoS request on `/dev/cpu_dma_latency`.
+//! affinity, timer slack, and a PM QoS request on `/dev/cpu_dma_latency`.
 //!
 //! Each step is best effort. A developer machine or a container usually
 //! refuses `SCHED_FIFO` and `mlockall`; the stack must still run there
@@ -35,6 +35,13 @@ pub struct RtConfig {
     /// an idle machine (cyclictest holds 0 while it measures). The request
     /// covers the whole machine, and ends when the process exits.
     pub cpu_dma_latency_us: Option<u32>,
+    /// The calling thread's timer slack, ns (`PR_SET_TIMERSLACK`; threads
+    /// and processes it starts afterwards inherit it): how late the kernel
+    /// may fire its timers to batch them. A normally scheduled thread has
+    /// 50 µs, which shows as a 50-60 µs floor of `clock_nanosleep`
+    /// wake-ups; a `SCHED_FIFO` thread has none whatever is asked (the
+    /// kernel ignores it for real-time tasks). `None` keeps the slack.
+    pub timer_slack_ns: Option<u64>,
 }
 
 /// What [`apply_rt`] obtained.
@@ -48,6 +55,9 @@ pub struct RtReport {
     pub affinity_set: bool,
     /// The PM QoS request held on `/dev/cpu_dma_latency`, µs.
     pub cpu_dma_latency_us: Option<u32>,
+    /// The thread's timer slack after the set-up, ns, as the kernel
+    /// reports it (0 under `SCHED_FIFO`); `None`: not asked to set it.
+    pub timer_slack_ns: Option<u64>,
     /// One line per step that was requested but not obtained, saying how to
     /// obtain it.
     pub warnings: Vec<String>,
@@ -71,6 +81,13 @@ pub fn apply_rt(config: &RtConfig) -> RtReport {
             Err(w) => report.warnings.push(w),
         }
     }
+    // Before SCHED_FIFO: a real-time thread's slack cannot be set (it
+    // has none), a normally scheduled one's can.
+    if let Some(ns) = config.timer_slack_ns {
+        if let Err(w) = set_timer_slack(ns) {
+            report.warnings.push(w);
+        }
+    }
     if let Some(priority) = config.priority {
         match set_fifo(priority) {
             Ok(()) => report.fifo_granted = true,
@@ -83,7 +100,35 @@ pub fn apply_rt(config: &RtConfig) -> RtReport {
             Err(w) => report.warnings.push(w),
         }
     }
+    if config.timer_slack_ns.is_some() {
+        report.timer_slack_ns = timer_slack_ns();
+    }
     report
+}
+
+/// Sets the calling thread's timer slack to `ns` (at least 1: 0 would
+/// mean "back to the default").
+fn set_timer_slack(ns: u64) -> Result<(), String> {
+    let ns = ns.max(1);
+    let value = libc::c_ulong::try_from(ns)
+        .map_err(|_| format!("timer slack not set: {ns} ns does not fit the kernel's argument"))?;
+    // SAFETY: PR_SET_TIMERSLACK takes an integer argument only.
+    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, value, 0, 0, 0) };
+    if rc != 0 {
+        return Err(format!(
+            "timer slack not set to {ns} ns: prctl(PR_SET_TIMERSLACK) failed ({}); continuing with the \
+             thread's slack (50 µs by default, which delays every timed wake-up of a normally scheduled thread)",
+            std::io::Error::last_os_error()
+        ));
+    }
+    Ok(())
+}
+
+/// The calling thread's timer slack, ns, as the kernel reports it.
+pub fn timer_slack_ns() -> Option<u64> {
+    // SAFETY: PR_GET_TIMERSLACK takes no argument and returns the value.
+    let rc = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
+    u64::try_from(rc).ok()
 }
 
 /// The PM QoS device: the kernel honours a request while its file stays
@@ -242,6 +287,33 @@ mod tests {
     }
 
     #[test]
+    fn timer_slack_is_set_and_reported_for_a_normal_thread() {
+        // A thread of its own: the slack must not leak into other tests.
+        let (r, read_back) = std::thread::spawn(|| {
+            let r = apply_rt(&RtConfig {
+                timer_slack_ns: Some(1),
+                ..RtConfig::default()
+            });
+            (r, timer_slack_ns())
+        })
+        .join()
+        .unwrap();
+        assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+        assert_eq!(r.timer_slack_ns, Some(1));
+        assert_eq!(read_back, Some(1));
+        // Asked for 0, it is 1: 0 would restore the 50 µs default.
+        let r = std::thread::spawn(|| {
+            apply_rt(&RtConfig {
+                timer_slack_ns: Some(0),
+                ..RtConfig::default()
+            })
+        })
+        .join()
+        .unwrap();
+        assert_eq!(r.timer_slack_ns, Some(1));
+    }
+
+    #[test]
     fn nothing_requested_nothing_done() {
         let r = apply_rt(&RtConfig::default());
         assert_eq!(r, RtReport::default());
@@ -257,6 +329,7 @@ mod tests {
                 lock_memory: false,
                 cpu: Some(1 << 20),
                 cpu_dma_latency_us: None,
+                timer_slack_ns: None,
             })
         })
         .join()
@@ -275,6 +348,7 @@ mod tests {
                 lock_memory: false,
                 cpu: Some(0),
                 cpu_dma_latency_us: None,
+                timer_slack_ns: None,
             })
         })
         .join()

@@ -103,6 +103,10 @@ pub struct RtStatus {
     /// asked for, or refused (see `warnings`).
     #[serde(default)]
     pub cpu_dma_latency_us: Option<u32>,
+    /// The loop thread's timer slack after the set-up, ns (0 under
+    /// SCHED_FIFO); `None`: left as it was.
+    #[serde(default)]
+    pub timer_slack_ns: Option<u64>,
     /// Why something asked for was not obtained, and how to obtain it.
     pub warnings: Vec<String>,
 }
@@ -462,15 +466,6 @@ pub fn apply_realtime(
     if mode != Mode::Realtime {
         return RtStatus::default();
     }
-    // A thread under normal scheduling has a timer slack of 50 µs: the
-    // kernel may defer its clock_nanosleep wake-up by that much to batch
-    // timers, which shows as a 50-60 µs floor of the wake-up latency.
-    // 1 ns asks for the deadline itself (SCHED_FIFO threads get no slack
-    // anyway). Unprivileged, it cannot fail on Linux.
-    // SAFETY: PR_SET_TIMERSLACK takes an integer argument only.
-    unsafe {
-        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
-    }
     let report = hand_bus::apply_rt(&hand_bus::RtConfig {
         priority,
         lock_memory: cfg.realtime.lock_memory,
@@ -479,6 +474,7 @@ pub fn apply_realtime(
             .realtime
             .hold_cpu_dma_latency
             .then_some(cfg.realtime.cpu_dma_latency_us),
+        timer_slack_ns: cfg.realtime.timer_slack(),
     });
     RtStatus {
         fifo_requested: priority.is_some(),
@@ -486,6 +482,7 @@ pub fn apply_realtime(
         memory_locked: report.memory_locked,
         affinity_set: report.affinity_set,
         cpu_dma_latency_us: report.cpu_dma_latency_us,
+        timer_slack_ns: report.timer_slack_ns,
         warnings: report.warnings,
     }
 }

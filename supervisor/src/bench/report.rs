@@ -44,6 +44,10 @@ pub struct MachineInfo {
     /// run, µs; `None`: none held.
     #[serde(default)]
     pub cpu_dma_latency_us: Option<u32>,
+    /// The timer slack of the bench, which every process it starts
+    /// inherits, ns; `None`: the kernel's default.
+    #[serde(default)]
+    pub timer_slack_ns: Option<u64>,
     /// CPU model (`/proc/cpuinfo`).
     pub cpu_model: String,
     /// Host name.
@@ -119,6 +123,7 @@ impl MachineInfo {
             rt_granted,
             memory_locked: false,
             cpu_dma_latency_us: None,
+            timer_slack_ns: None,
             cpu_model,
             hostname: field(&u.nodename),
             date_utc: utc_now(),
@@ -544,7 +549,7 @@ fn machine_section(out: &mut String, m: &MachineInfo) {
     let _ = writeln!(
         out,
         "{} UTC on `{}`: {} cores ({}), kernel {} (`{}`), SCHED_FIFO {} at priority {}, memory {}, \
-         {} for the whole run; load average {:.2} / {:.2} / {:.2} at the start.\n",
+         {} for the whole run, {}; load average {:.2} / {:.2} / {:.2} at the start.\n",
         m.date_utc,
         m.hostname,
         m.cores,
@@ -557,6 +562,10 @@ fn machine_section(out: &mut String, m: &MachineInfo) {
         m.cpu_dma_latency_us.map_or_else(
             || "no PM QoS request (the machine's own idle states)".to_string(),
             |us| format!("idle CPUs held to {us} µs wake-up by /dev/cpu_dma_latency, as in the stack's default")
+        ),
+        m.timer_slack_ns.map_or_else(
+            || "the kernel's default timer slack (50 µs for normally scheduled threads)".to_string(),
+            |ns| format!("timer slack {ns} ns in every process (inherited; SCHED_FIFO threads have none)")
         ),
         m.load_avg[0],
         m.load_avg[1],

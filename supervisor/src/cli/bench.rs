@@ -45,6 +45,7 @@ pub fn handle(args: BenchArgs) -> ExitCode {
         .realtime
         .hold_cpu_dma_latency
         .then_some(config.realtime.cpu_dma_latency_us);
+    opts.timer_slack_ns = config.realtime.timer_slack();
     let mut stack = RealtimeStack::new(config);
     match run_bench_with(&opts, Some(&mut stack)) {
         Ok(report) => {

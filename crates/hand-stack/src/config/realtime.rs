@@ -2,7 +2,8 @@
 //! mode. By default the stack asks for SCHED_FIFO (the plant above vision
 //! and the controller, as ros2_control runs its loop at FIFO 50) and for
 //! locked memory, and holds idle CPUs to fast wake-ups (a PM QoS request
-//! on `/dev/cpu_dma_latency`); where the machine refuses, each process runs with
+//! on `/dev/cpu_dma_latency`) and its timers to their deadlines (1 ns of
+//! timer slack); where the machine refuses, each process runs with
 //! ordinary scheduling and the run says so once. A priority of 0 asks for
 //! ordinary scheduling.
 
@@ -59,6 +60,13 @@ pub struct RealtimeConfig {
     /// The wake-up latency asked of idle CPUs, µs; 0: the shallowest
     /// idle state (polling or C1).
     pub cpu_dma_latency_us: u32,
+    /// Timer slack of each process's loop thread, ns (`PR_SET_TIMERSLACK`):
+    /// how late the kernel may fire its timers to batch them. Linux gives a
+    /// normally scheduled thread 50 µs, which delays every
+    /// `clock_nanosleep` wake-up by as much where SCHED_FIFO is refused;
+    /// SCHED_FIFO threads have none whatever is asked. 0: keep the
+    /// kernel's default.
+    pub timer_slack_ns: u64,
     /// How the processes wait.
     pub wait_strategy: WaitStrategy,
     /// For `spin-then-block`: how long to spin before blocking, ns.
@@ -77,6 +85,7 @@ impl Default for RealtimeConfig {
             lock_memory: true,
             hold_cpu_dma_latency: true,
             cpu_dma_latency_us: 0,
+            timer_slack_ns: 1,
             wait_strategy: WaitStrategy::Block,
             spin_ns: 50_000,
         }
@@ -84,6 +93,12 @@ impl Default for RealtimeConfig {
 }
 
 impl RealtimeConfig {
+    /// The configured timer slack as asked of the system: `None` for 0
+    /// (the kernel's default).
+    pub fn timer_slack(&self) -> Option<u64> {
+        (self.timer_slack_ns > 0).then_some(self.timer_slack_ns)
+    }
+
     /// A configured priority as asked of the system: `None` for 0.
     pub fn fifo(priority: u8) -> Option<u8> {
         (priority > 0).then_some(priority)
@@ -121,6 +136,13 @@ impl RealtimeConfig {
             0,
             10_000_000,
             "µs of wake-up latency asked of idle CPUs",
+        )?;
+        int_range(
+            "realtime.timer_slack_ns",
+            self.timer_slack_ns,
+            0,
+            1_000_000_000,
+            "ns of timer slack; 0: the kernel's default",
         )?;
         int_range("realtime.spin_ns", self.spin_ns, 0, 1_000_000_000, "ns")
     }
