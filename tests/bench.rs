@@ -114,17 +114,49 @@ fn quick_bench_writes_a_consistent_report() {
     }
 
     let ratios = json["ratios"].as_object().expect("ratios is an object");
-    for k in [
+    let mut keys = vec![
         "iceoryx2_spin_over_uds_p50_state",
         "iceoryx2_spin_over_uds_p50_frame",
         "cycle_p99_over_bare_p99",
-    ] {
+    ];
+    if cyclictest_ran {
+        keys.extend([
+            "cycle_p50_over_cyclictest_p50",
+            "cycle_p99_over_cyclictest_p99",
+        ]);
+    }
+    for k in keys {
         assert!(
             ratios[k].as_f64().is_some_and(|v| v > 0.0),
             "{k} in {ratios:?}"
         );
     }
+    assert_cycle_slices(cases, cyclictest_ran);
     assert_readable_report(&out);
+}
+
+/// The cycle cases (cyclictest too, where it ran) ran in the same 5
+/// interleaved slices of a quick run, and each slice median lies within
+/// its case's recorded values.
+fn assert_cycle_slices(cases: &[Value], cyclictest_ran: bool) {
+    let mut sliced = vec!["periodic-cycle", "bare-loop"];
+    if cyclictest_ran {
+        sliced.push("cyclictest");
+    }
+    for id in sliced {
+        let c = cases.iter().find(|c| c["id"] == id).unwrap();
+        let m = &c["slices"];
+        assert_eq!(u(m, "slices"), 5, "{id}: {c}");
+        for (k, hi) in [("p50_ns", "max_ns"), ("p99_ns", "max_ns")] {
+            assert!(u(m, k) > 0 && u(m, k) <= u(c, hi), "{id}: {k} {c}");
+        }
+        if id != "cyclictest" {
+            assert!(
+                c["detail"].as_str().unwrap().contains("5 slices"),
+                "{id}: {c}"
+            );
+        }
+    }
 }
 
 /// `bench.md` states the targets and the noise; the plots are drawn.

@@ -471,6 +471,21 @@ pub struct CaseRow {
     pub wall_s: f64,
     /// How the case was run.
     pub detail: String,
+    /// A cycle case run in slices: the median over the slices of each
+    /// slice's p50 and p99 (what the cycle targets compare).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slices: Option<SliceMedians>,
+}
+
+/// The medians over a cycle case's slices of their percentiles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SliceMedians {
+    /// Slices run.
+    pub slices: u64,
+    /// Median of the slices' p50, ns.
+    pub p50_ns: u64,
+    /// Median of the slices' p99, ns.
+    pub p99_ns: u64,
 }
 
 /// Everything a run produced; `bench.json` is its `machine`, `cases` and
@@ -605,6 +620,7 @@ fn row(
         cpu_peer_s: peer_s,
         wall_s,
         detail,
+        slices: None,
     }
 }
 
@@ -652,7 +668,7 @@ pub fn run_bench_with(
         match *case {
             BenchCase::RoundTrip { transport, payload } => run.round_trip(i, transport, payload)?,
             BenchCase::Cycle(kind) => run.cycle(kind)?,
-            BenchCase::Cyclictest => run.cyclictest(),
+            BenchCase::Cyclictest => run.cyclictest()?,
         }
     }
     if let Some(cf) = run.cycle_fifo {
@@ -687,6 +703,26 @@ fn progress_bar(opts: &BenchOptions, cases: &[BenchCase], stack_units: u64) -> P
     pb
 }
 
+/// The cycle cases of `cases` to run interleaved: the loops, and
+/// cyclictest where it is installed, when at least two of them are asked
+/// for.
+fn interleaved_cycle_cases(cases: &[BenchCase]) -> Vec<BenchCase> {
+    let v: Vec<BenchCase> = cases
+        .iter()
+        .copied()
+        .filter(|c| match c {
+            BenchCase::Cycle(_) => true,
+            BenchCase::Cyclictest => cycle::find_cyclictest().is_some(),
+            BenchCase::RoundTrip { .. } => false,
+        })
+        .collect();
+    if v.len() >= 2 {
+        v
+    } else {
+        Vec::new()
+    }
+}
+
 /// One run of the bench while its cases run: what they measured, and what
 /// the cycles learned about the machine.
 struct CaseRun<'a> {
@@ -701,11 +737,12 @@ struct CaseRun<'a> {
     /// Whether every cycle process got `SCHED_FIFO`; `None` before the
     /// first.
     cycle_fifo: Option<bool>,
-    /// Both cycle loops in the list: run them interleaved (see
-    /// `cycle::run_interleaved`); the second finds its result in
-    /// `cycle_done`.
-    interleave: bool,
-    cycle_done: Vec<(CycleKind, cycle::CycleResult)>,
+    /// The cycle cases run interleaved (see `cycle::run_interleaved`):
+    /// both loops and cyclictest where it is installed, when at least two
+    /// of them are in the list. The first of them to be reached runs them
+    /// all; the others find their results in `cycle_done`.
+    interleaved: Vec<BenchCase>,
+    cycle_done: Vec<(BenchCase, cycle::MemberResult)>,
 }
 
 impl<'a> CaseRun<'a> {
@@ -727,16 +764,16 @@ impl<'a> CaseRun<'a> {
             notes,
             measured: Vec::new(),
             cycle_fifo: None,
-            interleave: cases.contains(&BenchCase::Cycle(CycleKind::Periodic))
-                && cases.contains(&BenchCase::Cycle(CycleKind::Bare)),
+            interleaved: interleaved_cycle_cases(cases),
             cycle_done: Vec::new(),
         }
     }
 
-    /// The slices of an interleaved pair of cycle loops.
+    /// The slices of the interleaved cycle cases (at least 5: each
+    /// cycle target is a median over slices).
     fn segments(&self) -> u64 {
         if self.opts.quick {
-            4
+            5
         } else {
             10
         }
@@ -820,38 +857,59 @@ impl<'a> CaseRun<'a> {
         self.machine.memory_locked |= r.memory_locked;
         self.cycle_fifo = Some(self.cycle_fifo.unwrap_or(true) && r.fifo_granted);
         let detail = self.cycle_detail(kind, r.fifo_granted);
-        self.measured.push(Measured {
-            row: row(
-                case.name(),
-                id,
-                0,
-                CaseKind::Cycle,
-                &r.hist,
-                Costs {
-                    bench_s: None,
-                    peer_s: Some(r.cpu_s),
-                    wall_s: self.cycle_wall_s(),
-                },
-                detail,
-            ),
-            hist: r.hist,
-            stack_role: None,
-        });
+        self.push_cycle(case, r, detail);
         Ok(())
     }
 
-    /// The result of cycle loop `kind`: kept from the interleaved run of
-    /// the other loop, or run now (interleaved with the other, keeping its
-    /// result, when both are in the list).
+    /// The row of cycle case `case` from its (merged) result.
+    fn push_cycle(&mut self, case: BenchCase, r: cycle::CycleResult, detail: String) {
+        let mut row = row(
+            case.name(),
+            case.id(),
+            0,
+            CaseKind::Cycle,
+            &r.hist,
+            Costs {
+                bench_s: None,
+                peer_s: Some(r.cpu_s),
+                wall_s: self.cycle_wall_s(),
+            },
+            detail,
+        );
+        row.slices = Some(SliceMedians {
+            slices: r.slices.len() as u64,
+            p50_ns: cycle::median(r.slices.iter().map(|s| s.0)),
+            p99_ns: cycle::median(r.slices.iter().map(|s| s.1)),
+        });
+        self.measured.push(Measured {
+            row,
+            hist: r.hist,
+            stack_role: None,
+        });
+    }
+
+    /// The result of cycle loop `kind`: from the interleaved run of the
+    /// cycle cases, or run now on its own.
     fn cycle_result(
         &mut self,
         kind: CycleKind,
         id: &str,
     ) -> Result<cycle::CycleResult, BenchError> {
-        if let Some(k) = self.cycle_done.iter().position(|(k, _)| *k == kind) {
-            return Ok(self.cycle_done.swap_remove(k).1);
+        if let Some(r) = self.interleaved_result(BenchCase::Cycle(kind))? {
+            return r.map_err(|detail| BenchError::Case {
+                case: id.to_owned(),
+                detail,
+            });
         }
-        let plan = cycle::CyclePlan {
+        cycle::run(&self.cycle_plan(kind, id), self.pb)
+    }
+
+    /// The plan of cycle loop `kind`, case id `id`.
+    fn cycle_plan<'p>(&self, kind: CycleKind, id: &'p str) -> cycle::CyclePlan<'p>
+    where
+        'a: 'p,
+    {
+        cycle::CyclePlan {
             case: id,
             kind,
             peer_exe: self.peer_exe,
@@ -859,24 +917,51 @@ impl<'a> CaseRun<'a> {
             cycles: self.opts.cycles(),
             warmup: self.opts.cycle_warmup(),
             priority: self.opts.priority,
-        };
-        if !self.interleave {
-            return cycle::run(&plan, self.pb);
         }
-        let other = match kind {
-            CycleKind::Periodic => CycleKind::Bare,
-            CycleKind::Bare => CycleKind::Periodic,
-        };
-        let other_id = BenchCase::Cycle(other).id();
-        let other_plan = cycle::CyclePlan {
-            case: &other_id,
-            kind: other,
-            ..plan
-        };
-        let [mine, theirs] =
-            cycle::run_interleaved([&plan, &other_plan], self.segments(), self.pb)?;
-        self.cycle_done.push((other, theirs));
-        Ok(mine)
+    }
+
+    /// The priority cyclictest runs at: the cycles' where the machine
+    /// grants it, else ordinary scheduling.
+    fn cyclictest_priority(&self) -> u8 {
+        if self.cycle_fifo.unwrap_or(self.machine.rt_granted) {
+            self.opts.priority
+        } else {
+            0
+        }
+    }
+
+    /// `case`'s result from the interleaved run of the cycle cases (run
+    /// now if it has not run yet); `None` when `case` is not interleaved.
+    fn interleaved_result(
+        &mut self,
+        case: BenchCase,
+    ) -> Result<Option<cycle::MemberResult>, BenchError> {
+        if !self.interleaved.contains(&case) {
+            return Ok(None);
+        }
+        if self.cycle_done.is_empty() {
+            let ids: Vec<String> = self.interleaved.iter().map(BenchCase::id).collect();
+            let members: Vec<cycle::Member<'_>> = self
+                .interleaved
+                .iter()
+                .zip(&ids)
+                .map(|(c, id)| match c {
+                    BenchCase::Cycle(kind) => cycle::Member::Loop(self.cycle_plan(*kind, id)),
+                    _ => cycle::Member::Cyclictest {
+                        period_ns: CYCLE_PERIOD_NS,
+                        cycles: self.opts.cycles(),
+                        priority: self.cyclictest_priority(),
+                    },
+                })
+                .collect();
+            let results = cycle::run_interleaved(&members, self.segments(), self.pb)?;
+            self.cycle_done = self.interleaved.iter().copied().zip(results).collect();
+        }
+        Ok(self
+            .cycle_done
+            .iter()
+            .position(|(c, _)| *c == case)
+            .map(|k| self.cycle_done.swap_remove(k).1))
     }
 
     /// How cycle loop `kind` ran, for the report.
@@ -893,26 +978,50 @@ impl<'a> CaseRun<'a> {
             } else {
                 "refused (normal scheduling)"
             },
-            if self.interleave {
-                format!(
-                    "; run in {} slices alternating with the other loop, merged",
-                    self.segments()
-                )
-            } else {
-                String::new()
-            }
+            self.slices_detail(BenchCase::Cycle(kind))
+        )
+    }
+
+    /// How an interleaved cycle case ran, for its detail.
+    fn slices_detail(&self, case: BenchCase) -> String {
+        if !self.interleaved.contains(&case) {
+            return String::new();
+        }
+        let others: Vec<String> = self
+            .interleaved
+            .iter()
+            .filter(|c| **c != case)
+            .map(BenchCase::id)
+            .collect();
+        format!(
+            "; run in {} slices alternating with {}, merged (targets: the median of the slices' percentiles)",
+            self.segments(),
+            others.join(" and ")
         )
     }
 
     /// Case 2's `cyclictest`, at the cycles' priority where they got it;
     /// a note where it is not installed.
-    fn cyclictest(&mut self) {
+    fn cyclictest(&mut self) -> Result<(), BenchError> {
         let opts = self.opts;
-        let prio = if self.cycle_fifo.unwrap_or(self.machine.rt_granted) {
-            opts.priority
-        } else {
-            0
-        };
+        let prio = self.cyclictest_priority();
+        let command = cycle::cyclictest_command(CYCLE_PERIOD_NS, prio, CYCLICTEST_MAX_US);
+        match self.interleaved_result(BenchCase::Cyclictest)? {
+            Some(Ok(r)) => {
+                let detail = format!(
+                    "`{command}` (-l: the slice's cycles), 1 µs buckets recorded at their lower edge{}",
+                    self.slices_detail(BenchCase::Cyclictest)
+                );
+                self.push_cycle(BenchCase::Cyclictest, r, detail);
+                return Ok(());
+            }
+            Some(Err(why)) => {
+                self.machine.cyclictest = why.clone();
+                self.notes.push(why);
+                return Ok(());
+            }
+            None => {}
+        }
         match cycle::run_cyclictest(CYCLE_PERIOD_NS, opts.cycles(), prio, CYCLICTEST_MAX_US) {
             cycle::Cyclictest::Ran {
                 hist,
@@ -941,6 +1050,7 @@ impl<'a> CaseRun<'a> {
             }
         }
         self.pb.inc(opts.progress_units(&BenchCase::Cyclictest));
+        Ok(())
     }
 
     /// Case 3: the rows of `runner`.

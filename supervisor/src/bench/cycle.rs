@@ -1,7 +1,8 @@
 //! Case 2: cycle timing at 1 kHz. `hand_bus::PeriodicCycle` and a bare
 //! `clock_nanosleep(TIMER_ABSTIME)` loop each run in a `bench-peer`
-//! process of their own, at the same priority, one after the other; then
-//! `cyclictest`, where it is installed.
+//! process of their own, at the same priority, and `cyclictest` where it
+//! is installed, in interleaved slices so that all three see the same
+//! machine.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -22,6 +23,53 @@ pub(super) struct CycleResult {
     pub fifo_granted: bool,
     pub memory_locked: bool,
     pub warnings: Vec<String>,
+    /// Each slice's p50 and p99, ns, in the order they ran (one slice when
+    /// not interleaved).
+    pub slices: Vec<(u64, u64)>,
+}
+
+impl CycleResult {
+    fn new(hist: Histogram<u64>, cpu_s: f64) -> Self {
+        let slices = vec![slice_stats(&hist)];
+        CycleResult {
+            hist,
+            cpu_s,
+            fifo_granted: false,
+            memory_locked: false,
+            warnings: Vec::new(),
+            slices,
+        }
+    }
+
+    /// Adds the slice `r` to this result.
+    fn merge(&mut self, r: CycleResult, case: &str) -> Result<(), BenchError> {
+        self.hist.add(&r.hist).map_err(|e| BenchError::Case {
+            case: case.to_owned(),
+            detail: format!("merging the slices' histograms: {e}"),
+        })?;
+        self.cpu_s += r.cpu_s;
+        self.fifo_granted &= r.fifo_granted;
+        self.memory_locked &= r.memory_locked;
+        self.slices.extend(r.slices);
+        for w in r.warnings {
+            if !self.warnings.contains(&w) {
+                self.warnings.push(w);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn slice_stats(hist: &Histogram<u64>) -> (u64, u64) {
+    (hist.value_at_quantile(0.5), hist.value_at_quantile(0.99))
+}
+
+/// The median of `values` (the lower middle one of an even count); 0 when
+/// empty.
+pub(super) fn median(values: impl IntoIterator<Item = u64>) -> u64 {
+    let mut v: Vec<u64> = values.into_iter().collect();
+    v.sort_unstable();
+    v.get(v.len().saturating_sub(1) / 2).copied().unwrap_or(0)
 }
 
 /// One cycle case.
@@ -102,77 +150,131 @@ pub(super) fn run(plan: &CyclePlan<'_>, pb: &ProgressBar) -> Result<CycleResult,
             ),
         });
     }
-    let fifo_granted = out.values("fifo").any(|v| v == "true");
-    let memory_locked = out.values("mlock").any(|v| v == "true");
-    Ok(CycleResult {
-        hist,
-        cpu_s: out.cpu_s,
-        fifo_granted,
-        memory_locked,
-        warnings: out
-            .stderr
-            .lines()
-            .map(|l| l.trim_start_matches("warning: ").to_owned())
-            .filter(|l| !l.is_empty())
-            .collect(),
-    })
+    let mut r = CycleResult::new(hist, out.cpu_s);
+    r.fifo_granted = out.values("fifo").any(|v| v == "true");
+    r.memory_locked = out.values("mlock").any(|v| v == "true");
+    r.warnings = out
+        .stderr
+        .lines()
+        .map(|l| l.trim_start_matches("warning: ").to_owned())
+        .filter(|l| !l.is_empty())
+        .collect();
+    Ok(r)
 }
 
-/// Runs the two plans (same period and priority, each its own `cycles`
-/// and `warmup`) in `segments` alternating slices, `A B`, `B A`, `A B`, …,
-/// each in a fresh peer, and merges each plan's slices: the load of a
-/// shared machine changes over seconds, and run one after the other the
-/// two loops would see different loads (measured here: the same loop's p99
-/// doubled between two consecutive 2 s runs). Each slice warms up for
-/// `warmup / segments` cycles, at least 50.
-pub(super) fn run_interleaved(
-    plans: [&CyclePlan<'_>; 2],
+/// One member of an interleaved run: a loop in a peer, or cyclictest.
+pub(super) enum Member<'a> {
+    /// A `bench-peer` cycle loop.
+    Loop(CyclePlan<'a>),
+    /// `cyclictest` at `priority`, `cycles` loops of `period_ns` in all.
+    Cyclictest {
+        period_ns: u64,
+        cycles: u64,
+        priority: u8,
+    },
+}
+
+impl Member<'_> {
+    fn cycles(&self) -> u64 {
+        match self {
+            Member::Loop(p) => p.cycles,
+            Member::Cyclictest { cycles, .. } => *cycles,
+        }
+    }
+}
+
+/// A member's merged slices, or why it dropped out (cyclictest failing is
+/// a note, never the bench's failure).
+pub(super) type MemberResult = Result<CycleResult, String>;
+
+/// One slice of `member`: `share` cycles.
+fn run_slice(
+    member: &Member<'_>,
+    share: u64,
     segments: u64,
     pb: &ProgressBar,
-) -> Result<[CycleResult; 2], BenchError> {
-    let segments = segments.clamp(1, plans[0].cycles.min(plans[1].cycles).max(1));
-    let mut merged: [Option<CycleResult>; 2] = [None, None];
-    for seg in 0..segments {
-        let order = if seg % 2 == 0 { [0, 1] } else { [1, 0] };
-        for i in order {
-            let p = plans[i];
-            let share = p.cycles / segments + u64::from(seg < p.cycles % segments);
-            let warmup = (p.warmup / segments).max(50);
-            let extra = (warmup * segments).saturating_sub(p.warmup);
-            if seg == 0 && extra > 0 {
-                pb.inc_length(extra);
-            }
+) -> Result<MemberResult, BenchError> {
+    match member {
+        Member::Loop(p) => {
             let slice = CyclePlan {
                 cycles: share,
-                warmup,
+                warmup: (p.warmup / segments).max(50),
                 ..*p
             };
-            let r = run(&slice, pb)?;
-            merged[i] = Some(match merged[i].take() {
-                None => r,
-                Some(mut m) => {
-                    m.hist.add(&r.hist).map_err(|e| BenchError::Case {
-                        case: p.case.to_owned(),
-                        detail: format!("merging the slices' histograms: {e}"),
-                    })?;
-                    m.cpu_s += r.cpu_s;
-                    m.fifo_granted &= r.fifo_granted;
-                    m.memory_locked &= r.memory_locked;
-                    for w in r.warnings {
-                        if !m.warnings.contains(&w) {
-                            m.warnings.push(w);
-                        }
-                    }
-                    m
+            run(&slice, pb).map(Ok)
+        }
+        &Member::Cyclictest {
+            period_ns,
+            priority,
+            ..
+        } => {
+            let r = match run_cyclictest(period_ns, share, priority, super::CYCLICTEST_MAX_US) {
+                Cyclictest::Ran { hist, cpu_s, .. } => {
+                    let mut r = CycleResult::new(hist, cpu_s);
+                    r.fifo_granted = priority > 0;
+                    r.memory_locked = true;
+                    Ok(r)
                 }
+                Cyclictest::Missing(why) => Err(why),
+            };
+            pb.inc(share);
+            Ok(r)
+        }
+    }
+}
+
+/// Runs the members (same period and priority) in `segments` slices,
+/// each slice's members in turn, forwards then backwards (`A B C`, `C B A`,
+/// …), each loop slice in a fresh peer, and merges each member's slices:
+/// the load of a shared machine changes over seconds, and run one after
+/// the other the loops would see different loads (measured here: the same
+/// loop's p99 doubled between two consecutive 2 s runs). Each loop slice
+/// warms up for `warmup / segments` cycles, at least 50; cyclictest
+/// records from its first loop.
+pub(super) fn run_interleaved(
+    members: &[Member<'_>],
+    segments: u64,
+    pb: &ProgressBar,
+) -> Result<Vec<MemberResult>, BenchError> {
+    let fewest = members.iter().map(Member::cycles).min().unwrap_or(1);
+    let segments = segments.clamp(1, fewest.max(1));
+    for m in members {
+        if let Member::Loop(p) = m {
+            let extra = ((p.warmup / segments).max(50) * segments).saturating_sub(p.warmup);
+            pb.inc_length(extra);
+        }
+    }
+    let mut merged: Vec<Option<MemberResult>> = members.iter().map(|_| None).collect();
+    for seg in 0..segments {
+        let mut order: Vec<usize> = (0..members.len()).collect();
+        if seg % 2 == 1 {
+            order.reverse();
+        }
+        for i in order {
+            if matches!(merged[i], Some(Err(_))) {
+                continue;
+            }
+            let m = &members[i];
+            let share = m.cycles() / segments + u64::from(seg < m.cycles() % segments);
+            let r = run_slice(m, share, segments, pb)?;
+            merged[i] = Some(match (merged[i].take(), r) {
+                (None, r) => r,
+                (Some(Ok(mut acc)), Ok(r)) => {
+                    let case = match m {
+                        Member::Loop(p) => p.case,
+                        Member::Cyclictest { .. } => "cyclictest",
+                    };
+                    acc.merge(r, case)?;
+                    Ok(acc)
+                }
+                (Some(_), Err(why)) | (Some(Err(why)), _) => Err(why),
             });
         }
     }
-    let [a, b] = merged;
-    Ok([
-        a.expect("one slice at least"),
-        b.expect("one slice at least"),
-    ])
+    Ok(merged
+        .into_iter()
+        .map(|r| r.unwrap_or_else(|| Err("no slice ran".into())))
+        .collect())
 }
 
 /// `cyclictest` on `PATH`, if installed.
@@ -181,6 +283,15 @@ pub(super) fn find_cyclictest() -> Option<PathBuf> {
     std::env::split_paths(&path)
         .map(|d| d.join("cyclictest"))
         .find(|p| p.is_file())
+}
+
+/// The cyclictest command line the bench runs, for the report, without
+/// its `-l` (loops).
+pub(super) fn cyclictest_command(period_ns: u64, priority: u8, max_us: u64) -> String {
+    format!(
+        "cyclictest -m -p {priority} -i {} -h {max_us} -q",
+        (period_ns / 1000).max(1)
+    )
 }
 
 /// What running `cyclictest` gave: its histogram, or why there is none.
@@ -304,6 +415,14 @@ fn record_n(hist: &mut Histogram<u64>, value_ns: u64, count: u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_of_slices() {
+        assert_eq!(median([5, 1, 3]), 3);
+        assert_eq!(median([4, 1, 3, 2]), 2);
+        assert_eq!(median([7]), 7);
+        assert_eq!(median([]), 0);
+    }
 
     #[test]
     fn parses_a_cyclictest_histogram() {

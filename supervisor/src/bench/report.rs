@@ -252,6 +252,37 @@ impl Comparisons {
             "cycle_p99_over_bare_p99".into(),
             1.5,
         );
+        // cyclictest counts whole µs (a bucket's lower edge): the cycle's
+        // figure is cut to whole µs too, so both are read alike.
+        if let (Some(c), Some(t)) = (
+            find(measured, "periodic-cycle", 0),
+            find(measured, "cyclictest", 0),
+        ) {
+            let whole_us = |ns: u64| ns / 1000;
+            let (c50, c99) = c
+                .slices
+                .map_or((c.p50_ns, c.p99_ns), |m| (m.p50_ns, m.p99_ns));
+            let (t50, t99) = t
+                .slices
+                .map_or((t.p50_ns, t.p99_ns), |m| (m.p50_ns, m.p99_ns));
+            self.put(
+                "cycle_p50_over_cyclictest_p50",
+                whole_us(c50),
+                whole_us(t50),
+            );
+            self.put(
+                "cycle_p99_over_cyclictest_p99",
+                whole_us(c99),
+                whole_us(t99),
+            );
+        }
+        for p in ["p50", "p99"] {
+            self.target(
+                format!("PeriodicCycle {p} wake-up / cyclictest {p} (medians over the interleaved slices, whole µs)"),
+                format!("cycle_{p}_over_cyclictest_{p}"),
+                1.1,
+            );
+        }
     }
 
     /// Each stack row against the case it compares with; a note where
@@ -458,6 +489,31 @@ fn table(out: &mut String, rows: &[&CaseRow]) {
     }
 }
 
+/// The medians over the slices of the rows run in slices (what the
+/// cycle targets compare).
+fn slice_medians(out: &mut String, rows: &[&CaseRow]) {
+    let sliced: Vec<String> = rows
+        .iter()
+        .filter_map(|r| {
+            let m = r.slices?;
+            Some(format!(
+                "{} {} / {} µs over {} slices",
+                r.name,
+                us(m.p50_ns),
+                us(m.p99_ns),
+                m.slices
+            ))
+        })
+        .collect();
+    if !sliced.is_empty() {
+        let _ = writeln!(
+            out,
+            "Medians of the slices' p50 / p99: {}.\n",
+            sliced.join("; ")
+        );
+    }
+}
+
 /// What this machine's noise means for the figures, in one sentence.
 pub fn noise_sentence(report: &BenchReport) -> String {
     let m = &report.machine;
@@ -599,6 +655,7 @@ fn case_tables(out: &mut String, cases: &[CaseRow]) {
             let _ = writeln!(out, "{heading}\n");
             table(out, &rows);
             out.push('\n');
+            slice_medians(out, &rows);
         }
     }
     if cases
