@@ -225,7 +225,7 @@ impl Comparisons {
             }
             self.target(
                 format!(
-                    "iceoryx2-spin p50 / uds p50, {} ({} B)",
+                    "iceoryx2-spin p50 / uds p50, {} ({} B; the socket is what one would write instead, not a floor)",
                     if p == Payload::State {
                         "state sample"
                     } else {
