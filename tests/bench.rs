@@ -59,6 +59,7 @@ fn quick_bench_writes_a_consistent_report() {
         }
     }
     expected.push(("eventfd".into(), SAMPLES));
+    expected.push(("iceoryx2-plain-spin-state".into(), SAMPLES));
     expected.push(("periodic-cycle".into(), opts.cycles()));
     expected.push(("bare-loop".into(), opts.cycles()));
     if cyclictest_ran {
@@ -108,16 +109,25 @@ fn quick_bench_writes_a_consistent_report() {
         ("uds-state", state_bytes),
         ("uds-frame", 307_200),
         ("eventfd", 0),
+        ("iceoryx2-plain-spin-state", state_bytes),
     ] {
         let c = cases.iter().find(|c| c["id"] == id).unwrap();
         assert_eq!(u(c, "payload_bytes"), bytes, "{id}");
     }
 
+    assert_ratios(&json, cyclictest_ran);
+    assert_cycle_slices(cases, cyclictest_ran);
+    assert_readable_report(&out);
+}
+
+/// Every ratio the run could compute is there and positive.
+fn assert_ratios(json: &Value, cyclictest_ran: bool) {
     let ratios = json["ratios"].as_object().expect("ratios is an object");
     let mut keys = vec![
         "iceoryx2_spin_over_uds_p50_state",
         "iceoryx2_spin_over_uds_p50_frame",
         "cycle_p99_over_bare_p99",
+        "iceoryx2_spin_over_plain_p50_state",
     ];
     if cyclictest_ran {
         keys.extend([
@@ -131,8 +141,6 @@ fn quick_bench_writes_a_consistent_report() {
             "{k} in {ratios:?}"
         );
     }
-    assert_cycle_slices(cases, cyclictest_ran);
-    assert_readable_report(&out);
 }
 
 /// The cycle cases (cyclictest too, where it ran) ran in the same 5

@@ -58,6 +58,7 @@ mod cycle;
 mod iox;
 mod payload;
 mod peer;
+mod plain;
 mod proc;
 mod report;
 mod roundtrip;
@@ -254,6 +255,9 @@ pub enum BenchCase {
     Cycle(CycleKind),
     /// `cyclictest`, where installed.
     Cyclictest,
+    /// The floor of the spinning state round trip: iceoryx2's plain
+    /// publish-subscribe, no `hand_bus` layer, two threads on two cores.
+    PlainSpin,
 }
 
 impl BenchCase {
@@ -275,6 +279,7 @@ impl BenchCase {
             transport: Transport::Eventfd,
             payload: Payload::Empty,
         });
+        v.push(BenchCase::PlainSpin);
         v.push(BenchCase::Cycle(CycleKind::Periodic));
         v.push(BenchCase::Cycle(CycleKind::Bare));
         v.push(BenchCase::Cyclictest);
@@ -289,6 +294,7 @@ impl BenchCase {
             BenchCase::Cycle(CycleKind::Periodic) => "periodic-cycle",
             BenchCase::Cycle(CycleKind::Bare) => "bare-loop",
             BenchCase::Cyclictest => "cyclictest",
+            BenchCase::PlainSpin => "iceoryx2-plain-spin",
         }
     }
 
@@ -300,6 +306,7 @@ impl BenchCase {
                 transport,
                 payload: p @ (Payload::State | Payload::Frame),
             } => format!("{}-{}", transport.name(), p.label()),
+            BenchCase::PlainSpin => format!("{}-state", self.name()),
             other => other.name().to_owned(),
         }
     }
@@ -397,7 +404,7 @@ impl BenchOptions {
     /// round trips or cycles.
     fn progress_units(&self, case: &BenchCase) -> u64 {
         match case {
-            BenchCase::RoundTrip { .. } => self.warmup() + self.samples,
+            BenchCase::RoundTrip { .. } | BenchCase::PlainSpin => self.warmup() + self.samples,
             BenchCase::Cycle(_) | BenchCase::Cyclictest => self.cycle_warmup() + self.cycles(),
         }
     }
@@ -669,6 +676,7 @@ pub fn run_bench_with(
             BenchCase::RoundTrip { transport, payload } => run.round_trip(i, transport, payload)?,
             BenchCase::Cycle(kind) => run.cycle(kind)?,
             BenchCase::Cyclictest => run.cyclictest()?,
+            BenchCase::PlainSpin => run.plain_spin(i)?,
         }
     }
     if let Some(cf) = run.cycle_fifo {
@@ -713,7 +721,7 @@ fn interleaved_cycle_cases(cases: &[BenchCase]) -> Vec<BenchCase> {
         .filter(|c| match c {
             BenchCase::Cycle(_) => true,
             BenchCase::Cyclictest => cycle::find_cyclictest().is_some(),
-            BenchCase::RoundTrip { .. } => false,
+            BenchCase::RoundTrip { .. } | BenchCase::PlainSpin => false,
         })
         .collect();
     if v.len() >= 2 {
@@ -837,6 +845,41 @@ impl<'a> CaseRun<'a> {
                     wall_s: r.wall_s,
                 },
                 r.detail,
+            ),
+            hist: r.hist,
+            stack_role: None,
+        });
+        Ok(())
+    }
+
+    /// Case 1's floor of the spinning state round trip, the `index`th
+    /// case of the run (see `plain`).
+    fn plain_spin(&mut self, index: usize) -> Result<(), BenchError> {
+        let case = BenchCase::PlainSpin;
+        let opts = self.opts;
+        let tag = format!("bench{}-{}-{index}", std::process::id(), self.run_no);
+        let r =
+            plain::run(&tag, opts.samples, opts.warmup()).map_err(|detail| BenchError::Case {
+                case: case.id(),
+                detail,
+            })?;
+        self.pb.inc(opts.progress_units(&case));
+        self.measured.push(Measured {
+            row: row(
+                case.name(),
+                case.id(),
+                STATE_BYTES,
+                CaseKind::Roundtrip,
+                &r.hist,
+                Costs {
+                    bench_s: Some(r.cpu_bench_s),
+                    peer_s: Some(r.cpu_echo_s),
+                    wall_s: r.wall_s,
+                },
+                "iceoryx2 publish-subscribe as in its own example (service defaults, loan_uninit, \
+                 write_payload, send; receive polled), no hand_bus layer; both ends spin, in two \
+                 threads of the bench pinned to CPUs 0 and 1 (CPU s peer: the echo thread's)"
+                    .into(),
             ),
             hist: r.hist,
             stack_role: None,

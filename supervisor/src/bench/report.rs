@@ -239,6 +239,24 @@ impl Comparisons {
         }
     }
 
+    /// `hand_bus`'s spinning state round trip against iceoryx2's plain
+    /// one.
+    fn layer(&mut self, measured: &[Measured]) {
+        let key = "iceoryx2_spin_over_plain_p50_state";
+        if let (Some(s), Some(p)) = (
+            find(measured, Transport::IoxSpin.name(), Payload::State.bytes()),
+            find(measured, "iceoryx2-plain-spin", Payload::State.bytes()),
+        ) {
+            self.put(key, s.p50_ns, p.p50_ns);
+        }
+        self.target(
+            "iceoryx2-spin p50 / iceoryx2 plain publish-subscribe p50, state sample (hand_bus's overhead)"
+                .into(),
+            key.into(),
+            1.1,
+        );
+    }
+
     /// `PeriodicCycle` against the bare loop.
     fn cycles(&mut self, measured: &[Measured]) {
         if let (Some(c), Some(b)) = (
@@ -359,6 +377,7 @@ pub(super) fn assemble(
 ) -> BenchReport {
     let mut comparisons = Comparisons::default();
     comparisons.transports(measured);
+    comparisons.layer(measured);
     comparisons.cycles(measured);
     comparisons.stack(measured, &mut notes);
     let (ratios, targets) = comparisons.checked();
