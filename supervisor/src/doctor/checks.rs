@@ -227,19 +227,28 @@ pub fn cmdline_param<'a>(cmdline: &'a str, name: &str) -> Option<&'a str> {
 }
 
 /// Isolated CPUs (`/sys/devices/system/cpu/isolated`) and `nohz_full`
-/// (`/proc/cmdline`).
-pub fn isolation(isolated: Option<&str>, cmdline: &str) -> Finding {
+/// (`/proc/cmdline`); `online` (`/sys/devices/system/cpu/online`) names
+/// the CPU to suggest isolating: the last one, leaving CPU 0 to the rest.
+pub fn isolation(isolated: Option<&str>, cmdline: &str, online: Option<&str>) -> Finding {
     const CHECK: &str = "isolation";
-    const CHANGE: &str =
-        "boot with isolcpus=1 nohz_full=1 rcu_nocbs=1 irqaffinity=0 (on a 2-CPU machine) and \
-                          pin the loop there: [realtime] plant_cpu = 1, controller_cpu = 1";
     let cpus = isolated.map(parse_cpu_list).unwrap_or_default();
     let nohz = cmdline_param(cmdline, "nohz_full");
     if cpus.is_empty() {
+        let last = online
+            .map(parse_cpu_list)
+            .and_then(|c| c.into_iter().max())
+            .filter(|&c| c > 0);
+        let change = match last {
+            Some(c) => format!(
+                "boot with isolcpus={c} nohz_full={c} rcu_nocbs={c} irqaffinity=0 and pin the loop there: \
+                 [realtime] plant_cpu = {c}, controller_cpu = {c}"
+            ),
+            None => "a machine with a second CPU to isolate (isolcpus=, nohz_full=, rcu_nocbs=)".into(),
+        };
         return Finding::degrades(
             CHECK,
             "no isolated CPUs: every CPU runs other tasks, interrupts and timer ticks",
-            CHANGE,
+            change,
         );
     }
     let found = format!("isolated CPUs {cpus:?}");
@@ -512,14 +521,16 @@ mod tests {
         let cmd = "quiet isolcpus=1 nohz_full=1 rcu_nocbs=1 -- --init nohz_full=7";
         assert_eq!(cmdline_param(cmd, "nohz_full"), Some("1"));
         assert_eq!(cmdline_param("quiet -- nohz_full=7", "nohz_full"), None);
-        assert_eq!(v(isolation(Some("1\n"), cmd)), Fine);
-        let f = isolation(Some("1\n"), "quiet isolcpus=1");
+        assert_eq!(v(isolation(Some("1\n"), cmd, Some("0-1\n"))), Fine);
+        let f = isolation(Some("1\n"), "quiet isolcpus=1", Some("0-1"));
         assert_eq!(f.verdict, Degrades);
         assert!(f.change.unwrap().contains("nohz_full=1"));
-        let f = isolation(Some("\n"), "quiet");
+        let f = isolation(Some("\n"), "quiet", Some("0-7\n"));
         assert_eq!(f.verdict, Degrades);
-        assert!(f.change.unwrap().contains("isolcpus="));
-        assert_eq!(v(isolation(None, "")), Degrades);
+        assert!(f.change.unwrap().contains("isolcpus=7 nohz_full=7"));
+        let f = isolation(None, "", Some("0"));
+        assert_eq!(f.verdict, Degrades);
+        assert!(f.change.unwrap().contains("second CPU"));
     }
 
     #[test]

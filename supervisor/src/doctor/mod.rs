@@ -161,7 +161,11 @@ pub fn diagnose(facts: &MachineFacts) -> Diagnosis {
         checks::rtprio(facts.rtprio, facts.cap_eff),
         checks::memlock(facts.memlock_bytes, facts.cap_eff),
         checks::cpu_dma_latency(&facts.cpu_dma_latency),
-        checks::isolation(facts.isolated.as_deref(), &facts.cmdline),
+        checks::isolation(
+            facts.isolated.as_deref(),
+            &facts.cmdline,
+            facts.online_cpus.as_deref(),
+        ),
         checks::governor(&facts.governors),
         checks::smt(facts.smt_active.as_deref(), &facts.thread_siblings),
         checks::swap(facts.swaps.as_deref()),

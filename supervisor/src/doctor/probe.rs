@@ -28,6 +28,8 @@ pub struct MachineFacts {
     pub isolated: Option<String>,
     /// `/proc/cmdline`.
     pub cmdline: String,
+    /// `/sys/devices/system/cpu/online`.
+    pub online_cpus: Option<String>,
     /// `scaling_governor` of every CPU that has cpufreq.
     pub governors: Vec<String>,
     /// `/sys/devices/system/cpu/smt/active`.
@@ -134,6 +136,7 @@ pub fn probe() -> MachineFacts {
         cpu_dma_latency: device_access("/dev/cpu_dma_latency"),
         isolated: read("/sys/devices/system/cpu/isolated"),
         cmdline: read("/proc/cmdline").unwrap_or_default(),
+        online_cpus: read("/sys/devices/system/cpu/online"),
         governors: per_cpu("cpufreq/scaling_governor"),
         smt_active: read("/sys/devices/system/cpu/smt/active"),
         thread_siblings: per_cpu("topology/thread_siblings_list"),
