@@ -58,6 +58,7 @@ mod cycle;
 mod iox;
 mod payload;
 mod peer;
+mod plain;
 mod proc;
 mod report;
 mod roundtrip;
@@ -261,6 +262,9 @@ pub enum BenchCase {
     Cycle(CycleKind),
     /// `cyclictest`, where installed.
     Cyclictest,
+    /// The floor of the spinning state round trip: iceoryx2's plain
+    /// publish-subscribe, no `hand_bus` layer, two threads on two cores.
+    PlainSpin,
 }
 
 impl BenchCase {
@@ -289,6 +293,7 @@ impl BenchCase {
             transport: Transport::Eventfd,
             payload: Payload::Empty,
         });
+        v.push(BenchCase::PlainSpin);
         v.push(BenchCase::Cycle(CycleKind::Periodic));
         v.push(BenchCase::Cycle(CycleKind::Bare));
         v.push(BenchCase::Cyclictest);
@@ -303,6 +308,7 @@ impl BenchCase {
             BenchCase::Cycle(CycleKind::Periodic) => "periodic-cycle",
             BenchCase::Cycle(CycleKind::Bare) => "bare-loop",
             BenchCase::Cyclictest => "cyclictest",
+            BenchCase::PlainSpin => "iceoryx2-plain-spin",
         }
     }
 
@@ -314,6 +320,7 @@ impl BenchCase {
                 transport,
                 payload: p @ (Payload::State | Payload::Frame),
             } => format!("{}-{}", transport.name(), p.label()),
+            BenchCase::PlainSpin => format!("{}-state", self.name()),
             other => other.name().to_owned(),
         }
     }
@@ -349,6 +356,10 @@ pub struct BenchOptions {
     /// cycles, cyclictest, the stack) runs under the same set-up as the
     /// stack's default; `None`: none (the machine's own idle states).
     pub cpu_dma_latency_us: Option<u32>,
+    /// The timer slack the bench sets on itself at its start, ns, which
+    /// every peer process and cyclictest inherit (the stack's default,
+    /// `[realtime] timer_slack_ns`); `None`: the kernel's default.
+    pub timer_slack_ns: Option<u64>,
 }
 
 impl BenchOptions {
@@ -371,6 +382,7 @@ impl BenchOptions {
             cases: None,
             progress: true,
             cpu_dma_latency_us: Some(0),
+            timer_slack_ns: Some(1),
         }
     }
 
@@ -406,7 +418,7 @@ impl BenchOptions {
     /// round trips or cycles.
     fn progress_units(&self, case: &BenchCase) -> u64 {
         match case {
-            BenchCase::RoundTrip { .. } => self.warmup() + self.samples,
+            BenchCase::RoundTrip { .. } | BenchCase::PlainSpin => self.warmup() + self.samples,
             BenchCase::Cycle(_) | BenchCase::Cyclictest => self.cycle_warmup() + self.cycles(),
         }
     }
@@ -480,6 +492,21 @@ pub struct CaseRow {
     pub wall_s: f64,
     /// How the case was run.
     pub detail: String,
+    /// A cycle case run in slices: the median over the slices of each
+    /// slice's p50 and p99 (what the cycle targets compare).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slices: Option<SliceMedians>,
+}
+
+/// The medians over a cycle case's slices of their percentiles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SliceMedians {
+    /// Slices run.
+    pub slices: u64,
+    /// Median of the slices' p50, ns.
+    pub p50_ns: u64,
+    /// Median of the slices' p99, ns.
+    pub p99_ns: u64,
 }
 
 /// Everything a run produced; `bench.json` is its `machine`, `cases` and
@@ -614,6 +641,7 @@ fn row(
         cpu_peer_s: peer_s,
         wall_s,
         detail,
+        slices: None,
     }
 }
 
@@ -634,9 +662,11 @@ pub fn run_bench_with(
     })?;
     let peer_exe = proc::find_peer(opts.peer.as_deref())?;
     let mut notes = Vec::new();
-    // Held by this process until it exits: every case below runs under it.
+    // Held by this process until it exits, and the timer slack inherited
+    // by every process it starts: every case below runs under them.
     let pm_qos = hand_bus::apply_rt(&hand_bus::RtConfig {
         cpu_dma_latency_us: opts.cpu_dma_latency_us,
+        timer_slack_ns: opts.timer_slack_ns,
         ..hand_bus::RtConfig::default()
     });
     notes.extend(pm_qos.warnings);
@@ -646,6 +676,7 @@ pub fn run_bench_with(
     }
     let mut machine = MachineInfo::probe(opts);
     machine.cpu_dma_latency_us = pm_qos.cpu_dma_latency_us;
+    machine.timer_slack_ns = pm_qos.timer_slack_ns;
     let cases = opts.cases.clone().unwrap_or_else(BenchCase::all);
     let stack_units = stack
         .as_deref()
@@ -658,7 +689,8 @@ pub fn run_bench_with(
         match *case {
             BenchCase::RoundTrip { transport, payload } => run.round_trip(i, transport, payload)?,
             BenchCase::Cycle(kind) => run.cycle(kind)?,
-            BenchCase::Cyclictest => run.cyclictest(),
+            BenchCase::Cyclictest => run.cyclictest()?,
+            BenchCase::PlainSpin => run.plain_spin(i)?,
         }
     }
     if let Some(cf) = run.cycle_fifo {
@@ -693,6 +725,26 @@ fn progress_bar(opts: &BenchOptions, cases: &[BenchCase], stack_units: u64) -> P
     pb
 }
 
+/// The cycle cases of `cases` to run interleaved: the loops, and
+/// cyclictest where it is installed, when at least two of them are asked
+/// for.
+fn interleaved_cycle_cases(cases: &[BenchCase]) -> Vec<BenchCase> {
+    let v: Vec<BenchCase> = cases
+        .iter()
+        .copied()
+        .filter(|c| match c {
+            BenchCase::Cycle(_) => true,
+            BenchCase::Cyclictest => cycle::find_cyclictest().is_some(),
+            BenchCase::RoundTrip { .. } | BenchCase::PlainSpin => false,
+        })
+        .collect();
+    if v.len() >= 2 {
+        v
+    } else {
+        Vec::new()
+    }
+}
+
 /// One run of the bench while its cases run: what they measured, and what
 /// the cycles learned about the machine.
 struct CaseRun<'a> {
@@ -707,11 +759,12 @@ struct CaseRun<'a> {
     /// Whether every cycle process got `SCHED_FIFO`; `None` before the
     /// first.
     cycle_fifo: Option<bool>,
-    /// Both cycle loops in the list: run them interleaved (see
-    /// `cycle::run_interleaved`); the second finds its result in
-    /// `cycle_done`.
-    interleave: bool,
-    cycle_done: Vec<(CycleKind, cycle::CycleResult)>,
+    /// The cycle cases run interleaved (see `cycle::run_interleaved`):
+    /// both loops and cyclictest where it is installed, when at least two
+    /// of them are in the list. The first of them to be reached runs them
+    /// all; the others find their results in `cycle_done`.
+    interleaved: Vec<BenchCase>,
+    cycle_done: Vec<(BenchCase, cycle::MemberResult)>,
     /// Every blocking hand-off of `roundtrip::HANDOFF_GROUP` in the list:
     /// run them interleaved in slices; the later ones find their results
     /// in `handoff_done`.
@@ -738,8 +791,7 @@ impl<'a> CaseRun<'a> {
             notes,
             measured: Vec::new(),
             cycle_fifo: None,
-            interleave: cases.contains(&BenchCase::Cycle(CycleKind::Periodic))
-                && cases.contains(&BenchCase::Cycle(CycleKind::Bare)),
+            interleaved: interleaved_cycle_cases(cases),
             cycle_done: Vec::new(),
             handoff_interleave: roundtrip::HANDOFF_GROUP
                 .iter()
@@ -750,10 +802,11 @@ impl<'a> CaseRun<'a> {
         }
     }
 
-    /// The slices of an interleaved pair of cycle loops.
+    /// The slices of the interleaved cycle cases (at least 5: each
+    /// cycle target is a median over slices).
     fn segments(&self) -> u64 {
         if self.opts.quick {
-            4
+            5
         } else {
             10
         }
@@ -876,6 +929,41 @@ impl<'a> CaseRun<'a> {
         Ok(mine)
     }
 
+    /// Case 1's floor of the spinning state round trip, the `index`th
+    /// case of the run (see `plain`).
+    fn plain_spin(&mut self, index: usize) -> Result<(), BenchError> {
+        let case = BenchCase::PlainSpin;
+        let opts = self.opts;
+        let tag = format!("bench{}-{}-{index}", std::process::id(), self.run_no);
+        let r =
+            plain::run(&tag, opts.samples, opts.warmup()).map_err(|detail| BenchError::Case {
+                case: case.id(),
+                detail,
+            })?;
+        self.pb.inc(opts.progress_units(&case));
+        self.measured.push(Measured {
+            row: row(
+                case.name(),
+                case.id(),
+                STATE_BYTES,
+                CaseKind::Roundtrip,
+                &r.hist,
+                Costs {
+                    bench_s: Some(r.cpu_bench_s),
+                    peer_s: Some(r.cpu_echo_s),
+                    wall_s: r.wall_s,
+                },
+                "iceoryx2 publish-subscribe as in its own example (service defaults, loan_uninit, \
+                 write_payload, send; receive polled), no hand_bus layer; both ends spin, in two \
+                 threads of the bench pinned to CPUs 0 and 1 (CPU s peer: the echo thread's)"
+                    .into(),
+            ),
+            hist: r.hist,
+            stack_role: None,
+        });
+        Ok(())
+    }
+
     /// Case 2: the cycle loop `kind`, with the other loop when both run.
     fn cycle(&mut self, kind: CycleKind) -> Result<(), BenchError> {
         let case = BenchCase::Cycle(kind);
@@ -889,38 +977,59 @@ impl<'a> CaseRun<'a> {
         self.machine.memory_locked |= r.memory_locked;
         self.cycle_fifo = Some(self.cycle_fifo.unwrap_or(true) && r.fifo_granted);
         let detail = self.cycle_detail(kind, r.fifo_granted);
-        self.measured.push(Measured {
-            row: row(
-                case.name(),
-                id,
-                0,
-                CaseKind::Cycle,
-                &r.hist,
-                Costs {
-                    bench_s: None,
-                    peer_s: Some(r.cpu_s),
-                    wall_s: self.cycle_wall_s(),
-                },
-                detail,
-            ),
-            hist: r.hist,
-            stack_role: None,
-        });
+        self.push_cycle(case, r, detail);
         Ok(())
     }
 
-    /// The result of cycle loop `kind`: kept from the interleaved run of
-    /// the other loop, or run now (interleaved with the other, keeping its
-    /// result, when both are in the list).
+    /// The row of cycle case `case` from its (merged) result.
+    fn push_cycle(&mut self, case: BenchCase, r: cycle::CycleResult, detail: String) {
+        let mut row = row(
+            case.name(),
+            case.id(),
+            0,
+            CaseKind::Cycle,
+            &r.hist,
+            Costs {
+                bench_s: None,
+                peer_s: Some(r.cpu_s),
+                wall_s: self.cycle_wall_s(),
+            },
+            detail,
+        );
+        row.slices = Some(SliceMedians {
+            slices: r.slices.len() as u64,
+            p50_ns: cycle::median(r.slices.iter().map(|s| s.0)),
+            p99_ns: cycle::median(r.slices.iter().map(|s| s.1)),
+        });
+        self.measured.push(Measured {
+            row,
+            hist: r.hist,
+            stack_role: None,
+        });
+    }
+
+    /// The result of cycle loop `kind`: from the interleaved run of the
+    /// cycle cases, or run now on its own.
     fn cycle_result(
         &mut self,
         kind: CycleKind,
         id: &str,
     ) -> Result<cycle::CycleResult, BenchError> {
-        if let Some(k) = self.cycle_done.iter().position(|(k, _)| *k == kind) {
-            return Ok(self.cycle_done.swap_remove(k).1);
+        if let Some(r) = self.interleaved_result(BenchCase::Cycle(kind))? {
+            return r.map_err(|detail| BenchError::Case {
+                case: id.to_owned(),
+                detail,
+            });
         }
-        let plan = cycle::CyclePlan {
+        cycle::run(&self.cycle_plan(kind, id), self.pb)
+    }
+
+    /// The plan of cycle loop `kind`, case id `id`.
+    fn cycle_plan<'p>(&self, kind: CycleKind, id: &'p str) -> cycle::CyclePlan<'p>
+    where
+        'a: 'p,
+    {
+        cycle::CyclePlan {
             case: id,
             kind,
             peer_exe: self.peer_exe,
@@ -928,24 +1037,51 @@ impl<'a> CaseRun<'a> {
             cycles: self.opts.cycles(),
             warmup: self.opts.cycle_warmup(),
             priority: self.opts.priority,
-        };
-        if !self.interleave {
-            return cycle::run(&plan, self.pb);
         }
-        let other = match kind {
-            CycleKind::Periodic => CycleKind::Bare,
-            CycleKind::Bare => CycleKind::Periodic,
-        };
-        let other_id = BenchCase::Cycle(other).id();
-        let other_plan = cycle::CyclePlan {
-            case: &other_id,
-            kind: other,
-            ..plan
-        };
-        let [mine, theirs] =
-            cycle::run_interleaved([&plan, &other_plan], self.segments(), self.pb)?;
-        self.cycle_done.push((other, theirs));
-        Ok(mine)
+    }
+
+    /// The priority cyclictest runs at: the cycles' where the machine
+    /// grants it, else ordinary scheduling.
+    fn cyclictest_priority(&self) -> u8 {
+        if self.cycle_fifo.unwrap_or(self.machine.rt_granted) {
+            self.opts.priority
+        } else {
+            0
+        }
+    }
+
+    /// `case`'s result from the interleaved run of the cycle cases (run
+    /// now if it has not run yet); `None` when `case` is not interleaved.
+    fn interleaved_result(
+        &mut self,
+        case: BenchCase,
+    ) -> Result<Option<cycle::MemberResult>, BenchError> {
+        if !self.interleaved.contains(&case) {
+            return Ok(None);
+        }
+        if self.cycle_done.is_empty() {
+            let ids: Vec<String> = self.interleaved.iter().map(BenchCase::id).collect();
+            let members: Vec<cycle::Member<'_>> = self
+                .interleaved
+                .iter()
+                .zip(&ids)
+                .map(|(c, id)| match c {
+                    BenchCase::Cycle(kind) => cycle::Member::Loop(self.cycle_plan(*kind, id)),
+                    _ => cycle::Member::Cyclictest {
+                        period_ns: CYCLE_PERIOD_NS,
+                        cycles: self.opts.cycles(),
+                        priority: self.cyclictest_priority(),
+                    },
+                })
+                .collect();
+            let results = cycle::run_interleaved(&members, self.segments(), self.pb)?;
+            self.cycle_done = self.interleaved.iter().copied().zip(results).collect();
+        }
+        Ok(self
+            .cycle_done
+            .iter()
+            .position(|(c, _)| *c == case)
+            .map(|k| self.cycle_done.swap_remove(k).1))
     }
 
     /// How cycle loop `kind` ran, for the report.
@@ -962,26 +1098,50 @@ impl<'a> CaseRun<'a> {
             } else {
                 "refused (normal scheduling)"
             },
-            if self.interleave {
-                format!(
-                    "; run in {} slices alternating with the other loop, merged",
-                    self.segments()
-                )
-            } else {
-                String::new()
-            }
+            self.slices_detail(BenchCase::Cycle(kind))
+        )
+    }
+
+    /// How an interleaved cycle case ran, for its detail.
+    fn slices_detail(&self, case: BenchCase) -> String {
+        if !self.interleaved.contains(&case) {
+            return String::new();
+        }
+        let others: Vec<String> = self
+            .interleaved
+            .iter()
+            .filter(|c| **c != case)
+            .map(BenchCase::id)
+            .collect();
+        format!(
+            "; run in {} slices alternating with {}, merged (targets: the median of the slices' percentiles)",
+            self.segments(),
+            others.join(" and ")
         )
     }
 
     /// Case 2's `cyclictest`, at the cycles' priority where they got it;
     /// a note where it is not installed.
-    fn cyclictest(&mut self) {
+    fn cyclictest(&mut self) -> Result<(), BenchError> {
         let opts = self.opts;
-        let prio = if self.cycle_fifo.unwrap_or(self.machine.rt_granted) {
-            opts.priority
-        } else {
-            0
-        };
+        let prio = self.cyclictest_priority();
+        let command = cycle::cyclictest_command(CYCLE_PERIOD_NS, prio, CYCLICTEST_MAX_US);
+        match self.interleaved_result(BenchCase::Cyclictest)? {
+            Some(Ok(r)) => {
+                let detail = format!(
+                    "`{command}` (-l: the slice's cycles), 1 µs buckets recorded at their lower edge{}",
+                    self.slices_detail(BenchCase::Cyclictest)
+                );
+                self.push_cycle(BenchCase::Cyclictest, r, detail);
+                return Ok(());
+            }
+            Some(Err(why)) => {
+                self.machine.cyclictest = why.clone();
+                self.notes.push(why);
+                return Ok(());
+            }
+            None => {}
+        }
         match cycle::run_cyclictest(CYCLE_PERIOD_NS, opts.cycles(), prio, CYCLICTEST_MAX_US) {
             cycle::Cyclictest::Ran {
                 hist,
@@ -1010,6 +1170,7 @@ impl<'a> CaseRun<'a> {
             }
         }
         self.pb.inc(opts.progress_units(&BenchCase::Cyclictest));
+        Ok(())
     }
 
     /// Case 3: the rows of `runner`.

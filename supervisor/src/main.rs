@@ -54,6 +54,12 @@ enum Command {
     /// (as `inject`) and quit. --once prints one snapshot. Exit code 0;
     /// 1: no stack of that name runs.
     Top(cli::top::TopArgs),
+    /// Checks this machine's readiness for real-time runs: preemption
+    /// model, rtprio and memlock limits, /dev/cpu_dma_latency, isolated
+    /// CPUs, governor, SMT, swap, virtualisation, timer slack; for each
+    /// what it found and what to change. Exit code 0: nothing blocks a
+    /// real-time run; 1: something does.
+    Doctor(cli::doctor::DoctorArgs),
 }
 
 fn main() -> ExitCode {
@@ -65,5 +71,6 @@ fn main() -> ExitCode {
         Command::Bench(args) => cli::bench::handle(args),
         Command::Faults(args) => cli::faults::handle(args),
         Command::Top(args) => cli::top::handle(args),
+        Command::Doctor(args) => cli::doctor::handle(args),
     }
 }

@@ -44,6 +44,10 @@ pub struct MachineInfo {
     /// run, µs; `None`: none held.
     #[serde(default)]
     pub cpu_dma_latency_us: Option<u32>,
+    /// The timer slack of the bench, which every process it starts
+    /// inherits, ns; `None`: the kernel's default.
+    #[serde(default)]
+    pub timer_slack_ns: Option<u64>,
     /// CPU model (`/proc/cpuinfo`).
     pub cpu_model: String,
     /// Host name.
@@ -119,6 +123,7 @@ impl MachineInfo {
             rt_granted,
             memory_locked: false,
             cpu_dma_latency_us: None,
+            timer_slack_ns: None,
             cpu_model,
             hostname: field(&u.nodename),
             date_utc: utc_now(),
@@ -220,7 +225,7 @@ impl Comparisons {
             }
             self.target(
                 format!(
-                    "iceoryx2-spin p50 / uds p50, {} ({} B)",
+                    "iceoryx2-spin p50 / uds p50, {} ({} B; the socket is what one would write instead, not a floor)",
                     if p == Payload::State {
                         "state sample"
                     } else {
@@ -232,6 +237,24 @@ impl Comparisons {
                 limit,
             );
         }
+    }
+
+    /// `hand_bus`'s spinning state round trip against iceoryx2's plain
+    /// one.
+    fn layer(&mut self, measured: &[Measured]) {
+        let key = "iceoryx2_spin_over_plain_p50_state";
+        if let (Some(s), Some(p)) = (
+            find(measured, Transport::IoxSpin.name(), Payload::State.bytes()),
+            find(measured, "iceoryx2-plain-spin", Payload::State.bytes()),
+        ) {
+            self.put(key, s.p50_ns, p.p50_ns);
+        }
+        self.target(
+            "iceoryx2-spin p50 / iceoryx2 plain publish-subscribe p50, state sample (hand_bus's overhead)"
+                .into(),
+            key.into(),
+            1.1,
+        );
     }
 
     /// `PeriodicCycle` against the bare loop.
@@ -247,6 +270,37 @@ impl Comparisons {
             "cycle_p99_over_bare_p99".into(),
             1.5,
         );
+        // cyclictest counts whole µs (a bucket's lower edge): the cycle's
+        // figure is cut to whole µs too, so both are read alike.
+        if let (Some(c), Some(t)) = (
+            find(measured, "periodic-cycle", 0),
+            find(measured, "cyclictest", 0),
+        ) {
+            let whole_us = |ns: u64| ns / 1000;
+            let (c50, c99) = c
+                .slices
+                .map_or((c.p50_ns, c.p99_ns), |m| (m.p50_ns, m.p99_ns));
+            let (t50, t99) = t
+                .slices
+                .map_or((t.p50_ns, t.p99_ns), |m| (m.p50_ns, m.p99_ns));
+            self.put(
+                "cycle_p50_over_cyclictest_p50",
+                whole_us(c50),
+                whole_us(t50),
+            );
+            self.put(
+                "cycle_p99_over_cyclictest_p99",
+                whole_us(c99),
+                whole_us(t99),
+            );
+        }
+        for p in ["p50", "p99"] {
+            self.target(
+                format!("PeriodicCycle {p} wake-up / cyclictest {p} (medians over the interleaved slices, whole µs)"),
+                format!("cycle_{p}_over_cyclictest_{p}"),
+                1.1,
+            );
+        }
     }
 
     /// Each stack row against the case it compares with; a note where
@@ -345,6 +399,7 @@ pub(super) fn assemble(
 ) -> BenchReport {
     let mut comparisons = Comparisons::default();
     comparisons.transports(measured);
+    comparisons.layer(measured);
     comparisons.cycles(measured);
     comparisons.stack(measured, &mut notes);
     let (ratios, targets) = comparisons.checked();
@@ -475,6 +530,31 @@ fn table(out: &mut String, rows: &[&CaseRow]) {
     }
 }
 
+/// The medians over the slices of the rows run in slices (what the
+/// cycle targets compare).
+fn slice_medians(out: &mut String, rows: &[&CaseRow]) {
+    let sliced: Vec<String> = rows
+        .iter()
+        .filter_map(|r| {
+            let m = r.slices?;
+            Some(format!(
+                "{} {} / {} µs over {} slices",
+                r.name,
+                us(m.p50_ns),
+                us(m.p99_ns),
+                m.slices
+            ))
+        })
+        .collect();
+    if !sliced.is_empty() {
+        let _ = writeln!(
+            out,
+            "Medians of the slices' p50 / p99: {}.\n",
+            sliced.join("; ")
+        );
+    }
+}
+
 /// What this machine's noise means for the figures, in one sentence.
 pub fn noise_sentence(report: &BenchReport) -> String {
     let m = &report.machine;
@@ -566,7 +646,7 @@ fn machine_section(out: &mut String, m: &MachineInfo) {
     let _ = writeln!(
         out,
         "{} UTC on `{}`: {} cores ({}), kernel {} (`{}`), SCHED_FIFO {} at priority {}, memory {}, \
-         {} for the whole run; load average {:.2} / {:.2} / {:.2} at the start.\n",
+         {} for the whole run, {}; load average {:.2} / {:.2} / {:.2} at the start.\n",
         m.date_utc,
         m.hostname,
         m.cores,
@@ -579,6 +659,10 @@ fn machine_section(out: &mut String, m: &MachineInfo) {
         m.cpu_dma_latency_us.map_or_else(
             || "no PM QoS request (the machine's own idle states)".to_string(),
             |us| format!("idle CPUs held to {us} µs wake-up by /dev/cpu_dma_latency, as in the stack's default")
+        ),
+        m.timer_slack_ns.map_or_else(
+            || "the kernel's default timer slack (50 µs for normally scheduled threads)".to_string(),
+            |ns| format!("timer slack {ns} ns in every process (inherited; SCHED_FIFO threads have none)")
         ),
         m.load_avg[0],
         m.load_avg[1],
@@ -612,6 +696,7 @@ fn case_tables(out: &mut String, cases: &[CaseRow]) {
             let _ = writeln!(out, "{heading}\n");
             table(out, &rows);
             out.push('\n');
+            slice_medians(out, &rows);
         }
     }
     if cases

@@ -138,6 +138,11 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     // Refused before anything starts: the directory cannot hold a report.
     let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
     dir.write_config(cfg)?;
+    // The machine's readiness for real time, once, where it matters.
+    let doctor = (mode == Mode::Realtime).then(crate::doctor::diagnose_this_machine);
+    if let Some(d) = &doctor {
+        eprintln!("supervisor: doctor: {}", d.one_line());
+    }
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     let mut rec = Recorder::new(cfg, mode, writer);
     let histograms_dir = dir.dir.join("histograms");
@@ -161,7 +166,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let write_failure = rec.write_failure.clone();
     live::finish_intervals(&mut rec.hist, &histograms_dir, mode);
     let last = live.snapshot(&rec, &children, hand_bus::StackAggregates::PHASE_FINISHED);
-    let outcome = report::write_report(cfg, &start, &dir, rec, &children, end);
+    let outcome = report::write_report(cfg, &start, &dir, rec, &children, end, doctor.as_ref());
     // The viewers read the report's own figures before the run exits.
     live.linger(last, &opts.linger);
     match (write_failure, outcome) {
