@@ -44,6 +44,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod json_f64;
 pub mod samples;
 
 mod clock;

@@ -15,8 +15,14 @@
 //! [`monotonic_ns`](crate::monotonic_ns)) in real-time mode, or simulated
 //! nanoseconds in lockstep mode; angles are radians, lengths metres,
 //! torques N·m, all SI.
+//!
+//! Every type but [`VisionFrame`] is also `serde` serialisable, field by
+//! field under its Rust name, for the supervisor's recording; `f64` fields
+//! go through [`json_f64`](crate::json_f64), so that NaN and infinities
+//! survive JSON bit for bit.
 
 use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
 /// Version of the memory layout of every sample type of this module. It is
 /// part of each iceoryx2 type name, see the module documentation.
@@ -89,7 +95,7 @@ impl core::fmt::Display for ProcessKind {
 ///
 /// Joint order everywhere is θ11, θ12, θ13 (finger 1, base to tip), θ21,
 /// θ22 (finger 2), as in the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hand_bus::PlantState@v2")]
 #[repr(C)]
 pub struct PlantState {
@@ -111,47 +117,68 @@ pub struct PlantState {
     /// The index MP set-point θ11^d of the command the plant holds (rad):
     /// the STP controller's integrator, from which a restarted controller
     /// resumes.
+    #[serde(with = "crate::json_f64")]
     pub held_theta11_desired: f64,
     /// The thumb MP set-point θ21^d of the command the plant holds (rad).
+    #[serde(with = "crate::json_f64")]
     pub held_theta21_desired: f64,
     /// The integral controller's integral ∫(θo^d − θo) dt of the command
     /// the plant holds (rad·s), from which a restarted controller resumes.
+    #[serde(with = "crate::json_f64")]
     pub held_integral: f64,
     /// Object position x (m).
+    #[serde(with = "crate::json_f64")]
     pub x_o: f64,
     /// Object position y (m).
+    #[serde(with = "crate::json_f64")]
     pub y_o: f64,
     /// Object orientation θo (rad).
+    #[serde(with = "crate::json_f64")]
     pub theta_o: f64,
     /// Object velocity ẋo (m/s).
+    #[serde(with = "crate::json_f64")]
     pub dx_o: f64,
     /// Object velocity ẏo (m/s).
+    #[serde(with = "crate::json_f64")]
     pub dy_o: f64,
     /// Object angular rate θ̇o (rad/s).
+    #[serde(with = "crate::json_f64")]
     pub dtheta_o: f64,
     /// Joint angle θ11 (rad).
+    #[serde(with = "crate::json_f64")]
     pub theta11: f64,
     /// Joint angle θ12 (rad).
+    #[serde(with = "crate::json_f64")]
     pub theta12: f64,
     /// Joint angle θ13 (rad).
+    #[serde(with = "crate::json_f64")]
     pub theta13: f64,
     /// Joint angle θ21 (rad).
+    #[serde(with = "crate::json_f64")]
     pub theta21: f64,
     /// Joint angle θ22 (rad).
+    #[serde(with = "crate::json_f64")]
     pub theta22: f64,
     /// Joint rate θ̇11 (rad/s).
+    #[serde(with = "crate::json_f64")]
     pub dtheta11: f64,
     /// Joint rate θ̇12 (rad/s).
+    #[serde(with = "crate::json_f64")]
     pub dtheta12: f64,
     /// Joint rate θ̇13 (rad/s).
+    #[serde(with = "crate::json_f64")]
     pub dtheta13: f64,
     /// Joint rate θ̇21 (rad/s).
+    #[serde(with = "crate::json_f64")]
     pub dtheta21: f64,
     /// Joint rate θ̇22 (rad/s).
+    #[serde(with = "crate::json_f64")]
     pub dtheta22: f64,
     /// Normal deformation of the soft fingertips d_n (m), per finger.
+    #[serde(with = "crate::json_f64::array")]
     pub d_n: [f64; 2],
     /// Tangential displacement of the contact d_t (m), per finger.
+    #[serde(with = "crate::json_f64::array")]
     pub d_t: [f64; 2],
     /// Bitfield of `PlantState::WATCHDOG_SAFE_OUTPUT` etc.
     pub flags: u32,
@@ -225,7 +252,7 @@ impl PlantState {
 
 /// The orientation of the object as the (simulated) camera sees it,
 /// published by vision once per delivered frame.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hand_bus::VisionEstimate@v2")]
 #[repr(C)]
 pub struct VisionEstimate {
@@ -242,8 +269,10 @@ pub struct VisionEstimate {
     /// When the estimate left the delay line (monotonic or simulated ns).
     pub delivery_time_ns: u64,
     /// Measured object orientation θo (rad); meaningful only when `valid != 0`.
+    #[serde(with = "crate::json_f64")]
     pub theta_o_measured: f64,
     /// The mean delay in force when the frame was delivered (ms).
+    #[serde(with = "crate::json_f64")]
     pub delay_ms: f64,
     /// The age beyond which the camera, as it is set now, calls its newest
     /// estimate stale: it stopped delivering (ns).
@@ -271,7 +300,7 @@ impl VisionEstimate {
 }
 
 /// The joint torques computed by the controller for one plant state.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hand_bus::TorqueCommand@v2")]
 #[repr(C)]
 pub struct TorqueCommand {
@@ -288,37 +317,51 @@ pub struct TorqueCommand {
     /// of the estimate, [`NOT_MEASURED`] if none.
     pub estimate_age_ns: u64,
     /// Torque of joint 11 (N·m).
+    #[serde(with = "crate::json_f64")]
     pub u11: f64,
     /// Torque of joint 12 (N·m).
+    #[serde(with = "crate::json_f64")]
     pub u12: f64,
     /// Torque of joint 13 (N·m).
+    #[serde(with = "crate::json_f64")]
     pub u13: f64,
     /// Torque of joint 21 (N·m).
+    #[serde(with = "crate::json_f64")]
     pub u21: f64,
     /// Torque of joint 22 (N·m).
+    #[serde(with = "crate::json_f64")]
     pub u22: f64,
     /// Desired θ11 of the controller (rad), for reporting.
+    #[serde(with = "crate::json_f64")]
     pub theta11_desired: f64,
     /// Desired θ21 of the controller (rad), for reporting.
+    #[serde(with = "crate::json_f64")]
     pub theta21_desired: f64,
     /// Desired object orientation θo,d (rad), for reporting.
+    #[serde(with = "crate::json_f64")]
     pub theta_o_desired: f64,
     /// The controller's joint law, which the plant keeps applying on its
     /// own while commands are late: u = −K_P(θ − θ^d) − K_D θ̇ at θ11
     /// (with `theta11_desired`) and θ21 (with `theta21_desired`) where the
     /// gain is positive, the commanded torque elsewhere. K_P1 (N·m/rad);
     /// 0 for a controller that sends torques only.
+    #[serde(with = "crate::json_f64")]
     pub kp_index: f64,
     /// K_P2 of the hold law (N·m/rad).
+    #[serde(with = "crate::json_f64")]
     pub kp_thumb: f64,
     /// K_D of the hold law at both MP joints (N·m·s/rad).
+    #[serde(with = "crate::json_f64")]
     pub kd: f64,
     /// The integral controller's ∫(θo^d − θo) dt (rad·s) after this
     /// command: the plant holds it for a restarted controller.
+    #[serde(with = "crate::json_f64")]
     pub integral: f64,
     /// θo of the estimate used (rad), NaN if none.
+    #[serde(with = "crate::json_f64")]
     pub estimate_theta_o: f64,
     /// Camera latency in force when that estimate was delivered (ms).
+    #[serde(with = "crate::json_f64")]
     pub vision_delay_ms: f64,
 }
 
@@ -344,7 +387,7 @@ impl TorqueCommand {
 /// and what it applied over [k, k+1). Published once per sample after the
 /// step (the last one of a run before its `STOPPING` state), so that every
 /// sample of a run reaches the record whatever the other processes did.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hand_bus::PlantRecord@v2")]
 #[repr(C)]
 pub struct PlantRecord {
@@ -356,6 +399,7 @@ pub struct PlantRecord {
     pub command: TorqueCommand,
     /// The torques applied, u11, u12, u13, u21, u22 (N·m): the command's,
     /// clamped, or the hold law's.
+    #[serde(with = "crate::json_f64::array")]
     pub torques: [f64; 5],
     /// [`PlantRecord::FRESH`], [`PlantRecord::HELD`] or
     /// [`PlantRecord::INITIAL`].
@@ -377,7 +421,7 @@ impl PlantRecord {
 ///
 /// Build it with [`CycleTelemetry::from_cycle`] (real-time cycle) or
 /// [`CycleTelemetry::new`] (lockstep) and fill the process-specific fields.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hand_bus::CycleTelemetry@v2")]
 #[repr(C)]
 pub struct CycleTelemetry {
@@ -454,17 +498,20 @@ impl CycleTelemetry {
 }
 
 /// A live change of the vision delay, published by the supervisor.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hand_bus::ControlRequest@v2")]
 #[repr(C)]
 pub struct ControlRequest {
     /// Number of the request; the reply carries it back.
     pub seq: u64,
     /// New mean delay of the camera pipeline (ms).
+    #[serde(with = "crate::json_f64")]
     pub delay_ms: f64,
     /// New jitter of the delay (ms).
+    #[serde(with = "crate::json_f64")]
     pub jitter_ms: f64,
     /// New probability of dropping a frame, in [0, 1].
+    #[serde(with = "crate::json_f64")]
     pub drop_probability: f64,
 }
 
@@ -489,23 +536,28 @@ impl ControlRequest {
 
 /// The answer to a [`ControlRequest`], published by the process that
 /// handles it (vision).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hand_bus::ControlReply@v2")]
 #[repr(C)]
 pub struct ControlReply {
     /// `seq` of the request answered.
     pub answers_seq: u64,
     /// Delay in force after the request (ms).
+    #[serde(with = "crate::json_f64")]
     pub delay_ms: f64,
     /// Jitter in force after the request (ms).
+    #[serde(with = "crate::json_f64")]
     pub jitter_ms: f64,
     /// Drop probability in force after the request.
+    #[serde(with = "crate::json_f64")]
     pub drop_probability: f64,
     /// The largest delay the receiver accepts (ms).
+    #[serde(with = "crate::json_f64")]
     pub max_delay_ms: f64,
     /// The delay at which the loop is predicted to lose stability, π/(2K)
     /// from the model's static gain (ms); NaN where the receiver does not
     /// know it.
+    #[serde(with = "crate::json_f64")]
     pub predicted_critical_delay_ms: f64,
     /// 1 when the request was applied, 0 when refused.
     pub accepted: u32,

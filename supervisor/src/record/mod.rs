@@ -1,0 +1,5 @@
+//! The run's recording, `DIR/run.mcap`: every topic of the stack in one
+//! MCAP file. [`format`] is the contract between the writer and every
+//! reader (channels, encoding, decoding).
+
+pub mod format;
