@@ -23,6 +23,7 @@ pub const REPORT_ENTRIES: &[&str] = &[
     "fig3.svg",
     "config.toml",
     "histograms",
+    "run.mcap",
 ];
 
 /// The file extensions inside a report's `histograms/`.

@@ -32,6 +32,12 @@ pub const MAX_INSTANCE_LEN: usize = 64;
 pub struct Qos {
     /// Samples a subscriber can hold before the oldest is overwritten.
     pub subscriber_buffer: usize,
+    /// Samples the recorder's subscriber holds
+    /// ([`Bus::recording_subscriber`](crate::Bus::recording_subscriber)):
+    /// at least a second of the topic at its highest rate, so that a
+    /// recorder late by that much loses nothing. The service's largest
+    /// buffer; at least `subscriber_buffer`.
+    pub recorder_buffer: usize,
     /// Samples a subscriber that connects late receives from the past.
     pub history: usize,
     /// Publishers that may exist at once (and notifiers of the event).
@@ -47,9 +53,11 @@ impl Qos {
     /// flight per topic, so 64 never overflows; in real time the reader
     /// takes the newest ([`Subscriber::receive_latest`](crate::Subscriber))
     /// and the buffer only bounds how much it has to skip. History 1 lets a
-    /// late reader get the current value at once.
+    /// late reader get the current value at once. The recorder's buffer
+    /// holds two seconds at 1 kHz.
     pub const STREAM: Qos = Qos {
         subscriber_buffer: 64,
+        recorder_buffer: 2048,
         history: 1,
         max_publishers: 2,
         max_subscribers: 8,
@@ -61,6 +69,7 @@ impl Qos {
     /// buffer is large. A record lost anyway shows as a cycle-index gap.
     pub const TELEMETRY: Qos = Qos {
         subscriber_buffer: 4096,
+        recorder_buffer: 4096,
         history: 0,
         max_publishers: 2,
         max_subscribers: 4,
@@ -72,6 +81,7 @@ impl Qos {
     /// that much loses nothing. Nobody reads it late: no history.
     pub const RECORD: Qos = Qos {
         subscriber_buffer: 4096,
+        recorder_buffer: 4096,
         history: 0,
         max_publishers: 1,
         max_subscribers: 4,
@@ -81,6 +91,7 @@ impl Qos {
     /// Control requests and replies: rare and small.
     pub const CONTROL: Qos = Qos {
         subscriber_buffer: 16,
+        recorder_buffer: 16,
         history: 0,
         max_publishers: 2,
         max_subscribers: 4,
@@ -94,6 +105,7 @@ impl Qos {
     /// backlog.
     pub const FRAME: Qos = Qos {
         subscriber_buffer: 2,
+        recorder_buffer: 2,
         history: 0,
         max_publishers: 1,
         max_subscribers: 4,
@@ -315,6 +327,7 @@ mod tests {
             Qos::FRAME,
         ] {
             assert!(q.history <= q.subscriber_buffer);
+            assert!(q.subscriber_buffer <= q.recorder_buffer);
             assert!(q.subscriber_buffer >= 1 && q.max_subscribers >= 1);
         }
     }

@@ -273,7 +273,7 @@ fn another_sample_type_on_an_existing_service_is_refused_clearly() {
 
     // A build with a larger buffer is refused too, naming the QoS.
     let bigger = Qos {
-        subscriber_buffer: Qos::STREAM.subscriber_buffer * 2,
+        recorder_buffer: Qos::STREAM.recorder_buffer * 2,
         ..Qos::STREAM
     };
     let err = bus

@@ -155,10 +155,29 @@ impl Bus {
 
     /// A subscriber on `topic`, creating the service if it does not exist.
     pub fn subscriber<T: BusSample>(&self, topic: &Topic<T>) -> Result<Subscriber<T>, BusError> {
+        self.subscriber_with_buffer(topic, topic.qos().subscriber_buffer)
+    }
+
+    /// A subscriber on `topic` for the recorder: its buffer holds
+    /// [`Qos::recorder_buffer`](crate::Qos) samples, a second or more of
+    /// the topic, so that a recorder that drains it every few milliseconds
+    /// (and is sometimes late) loses nothing.
+    pub fn recording_subscriber<T: BusSample>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Subscriber<T>, BusError> {
+        self.subscriber_with_buffer(topic, topic.qos().recorder_buffer)
+    }
+
+    fn subscriber_with_buffer<T: BusSample>(
+        &self,
+        topic: &Topic<T>,
+        buffer: usize,
+    ) -> Result<Subscriber<T>, BusError> {
         let (factory, event) = self.open_services(topic)?;
         let subscriber = factory
             .subscriber_builder()
-            .buffer_size(topic.qos().subscriber_buffer)
+            .buffer_size(buffer)
             .create()
             .map_err(|e| capacity_or(topic, "creating a subscriber", e.to_string()))?;
         Ok(Subscriber {
@@ -187,7 +206,7 @@ impl Bus {
                 .publish_subscribe::<T>()
                 .enable_safe_overflow(true)
                 .history_size(qos.history)
-                .subscriber_max_buffer_size(qos.subscriber_buffer)
+                .subscriber_max_buffer_size(qos.recorder_buffer.max(qos.subscriber_buffer))
                 .subscriber_max_borrowed_samples(1)
                 .max_publishers(qos.max_publishers)
                 .max_subscribers(qos.max_subscribers)

@@ -129,6 +129,7 @@ impl StackRunner for RealtimeStack {
             config: cfg.clone(),
             out: out.clone(),
             mode: Mode::Realtime,
+            record: RunOptions::default_record(Mode::Realtime),
         };
         // The run prints its own lines (and a progress line on a
         // terminal); keep the bench's bar out of their way.

@@ -34,6 +34,13 @@ pub struct RunArgs {
     /// Which controller runs [default: the configuration's, stp].
     #[arg(long, value_enum)]
     controller: Option<ControllerArg>,
+    /// Record every topic into DIR/run.mcap [default: in real time yes,
+    /// in lockstep no (its speed is the loop's)].
+    #[arg(long, conflicts_with = "no_record")]
+    record: bool,
+    /// Do not write DIR/run.mcap.
+    #[arg(long)]
+    no_record: bool,
     #[command(flatten)]
     drives: DriveArgs,
 }
@@ -165,6 +172,7 @@ pub fn handle(args: RunArgs) -> ExitCode {
         config: cfg,
         out: args.out,
         mode: args.mode,
+        record: (RunOptions::default_record(args.mode) || args.record) && !args.no_record,
     };
     match run(&opts) {
         Ok(outcome) => {

@@ -229,13 +229,25 @@ pub struct DecodeError(#[from] serde_json::Error);
 
 /// The JSON of a message: `sample` stamped with its time and number.
 pub fn encode<T: Serialize>(publish_time_ns: u64, sequence: u64, sample: &T) -> Vec<u8> {
+    // Serialising plain structs of numbers and strings cannot fail.
+    let mut out = Vec::new();
+    encode_into(&mut out, publish_time_ns, sequence, sample);
+    out
+}
+
+/// [`encode`] into `out` (appended), for a writer that reuses its buffer.
+pub fn encode_into<T: Serialize>(
+    out: &mut Vec<u8>,
+    publish_time_ns: u64,
+    sequence: u64,
+    sample: &T,
+) {
     let stamped = Stamped {
         publish_time_ns,
         sequence,
         sample,
     };
-    // Serialising plain structs of numbers and strings cannot fail.
-    serde_json::to_vec(&stamped).expect("a sample serialises to JSON")
+    serde_json::to_writer(out, &stamped).expect("a sample serialises to JSON");
 }
 
 /// A message's data decoded: every field bit for bit as it was written.

@@ -3,3 +3,7 @@
 //! reader (channels, encoding, decoding).
 
 pub mod format;
+pub mod sequence;
+pub mod writer;
+
+pub use writer::{RecordingSummary, RecordingWriter};

@@ -70,6 +70,7 @@ mod phases;
 mod ports;
 mod progress;
 mod recorder;
+mod recording;
 mod report;
 
 pub use crate::process::BIN_DIR_ENV;
@@ -108,6 +109,18 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Real time or lockstep.
     pub mode: Mode,
+    /// Whether the run writes `run.mcap` (by default real-time runs do,
+    /// lockstep ones do not: see [`RunOptions::default_record`]).
+    pub record: bool,
+}
+
+impl RunOptions {
+    /// Whether a run in `mode` records `run.mcap` unless told otherwise:
+    /// real time does; lockstep (and the sweep's points) only when asked,
+    /// so that their speed is the loop's.
+    pub fn default_record(mode: Mode) -> bool {
+        mode == Mode::Realtime
+    }
 }
 
 /// Runs the stack; see the module documentation. Refusals come back as
@@ -129,13 +142,19 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let start = StartPoint::new(cfg)?;
     let instance = cfg.instance();
     let bus = Bus::open(instance, "supervisor")?;
-    let ports = Ports::open(&bus, cfg)?;
+    let ports = Ports::open(&bus, cfg, opts.record)?;
 
     // Refused before anything starts: the directory cannot hold a report.
     let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
     dir.write_config(cfg)?;
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     let mut rec = Recorder::new(cfg, mode, writer);
+    if opts.record {
+        let canopen = cfg.plant.backend == hand_stack::config::PlantBackend::Canopen;
+        let path = dir.dir.join(crate::record::format::FILE_NAME);
+        let writer = crate::record::RecordingWriter::create(&path, canopen, monotonic_ns())?;
+        rec.recording = Some(recording::Recording::new(writer));
+    }
 
     let setup_began = monotonic_ns();
     let (mut children, failed_start) =

@@ -120,6 +120,7 @@ fn take_samples(
     let now = monotonic_ns();
     let heard = ports.drain_telemetry(rec)?;
     children.heard_from(heard, now);
+    rec.record_restarts(&children.restarts, now);
     ports.drain_samples(rec)
 }
 
@@ -293,13 +294,14 @@ impl Watch {
                     (process, libc::SIGKILL)
                 }
             };
+            let at_s = now.saturating_sub(t0) as f64 * 1e-9;
+            let name = signals::signal_name(signal);
             eprintln!(
-                "supervisor: [[faults]] {} to {} at {:.3} s",
-                signals::signal_name(signal),
+                "supervisor: [[faults]] {name} to {} at {at_s:.3} s",
                 process.as_str(),
-                now.saturating_sub(t0) as f64 * 1e-9
             );
             children.signal(index_of(process), signal);
+            rec.record_fault(process, &name, at_s, now);
         }
         if let Some(i) = children.exited() {
             // Take what it published before it went, then judge.

@@ -13,6 +13,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
+use super::recording::Recording;
 use crate::histogram::LatencyRecorder;
 use crate::report::{timeseries_row, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
 
@@ -133,6 +134,8 @@ pub(super) struct Recorder {
     /// Why `timeseries.csv` could not be written, once it could not: the
     /// run then stops, and no row is tried again.
     pub(super) write_failure: Option<String>,
+    /// `run.mcap`, when the run records one.
+    pub(super) recording: Option<Recording>,
 }
 
 impl Recorder {
@@ -169,6 +172,7 @@ impl Recorder {
             last_state_seq: None,
             state_gaps: 0,
             write_failure: None,
+            recording: None,
         }
     }
 

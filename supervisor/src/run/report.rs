@@ -95,11 +95,12 @@ pub(super) fn write_report(
     cfg: &StackConfig,
     start: &StartPoint,
     dir: &RunDir,
-    rec: Recorder,
+    mut rec: Recorder,
     children: &Children,
     end: RunEnd,
 ) -> io::Result<RunOutcome> {
     let mode = rec.mode;
+    let recording = rec.finish_recording();
     let lost_at_s = rec.grasp_lost_seq.map(|seq| rec.seconds_at(seq));
     let drives_stopped_at_s = rec.drives_stopped_seq.map(|seq| rec.seconds_at(seq));
     let Recorder {
@@ -177,12 +178,11 @@ pub(super) fn write_report(
         "run",
         run_section(cfg, mode, &counts, children, &end, drives_stopped_at_s),
     )?;
-    summary.write_json(&dir.summary_json())?;
-    if rows.is_empty() {
-        eprintln!("supervisor: no sample was recorded; fig3.svg is not drawn");
-    } else if let Err(e) = plot_fig3(&rows, &dir.fig3_svg()) {
-        eprintln!("supervisor: fig3.svg was not drawn: {e}");
+    if let Some(r) = &recording {
+        insert(&mut summary, "recording", r)?;
     }
+    summary.write_json(&dir.summary_json())?;
+    draw_fig3(&rows, dir);
     Ok(RunOutcome {
         summary,
         dir: dir.dir.clone(),
@@ -224,6 +224,16 @@ fn stop_reason(
             )
         })
     })
+}
+
+/// `fig3.svg`, if a sample was recorded; a figure that cannot be drawn
+/// costs only itself.
+fn draw_fig3(rows: &[TimeseriesRow], dir: &RunDir) {
+    if rows.is_empty() {
+        eprintln!("supervisor: no sample was recorded; fig3.svg is not drawn");
+    } else if let Err(e) = plot_fig3(rows, &dir.fig3_svg()) {
+        eprintln!("supervisor: fig3.svg was not drawn: {e}");
+    }
 }
 
 /// The plant's hold, the controller's stale estimates, the fault

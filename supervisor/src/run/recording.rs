@@ -1,0 +1,125 @@
+//! What the recorder hands to `run.mcap`: every sample the ports receive,
+//! the supervisor's fault actions and restarts. Nothing here when the run
+//! does not record (lockstep without `--record`).
+
+use hand_bus::{CycleTelemetry, ProcessKind};
+use hand_stack::faults::FaultProcess;
+
+use super::children::Restart;
+use super::recorder::Recorder;
+use crate::record::format::{self, Channel, FaultEvent, Recordable, RestartEvent};
+use crate::record::RecordingWriter;
+
+/// The run's recording and the supervisor's own events in it.
+pub(super) struct Recording {
+    writer: RecordingWriter,
+    fault_events: u64,
+    restart_events: u64,
+    /// By restart index: whether its `died` event and its `started` event
+    /// are written.
+    restarts_written: Vec<(bool, bool)>,
+}
+
+impl Recording {
+    pub(super) fn new(writer: RecordingWriter) -> Self {
+        Self {
+            writer,
+            fault_events: 0,
+            restart_events: 0,
+            restarts_written: Vec::new(),
+        }
+    }
+}
+
+impl Recorder {
+    /// Records `sample` on `channel`, received at `now_ns`.
+    pub(super) fn record<T: Recordable>(&mut self, channel: &Channel<T>, sample: &T, now_ns: u64) {
+        if let Some(r) = &mut self.recording {
+            r.writer.write(channel, sample, now_ns);
+        }
+    }
+
+    /// Records child `process`'s telemetry record.
+    pub(super) fn record_telemetry(&mut self, process: ProcessKind, r: &CycleTelemetry) {
+        if let Some(rec) = &mut self.recording {
+            rec.writer.write_telemetry(process, r);
+        }
+    }
+
+    /// Puts what is recorded into the file, once a second.
+    pub(super) fn flush_recording_if_due(&mut self, now_ns: u64) {
+        if let Some(r) = &mut self.recording {
+            r.writer.flush_if_due(now_ns);
+        }
+    }
+
+    /// Records a fault action: `signal` sent to `process` at `at_s` of the
+    /// run.
+    pub(super) fn record_fault(
+        &mut self,
+        process: FaultProcess,
+        signal: &str,
+        at_s: f64,
+        now_ns: u64,
+    ) {
+        let Some(r) = &mut self.recording else { return };
+        let event = FaultEvent {
+            seq: r.fault_events,
+            sent_ns: now_ns,
+            at_s,
+            process: process.as_str().to_owned(),
+            signal: signal.to_owned(),
+        };
+        r.fault_events += 1;
+        r.writer.write(&format::SUPERVISOR_FAULT, &event, now_ns);
+    }
+
+    /// Records the restarts' steps not recorded yet: each death, each new
+    /// start.
+    pub(super) fn record_restarts(&mut self, restarts: &[Restart], now_ns: u64) {
+        let Some(rec) = &mut self.recording else {
+            return;
+        };
+        rec.restarts_written.resize(restarts.len(), (false, false));
+        let mut due = Vec::new();
+        for (r, written) in restarts.iter().zip(rec.restarts_written.iter_mut()) {
+            if !written.0 {
+                written.0 = true;
+                due.push(restart_event(r, "died", now_ns));
+            }
+            if !written.1 && r.restarted_at_s.is_finite() {
+                written.1 = true;
+                due.push(restart_event(r, "started", now_ns));
+            }
+        }
+        for mut event in due {
+            event.seq = rec.restart_events;
+            rec.restart_events += 1;
+            rec.writer
+                .write(&format::SUPERVISOR_RESTART, &event, now_ns);
+        }
+    }
+
+    /// Closes the recording, if the run has one.
+    pub(super) fn finish_recording(&mut self) -> Option<crate::record::RecordingSummary> {
+        self.recording.take().map(|r| r.writer.finish())
+    }
+}
+
+fn restart_event(r: &Restart, step: &str, now_ns: u64) -> RestartEvent {
+    RestartEvent {
+        seq: 0,
+        seen_ns: now_ns,
+        process: r.process.clone(),
+        step: step.to_owned(),
+        restart: r.restart,
+        how: r.how.clone(),
+        died_at_s: r.died_at_s,
+        died_at_run_s: r.died_at_run_s,
+        restarted_at_s: if step == "died" {
+            f64::NAN
+        } else {
+            r.restarted_at_s
+        },
+    }
+}
