@@ -56,6 +56,21 @@ pub fn age_p999_and_max(ages: impl IntoIterator<Item = f64>) -> Option<(f64, f64
 /// The section for a run of `cfg` from its rows.
 pub fn delay_headroom(cfg: &StackConfig, rows: &[TimeseriesRow]) -> DelayHeadroom {
     let ages = age_p999_and_max(rows.iter().map(|r| r.estimate_age_ms));
+    let with_estimate = rows
+        .iter()
+        .filter(|r| r.estimate_age_ms.is_finite())
+        .count();
+    delay_headroom_of(cfg, ages, with_estimate)
+}
+
+/// The section for a run of `cfg` whose `samples_with_estimate` estimate
+/// ages have the p99.9 and max `ages` (of [`age_p999_and_max`]), for a
+/// caller that does not keep its rows.
+pub fn delay_headroom_of(
+    cfg: &StackConfig,
+    ages: Option<(f64, f64)>,
+    samples_with_estimate: usize,
+) -> DelayHeadroom {
     let latency_ms = cfg.vision.resolved().latency_ms;
     let k = predict(cfg, cfg.controller_kind())
         .ok()
@@ -71,10 +86,7 @@ pub fn delay_headroom(cfg: &StackConfig, rows: &[TimeseriesRow]) -> DelayHeadroo
     let minus = |m: Option<f64>, a: Option<f64>| m.zip(a).map(|(m, a)| m - a);
     let (p999, max) = (ages.map(|a| a.0), ages.map(|a| a.1));
     DelayHeadroom {
-        samples_with_estimate: rows
-            .iter()
-            .filter(|r| r.estimate_age_ms.is_finite())
-            .count(),
+        samples_with_estimate,
         estimate_age_p999_ms: p999,
         estimate_age_max_ms: max,
         latency_ms,

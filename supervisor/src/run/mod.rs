@@ -72,6 +72,7 @@ mod progress;
 mod recorder;
 mod recording;
 mod report;
+mod rows;
 
 pub use crate::process::BIN_DIR_ENV;
 pub use children::{ChildFailure, CHILD_BINARIES, STOP_GRACE};

@@ -319,7 +319,9 @@ impl Watch {
             }
             match self.policy.allow(PROCESS_OF[i], now) {
                 Ok(()) => {
-                    children.plan_restart(i, self.not_before_ns[i].max(now), rec.run_time_s())
+                    let died_at_s = rec.run_time_s();
+                    children.plan_restart(i, self.not_before_ns[i].max(now), died_at_s);
+                    rec.rows.watch_restart(PROCESS_OF[i], died_at_s);
                 }
                 Err(why) => {
                     let mut failure = failure;

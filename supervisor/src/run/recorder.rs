@@ -14,8 +14,9 @@ use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
 use super::recording::Recording;
+use super::rows::RowDigest;
 use crate::histogram::LatencyRecorder;
-use crate::report::{timeseries_row, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
+use crate::report::{timeseries_row, SummaryBuilder, TimeseriesWriter};
 
 /// What a child's telemetry said about its cycles during the run.
 #[derive(Default)]
@@ -118,7 +119,8 @@ pub(super) struct Recorder {
     records: VecDeque<PlantRecord>,
     pub(super) writer: TimeseriesWriter<File>,
     pub(super) summary: SummaryBuilder,
-    pub(super) rows: Vec<TimeseriesRow>,
+    /// What the report needs of the rows (they are in the files).
+    pub(super) rows: RowDigest,
     pub(super) hist: Histograms,
     /// By child index.
     pub(super) procs: [ProcessStats; 3],
@@ -158,8 +160,7 @@ impl Recorder {
                 &cfg.trajectory(),
                 cfg.duration_s(),
             ),
-            // Reserve for up to ten minutes; longer runs grow as they go.
-            rows: Vec::with_capacity(samples.min(600_000) as usize),
+            rows: RowDigest::new(samples),
             hist: Histograms::new(),
             procs: Default::default(),
             watchdog: WatchdogRecord {

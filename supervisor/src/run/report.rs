@@ -19,13 +19,13 @@ use serde_json::{json, Value};
 use super::children::{exit_text, ChildFailure, Children, Restart, CONTROLLER, PLANT, VISION};
 use super::phases::RunEnd;
 use super::recorder::{ProcessStats, Recorder};
+use super::rows::RowDigest;
 use crate::histogram::{write_hgrm, HistStats};
 use crate::plot::{plot_fig3, plot_percentiles};
 use crate::report::{
     faults_section, hold_section, initial_grasp_section, stale_section, HoldReport, RunDir,
     Summary, TimeseriesRow,
 };
-use crate::restart::back_in_loop_at_s;
 
 /// What a finished run produced.
 #[derive(Debug, Clone)]
@@ -182,7 +182,7 @@ pub(super) fn write_report(
         insert(&mut summary, "recording", r)?;
     }
     summary.write_json(&dir.summary_json())?;
-    draw_fig3(&rows, dir);
+    draw_fig3(rows.plotted(), dir);
     Ok(RunOutcome {
         summary,
         dir: dir.dir.clone(),
@@ -242,7 +242,7 @@ fn draw_fig3(rows: &[TimeseriesRow], dir: &RunDir) {
 fn safety_sections(
     cfg: &StackConfig,
     children: &Children,
-    rows: &[TimeseriesRow],
+    rows: &RowDigest,
 ) -> Vec<(&'static str, Value)> {
     let period_ns = cfg.control_period_ns();
     let plant = children.done(PLANT).cloned().unwrap_or_default();
@@ -272,16 +272,16 @@ fn safety_sections(
         ("faults", faults_section(cfg)),
         ("restarts", restarts_section(&children.restarts, rows)),
         ("silences", json!(children.silences)),
-        (
-            "delay_headroom",
-            json!(crate::headroom::delay_headroom(cfg, rows)),
-        ),
+        ("delay_headroom", {
+            let (ages, with_estimate) = rows.estimate_ages();
+            json!(crate::headroom::delay_headroom_of(cfg, ages, with_estimate))
+        }),
     ]
 }
 
 /// Each restart, with when the restarted process was back in the loop and
 /// its downtime (death to first accepted command), from the rows.
-fn restarts_section(restarts: &[Restart], rows: &[TimeseriesRow]) -> Value {
+fn restarts_section(restarts: &[Restart], rows: &RowDigest) -> Value {
     let entries: Vec<Value> = restarts
         .iter()
         .map(|r| {
@@ -289,7 +289,7 @@ fn restarts_section(restarts: &[Restart], rows: &[TimeseriesRow]) -> Value {
                 "vision" => FaultProcess::Vision,
                 _ => FaultProcess::Controller,
             };
-            let back = back_in_loop_at_s(process, r.died_at_run_s, rows);
+            let back = rows.back_in_loop_at_s(process, r.died_at_run_s);
             let mut v = json!(r);
             v["back_in_loop_at_s"] = json!(back);
             v["downtime_ms"] = json!(back.map(|b| (b - r.died_at_run_s) * 1e3));

@@ -1,0 +1,278 @@
+//! `run.mcap`: the recording of every topic of a run, read back with the
+//! `mcap` crate (and, where `HAND_STACK_MCAP_PYTHON` names a Python with
+//! the `mcap` package, with Python's streaming reader too).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use hand_bus::{PlantRecord, PlantState};
+use stack_tests::*;
+use supervisor::record::format::{self, Stamped};
+
+/// Names a Python interpreter that has the `mcap` package, for the
+/// cross-check of a cut file with Python's streaming reader.
+const PYTHON_ENV: &str = "HAND_STACK_MCAP_PYTHON";
+
+fn read(dir: &Path) -> Vec<u8> {
+    let path = dir.join(format::FILE_NAME);
+    std::fs::read(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))
+}
+
+/// Every message of a recording, by topic, in file order, read with the
+/// streaming reader up to its first error (the end of a cut file); and
+/// whether it ended on one.
+fn messages_by_topic(bytes: &[u8]) -> (BTreeMap<String, Vec<Vec<u8>>>, bool) {
+    let mut by_topic: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
+    let mut cut = false;
+    for m in mcap::MessageStream::new(bytes).expect("the file starts with mcap's magic") {
+        match m {
+            Ok(m) => {
+                assert_eq!(m.channel.message_encoding, format::MESSAGE_ENCODING);
+                let schema = m
+                    .channel
+                    .schema
+                    .as_ref()
+                    .expect("every channel has a schema");
+                assert_eq!(schema.encoding, format::SCHEMA_ENCODING);
+                by_topic
+                    .entry(m.channel.topic.clone())
+                    .or_default()
+                    .push(m.data.into_owned());
+            }
+            Err(_) => {
+                cut = true;
+                break;
+            }
+        }
+    }
+    (by_topic, cut)
+}
+
+fn decode_all<T: serde::de::DeserializeOwned>(messages: &[Vec<u8>]) -> Vec<Stamped<T>> {
+    messages
+        .iter()
+        .map(|d| format::decode(d).expect("every message decodes"))
+        .collect()
+}
+
+fn plant_states(by_topic: &BTreeMap<String, Vec<Vec<u8>>>) -> Vec<PlantState> {
+    decode_all::<PlantState>(&by_topic[format::PLANT_STATE.topic])
+        .into_iter()
+        .map(|s| s.sample)
+        .collect()
+}
+
+/// The per-topic counts of summary.json's `recording` section.
+fn reported_counts(summary: &serde_json::Value) -> BTreeMap<String, (u64, Option<u64>)> {
+    summary["recording"]["topics"]
+        .as_array()
+        .expect("recording.topics")
+        .iter()
+        .map(|t| {
+            (
+                t["topic"].as_str().unwrap().to_owned(),
+                (t["messages"].as_u64().unwrap(), t["lost"].as_u64()),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_realtime_run_records_every_topic_and_loses_nothing() {
+    let _serial = serial();
+    let dir = TempDir::new("rec-rt");
+    let out = dir.join("run");
+    let args = run_args(&out, "realtime", "3", None, &unique_instance("rec-rt"));
+    let finished = run_supervisor(&strs(&args), &[]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    let s = summary(&out);
+    let bytes = read(&out);
+
+    // Indexed, with a summary: every channel declared, each with its count.
+    let index = mcap::Summary::read(&bytes)
+        .expect("the summary reads")
+        .expect("the file has a summary section");
+    assert!(!index.chunk_indexes.is_empty(), "no chunk index");
+    let declared: Vec<&str> = index.channels.values().map(|c| c.topic.as_str()).collect();
+    for topic in format::TOPICS {
+        let expected = topic != format::PLANT_GROUND_TRUTH.topic;
+        assert_eq!(declared.contains(&topic), expected, "{topic}: {declared:?}");
+    }
+
+    // The file's messages are the report's, and none was lost.
+    let (by_topic, cut) = messages_by_topic(&bytes);
+    assert!(!cut, "a finished recording reads to its end");
+    let reported = reported_counts(&s);
+    assert_eq!(reported.len(), declared.len());
+    for (topic, (messages, lost)) in &reported {
+        let in_file = by_topic.get(topic).map_or(0, Vec::len) as u64;
+        assert_eq!(in_file, *messages, "{topic}");
+        assert!(lost.is_none_or(|l| l == 0), "{topic} lost {lost:?}");
+    }
+    assert_eq!(s["recording"]["lost"], 0);
+    assert_eq!(s["run"]["rows_missing"], 0);
+
+    // Every sample of the run is in the plant's records, once, in order,
+    // and their states are the rows' (same bits, as the CSV writes them).
+    let samples = s["run"]["samples_expected"].as_u64().unwrap();
+    let records: Vec<PlantRecord> =
+        decode_all::<PlantRecord>(&by_topic[format::PLANT_RECORD.topic])
+            .into_iter()
+            .map(|r| r.sample)
+            .filter(|r| r.state.seq < samples)
+            .collect();
+    let seqs: Vec<u64> = records.iter().map(|r| r.state.seq).collect();
+    assert_eq!(seqs, (0..samples).collect::<Vec<_>>());
+    let rows = timeseries(&out);
+    assert_eq!(rows.len() as u64, samples);
+    let theta_o = column("theta_o_deg");
+    for (r, row) in records.iter().zip(&rows) {
+        assert_eq!(
+            r.state.theta_o.to_degrees(),
+            row[theta_o],
+            "sample {}",
+            r.state.seq
+        );
+    }
+    // The states stream counts every state the plant published from 0.
+    let states = plant_states(&by_topic);
+    assert!(states.len() as u64 >= samples);
+    assert!(states.iter().enumerate().all(|(i, s)| s.seq == i as u64));
+}
+
+#[test]
+fn lockstep_records_only_when_asked_and_its_states_are_the_rows() {
+    let _serial = serial();
+    let dir = TempDir::new("rec-ls");
+    let (plain, finished) = lockstep_into(&dir, "rec-ls", None, "2", &[]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    assert!(
+        !plain.join(format::FILE_NAME).exists(),
+        "lockstep recorded unasked"
+    );
+    assert!(summary(&plain).get("recording").is_none());
+
+    let recorded_dir = TempDir::new("rec-ls2");
+    let (out, finished) = lockstep_into(&recorded_dir, "rec-ls2", None, "2", &["--record"]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    let (by_topic, cut) = messages_by_topic(&read(&out));
+    assert!(!cut);
+    let rows = timeseries(&out);
+    assert_eq!(rows.len(), 2000);
+    let states = plant_states(&by_topic);
+    let cols = [
+        "theta_o_deg",
+        "theta_11_deg",
+        "theta_21_deg",
+        "d_n1_mm",
+        "d_t2_mm",
+    ]
+    .map(column);
+    for (k, row) in rows.iter().enumerate() {
+        let s = states
+            .iter()
+            .find(|s| s.seq == k as u64)
+            .unwrap_or_else(|| panic!("no state {k}"));
+        let from_state = [
+            s.theta_o.to_degrees(),
+            s.theta11.to_degrees(),
+            s.theta21.to_degrees(),
+            s.d_n[0] * 1e3,
+            s.d_t[1] * 1e3,
+        ];
+        assert_eq!(cols.map(|c| row[c]), from_state, "sample {k}");
+    }
+    // The rows the recording holds are the run's own: same timeseries.
+    assert_identical_timeseries(&plain, &out, 2000);
+    let s = summary(&out);
+    assert_eq!(s["recording"]["lost"], 0);
+    assert_eq!(
+        reported_counts(&s)[format::PLANT_STATE.topic].0,
+        states.len() as u64
+    );
+}
+
+#[test]
+fn a_recording_cut_by_sigkill_reads_up_to_its_last_chunk() {
+    let _serial = serial();
+    let dir = TempDir::new("rec-kill");
+    let out = dir.join("run");
+    let args = run_args(&out, "realtime", "30", None, &unique_instance("rec-kill"));
+    let mut sup = spawn_supervisor_piped(&strs(&args), &[]);
+    sup.line_containing("run started");
+    // Kill once the CSV holds four seconds of rows.
+    let deadline = Instant::now() + PATIENCE;
+    let csv = out.join("timeseries.csv");
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 4001 {
+        assert!(Instant::now() < deadline, "the run wrote no rows");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // SAFETY: kill with the pid of our own unreaped child.
+    unsafe { libc::kill(sup.pid(), libc::SIGKILL) };
+    sup.wait();
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count() as u64 - 1;
+
+    let bytes = read(&out);
+    // The record-level streaming reader gets whole records, then an error.
+    let mut records = 0;
+    let mut chunks = 0;
+    for r in mcap::read::LinearReader::new(&bytes).expect("mcap's magic") {
+        match r {
+            Ok(mcap::records::Record::Chunk { .. }) => chunks += 1,
+            Ok(_) => records += 1,
+            Err(_) => break,
+        }
+    }
+    assert!(
+        chunks >= 1 && records >= 1,
+        "{chunks} chunks, {records} records"
+    );
+    let (by_topic, _) = messages_by_topic(&bytes);
+    let states = plant_states(&by_topic);
+    assert!(states.iter().enumerate().all(|(i, s)| s.seq == i as u64));
+    let kept = decode_all::<PlantRecord>(&by_topic[format::PLANT_RECORD.topic]).len() as u64;
+    // At most the open chunk is lost: a second of samples (the flush
+    // period) and what the CSV's last batch holds beyond it.
+    assert!(
+        kept + 2000 >= rows,
+        "{kept} records in the cut file, {rows} rows in the CSV"
+    );
+    if let Some(python) = std::env::var_os(PYTHON_ENV) {
+        let count = python_message_count(Path::new(&python), &out.join(format::FILE_NAME));
+        let rust: usize = by_topic.values().map(Vec::len).sum();
+        assert_eq!(count, rust, "Python's streaming reader read another count");
+    } else {
+        eprintln!("{PYTHON_ENV} is not set: the cut file is not read with Python's mcap");
+    }
+}
+
+/// The messages Python's `mcap` streaming reader reads from `file` before
+/// its end (or the error a cut file ends on).
+fn python_message_count(python: &Path, file: &Path) -> usize {
+    let script = r#"
+import sys
+from mcap.stream_reader import StreamReader
+from mcap.records import Message
+n = 0
+try:
+    with open(sys.argv[1], "rb") as f:
+        for record in StreamReader(f, skip_magic=False).records:
+            if isinstance(record, Message):
+                n += 1
+except Exception as e:
+    print(f"stopped at: {e!r}", file=sys.stderr)
+print(n)
+"#;
+    let out = std::process::Command::new(python)
+        .args(["-c", script])
+        .arg(file)
+        .output()
+        .expect("running Python");
+    eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "the Python reader failed");
+    String::from_utf8_lossy(&out.stdout)
+        .trim()
+        .parse()
+        .expect("a count")
+}
