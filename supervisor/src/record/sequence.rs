@@ -74,8 +74,9 @@ impl SequenceCounter {
             }
         };
         let explained = gap.min(skipped.saturating_sub(self.skips_used));
-        self.skips_used += explained;
-        self.lost += gap - explained;
+        // Saturating: a foreign publisher on the topic may send any number.
+        self.skips_used = self.skips_used.saturating_add(explained);
+        self.lost = self.lost.saturating_add(gap - explained);
         self.last = Some(seq);
     }
 
@@ -132,6 +133,13 @@ mod tests {
     fn a_restarted_publisher_counts_from_zero_and_repeats_are_told_apart() {
         let l = count(&[(0, 0), (1, 0), (2, 0), (2, 0), (0, 0), (2, 0)]);
         assert_eq!((l.lost, l.repeats, l.publishers), (Some(1), 1, 2));
+    }
+
+    #[test]
+    fn a_foreign_number_far_ahead_does_not_overflow_the_count() {
+        let l = count(&[(0, 0), (u64::MAX, 0), (u64::MAX - 1, 0), (u64::MAX, 0)]);
+        assert_eq!(l.lost, Some(u64::MAX));
+        assert_eq!(l.publishers, 2);
     }
 
     #[test]

@@ -208,7 +208,9 @@ impl RecordingWriter {
         RecordingSummary {
             file: format::FILE_NAME,
             messages: topics.iter().map(|t| t.messages).sum(),
-            lost: topics.iter().map(|t| t.lost.unwrap_or(0)).sum(),
+            lost: topics
+                .iter()
+                .fold(0u64, |a, t| a.saturating_add(t.lost.unwrap_or(0))),
             topics,
             write_failure: self.failure,
         }

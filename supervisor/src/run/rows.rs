@@ -60,7 +60,7 @@ impl RowDigest {
             self.recent.pop_front();
         }
         self.recent.push_back(row);
-        if self.pushed % self.plot_stride == 0 {
+        if self.pushed.is_multiple_of(self.plot_stride) {
             if self.plot.len() == PLOT_ROWS {
                 let mut i = 0;
                 self.plot.retain(|_| {
@@ -69,7 +69,7 @@ impl RowDigest {
                 });
                 self.plot_stride *= 2;
             }
-            if self.pushed % self.plot_stride == 0 {
+            if self.pushed.is_multiple_of(self.plot_stride) {
                 self.plot.push(row);
             }
         }
@@ -213,7 +213,7 @@ mod tests {
                 x = x
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
-                if k % 97 == 0 {
+                if k.is_multiple_of(97) {
                     f64::NAN
                 } else {
                     ((x >> 33) % 50_000) as f64 * 1e-3
