@@ -276,3 +276,62 @@ print(n)
         .parse()
         .expect("a count")
 }
+
+#[test]
+fn a_killed_controllers_restart_is_recorded_and_its_successor_loses_nothing() {
+    let _serial = serial();
+    let dir = TempDir::new("rec-restart");
+    let config = write_config(
+        &dir,
+        "stack.toml",
+        "[[faults]]\nat_s = 1.0\nprocess = \"controller\"\nkind = \"kill\"\nduration_ms = 100\n",
+    );
+    let out = dir.join("run");
+    let args = run_args(
+        &out,
+        "realtime",
+        "3",
+        Some(&config),
+        &unique_instance("rec-rs"),
+    );
+    let finished = run_supervisor(&strs(&args), &[]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    let (by_topic, _) = messages_by_topic(&read(&out));
+    let faults = decode_all::<format::FaultEvent>(&by_topic[format::SUPERVISOR_FAULT.topic]);
+    let signals: Vec<(&str, &str)> = faults
+        .iter()
+        .map(|f| (f.sample.process.as_str(), f.sample.signal.as_str()))
+        .collect();
+    assert_eq!(signals, [("controller", "SIGKILL")]);
+    let restarts = decode_all::<format::RestartEvent>(&by_topic[format::SUPERVISOR_RESTART.topic]);
+    let steps: Vec<(&str, &str, u32)> = restarts
+        .iter()
+        .map(|r| {
+            (
+                r.sample.process.as_str(),
+                r.sample.step.as_str(),
+                r.sample.restart,
+            )
+        })
+        .collect();
+    assert_eq!(
+        steps,
+        [("controller", "died", 1), ("controller", "started", 1)]
+    );
+    assert!(restarts[0].sample.restarted_at_s.is_nan());
+    let s = summary(&out);
+    assert_eq!(
+        restarts[1].sample.restarted_at_s,
+        s["restarts"][0]["restarted_at_s"].as_f64().unwrap()
+    );
+    // The successor numbers its commands from 0 again: a second publisher,
+    // and nothing lost on any topic.
+    let counts: BTreeMap<String, serde_json::Value> = s["recording"]["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| (t["topic"].as_str().unwrap().to_owned(), t.clone()))
+        .collect();
+    assert_eq!(counts[format::CONTROLLER_COMMAND.topic]["publishers"], 2);
+    assert_eq!(s["recording"]["lost"], 0, "{:#}", s["recording"]);
+}

@@ -15,6 +15,8 @@ pub struct SequenceCounter {
     last: Option<u64>,
     /// The publisher's skips that explained gaps so far.
     skips_used: u64,
+    /// The publisher is being replaced: the next number starts a new count.
+    new_publisher: bool,
     messages: u64,
     lost: u64,
     repeats: u64,
@@ -61,16 +63,23 @@ impl SequenceCounter {
             return;
         }
         let gap = match self.last {
-            Some(last) if seq > last => seq - last - 1,
-            Some(last) if seq == last => {
+            Some(last) if seq > last && !self.new_publisher => seq - last - 1,
+            Some(last) if seq == last && !self.new_publisher => {
                 self.repeats += 1;
                 return;
             }
-            // The first publisher, or a new one: numbers from 0.
-            _ => {
+            // The first publisher of the run: numbers from 0.
+            None => {
                 self.publishers += 1;
-                self.skips_used = 0;
                 seq
+            }
+            // A new one (a restarted process: announced, or numbering
+            // again from 0): its first number is where it starts.
+            Some(_) => {
+                self.publishers += 1;
+                self.new_publisher = false;
+                self.skips_used = skipped;
+                0
             }
         };
         let explained = gap.min(skipped.saturating_sub(self.skips_used));
@@ -78,6 +87,13 @@ impl SequenceCounter {
         self.skips_used = self.skips_used.saturating_add(explained);
         self.lost = self.lost.saturating_add(gap - explained);
         self.last = Some(seq);
+    }
+
+    /// The topic's publisher died and will be replaced (a restart): the
+    /// next number is the new one's first, wherever it starts (a restarted
+    /// controller numbers its cycles by the plant's states).
+    pub fn publisher_replaced(&mut self) {
+        self.new_publisher = self.last.is_some();
     }
 
     /// The count so far, under `topic`.
@@ -137,9 +153,28 @@ mod tests {
 
     #[test]
     fn a_foreign_number_far_ahead_does_not_overflow_the_count() {
-        let l = count(&[(0, 0), (u64::MAX, 0), (u64::MAX - 1, 0), (u64::MAX, 0)]);
-        assert_eq!(l.lost, Some(u64::MAX));
-        assert_eq!(l.publishers, 2);
+        let mut c = SequenceCounter::new();
+        c.take(0, 0);
+        c.take(u64::MAX / 2 + 2, 0);
+        c.publisher_replaced();
+        c.take(0, 0);
+        c.take(u64::MAX, 0);
+        assert_eq!(c.loss("/t").lost, Some(u64::MAX));
+    }
+
+    #[test]
+    fn a_replaced_publisher_starts_where_it_starts() {
+        let mut c = SequenceCounter::new();
+        for seq in [0, 1, 2] {
+            c.take(seq, 0);
+        }
+        c.publisher_replaced();
+        for (seq, skipped) in [(130, 0), (131, 0), (133, 0), (135, 1)] {
+            c.take(seq, skipped);
+        }
+        let l = c.loss("/t");
+        // 132 lost; 134 skipped by the process.
+        assert_eq!((l.lost, l.publishers, l.messages), (Some(1), 2, 7));
     }
 
     #[test]

@@ -175,6 +175,17 @@ impl RecordingWriter {
         }
     }
 
+    /// `process` died and will be restarted: its topics' next numbers are
+    /// its successor's.
+    pub fn publisher_replaced(&mut self, process: ProcessKind) {
+        let prefix = format!("/{}/", process.as_str());
+        for (topic, t) in &mut self.topics {
+            if topic.starts_with(&prefix) {
+                t.counter.publisher_replaced();
+            }
+        }
+    }
+
     /// Puts the open chunk into the file if the last one went there
     /// [`FLUSH_PERIOD_NS`] ago or more.
     pub fn flush_if_due(&mut self, now_ns: u64) {

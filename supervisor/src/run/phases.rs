@@ -301,7 +301,7 @@ impl Watch {
                 process.as_str(),
             );
             children.signal(index_of(process), signal);
-            rec.record_fault(process, &name, at_s, now);
+            rec.record_fault(process, signal, at_s, now);
         }
         if let Some(i) = children.exited() {
             // Take what it published before it went, then judge.

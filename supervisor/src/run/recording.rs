@@ -58,7 +58,7 @@ impl Recorder {
     pub(super) fn record_fault(
         &mut self,
         process: FaultProcess,
-        signal: &str,
+        signal: i32,
         at_s: f64,
         now_ns: u64,
     ) {
@@ -68,14 +68,20 @@ impl Recorder {
             sent_ns: now_ns,
             at_s,
             process: process.as_str().to_owned(),
-            signal: signal.to_owned(),
+            signal: match signal {
+                libc::SIGSTOP => "SIGSTOP".to_owned(),
+                libc::SIGCONT => "SIGCONT".to_owned(),
+                libc::SIGKILL => "SIGKILL".to_owned(),
+                other => format!("signal {other}"),
+            },
         };
         r.fault_events += 1;
         r.writer.write(&format::SUPERVISOR_FAULT, &event, now_ns);
     }
 
     /// Records the restarts' steps not recorded yet: each death, each new
-    /// start.
+    /// start. A death also tells the loss count that the process's topics
+    /// get a new publisher.
     pub(super) fn record_restarts(&mut self, restarts: &[Restart], now_ns: u64) {
         let Some(rec) = &mut self.recording else {
             return;
@@ -86,6 +92,11 @@ impl Recorder {
             if !written.0 {
                 written.0 = true;
                 due.push(restart_event(r, "died", now_ns));
+                let process = match r.process.as_str() {
+                    "vision" => ProcessKind::Vision,
+                    _ => ProcessKind::Controller,
+                };
+                rec.writer.publisher_replaced(process);
             }
             if !written.1 && r.restarted_at_s.is_finite() {
                 written.1 = true;
