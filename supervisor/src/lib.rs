@@ -17,6 +17,7 @@ pub mod interval;
 pub mod interval_plot;
 pub mod plot;
 pub mod process;
+pub mod record;
 pub mod report;
 pub mod restart;
 pub mod run;

@@ -130,6 +130,7 @@ impl StackRunner for RealtimeStack {
             out: out.clone(),
             mode: Mode::Realtime,
             linger: Default::default(),
+            record: RunOptions::default_record(Mode::Realtime),
         };
         // The run prints its own lines (and a progress line on a
         // terminal); keep the bench's bar out of their way.

@@ -47,6 +47,13 @@ pub struct RunArgs {
     /// own figures); SIGINT or SIGTERM ends the wait.
     #[arg(long, value_name = "SECONDS")]
     linger: Option<f64>,
+    /// Record every topic into DIR/run.mcap [default: in real time yes,
+    /// in lockstep no (its speed is the loop's)].
+    #[arg(long, conflicts_with = "no_record")]
+    record: bool,
+    /// Do not write DIR/run.mcap.
+    #[arg(long)]
+    no_record: bool,
     #[command(flatten)]
     drives: DriveArgs,
 }
@@ -186,6 +193,7 @@ pub fn handle(args: RunArgs) -> ExitCode {
         out: args.out,
         mode: args.mode,
         linger,
+        record: (RunOptions::default_record(args.mode) || args.record) && !args.no_record,
     };
     let result = run(&opts);
     if let Linger::UntilViewerQuits(v) = &opts.linger {

@@ -204,7 +204,7 @@ impl Live {
             // The plant's last states come after the run's end.
             run_time_ns: ((rec.run_time_s() * 1e9) as u64).min(self.duration_ns),
             duration_ns: self.duration_ns,
-            rows_written: rec.rows.len() as u64,
+            rows_written: rec.rows.len(),
             processes: process_aggregates(rec, children, phase),
             histograms: histogram_aggregates(&rec.hist),
             vision_delay_ms: last.map_or(f64::NAN, |r| r.vision_delay_ms),

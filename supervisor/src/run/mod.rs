@@ -71,7 +71,9 @@ mod phases;
 mod ports;
 mod progress;
 mod recorder;
+mod recording;
 mod report;
+mod rows;
 
 pub use crate::process::BIN_DIR_ENV;
 pub use children::{ChildFailure, CHILD_BINARIES, STOP_GRACE};
@@ -112,6 +114,18 @@ pub struct RunOptions {
     pub mode: Mode,
     /// What the run does for its live viewers once the report is written.
     pub linger: Linger,
+    /// Whether the run writes `run.mcap` (by default real-time runs do,
+    /// lockstep ones do not: see [`RunOptions::default_record`]).
+    pub record: bool,
+}
+
+impl RunOptions {
+    /// Whether a run in `mode` records `run.mcap` unless told otherwise:
+    /// real time does; lockstep (and the sweep's points) only when asked,
+    /// so that their speed is the loop's.
+    pub fn default_record(mode: Mode) -> bool {
+        mode == Mode::Realtime
+    }
 }
 
 /// Runs the stack; see the module documentation. Refusals come back as
@@ -133,7 +147,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let start = StartPoint::new(cfg)?;
     let instance = cfg.instance();
     let bus = Bus::open(instance, "supervisor")?;
-    let ports = Ports::open(&bus, cfg)?;
+    let ports = Ports::open(&bus, cfg, opts.record)?;
 
     // Refused before anything starts: the directory cannot hold a report.
     let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
@@ -145,6 +159,12 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     }
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     let mut rec = Recorder::new(cfg, mode, writer);
+    if opts.record {
+        let canopen = cfg.plant.backend == hand_stack::config::PlantBackend::Canopen;
+        let path = dir.dir.join(crate::record::format::FILE_NAME);
+        let writer = crate::record::RecordingWriter::create(&path, canopen, monotonic_ns())?;
+        rec.recording = Some(recording::Recording::new(writer));
+    }
     let histograms_dir = dir.dir.join("histograms");
     let live = live::Live::open(&bus, cfg, histograms_dir.clone())?;
 

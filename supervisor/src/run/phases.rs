@@ -122,6 +122,7 @@ fn take_samples(
     let now = monotonic_ns();
     let heard = ports.drain_telemetry(rec)?;
     children.heard_from(heard, now);
+    rec.record_restarts(&children.restarts, now);
     ports.drain_samples(rec)
 }
 
@@ -301,13 +302,14 @@ impl Watch {
                     (process, libc::SIGKILL)
                 }
             };
+            let at_s = now.saturating_sub(t0) as f64 * 1e-9;
+            let name = signals::signal_name(signal);
             eprintln!(
-                "supervisor: [[faults]] {} to {} at {:.3} s",
-                signals::signal_name(signal),
+                "supervisor: [[faults]] {name} to {} at {at_s:.3} s",
                 process.as_str(),
-                now.saturating_sub(t0) as f64 * 1e-9
             );
             children.signal(index_of(process), signal);
+            rec.record_fault(process, signal, at_s, now);
         }
         if let Some(i) = children.exited() {
             // Take what it published before it went, then judge.
@@ -325,7 +327,9 @@ impl Watch {
             }
             match self.policy.allow(PROCESS_OF[i], now) {
                 Ok(()) => {
-                    children.plan_restart(i, self.not_before_ns[i].max(now), rec.run_time_s())
+                    let died_at_s = rec.run_time_s();
+                    children.plan_restart(i, self.not_before_ns[i].max(now), died_at_s);
+                    rec.rows.watch_restart(PROCESS_OF[i], died_at_s);
                 }
                 Err(why) => {
                     let mut failure = failure;

@@ -13,8 +13,10 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
+use super::recording::Recording;
+use super::rows::RowDigest;
 use crate::interval::WindowedRecorder;
-use crate::report::{timeseries_row, SummaryBuilder, TimeseriesRow, TimeseriesWriter};
+use crate::report::{timeseries_row, SummaryBuilder, TimeseriesWriter};
 
 /// Counts the plant's hold episodes from its states: each run of states
 /// flagged [`PlantState::HOLDING`] is one.
@@ -173,7 +175,8 @@ pub(super) struct Recorder {
     records: VecDeque<PlantRecord>,
     pub(super) writer: TimeseriesWriter<File>,
     pub(super) summary: SummaryBuilder,
-    pub(super) rows: Vec<TimeseriesRow>,
+    /// What the report needs of the rows (they are in the files).
+    pub(super) rows: RowDigest,
     pub(super) hist: Histograms,
     /// By child index.
     pub(super) procs: [ProcessStats; 3],
@@ -192,6 +195,8 @@ pub(super) struct Recorder {
     /// Why `timeseries.csv` could not be written, once it could not: the
     /// run then stops, and no row is tried again.
     pub(super) write_failure: Option<String>,
+    /// `run.mcap`, when the run records one.
+    pub(super) recording: Option<Recording>,
 }
 
 impl Recorder {
@@ -214,8 +219,7 @@ impl Recorder {
                 &cfg.trajectory(),
                 cfg.duration_s(),
             ),
-            // Reserve for up to ten minutes; longer runs grow as they go.
-            rows: Vec::with_capacity(samples.min(600_000) as usize),
+            rows: RowDigest::new(samples),
             hist: Histograms::new(),
             procs: Default::default(),
             watchdog: WatchdogRecord {
@@ -229,6 +233,7 @@ impl Recorder {
             state_gaps: 0,
             holds: HoldCounter::default(),
             write_failure: None,
+            recording: None,
         }
     }
 

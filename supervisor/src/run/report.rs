@@ -20,13 +20,13 @@ use super::children::{exit_text, ChildFailure, Children, Restart, CONTROLLER, PL
 use super::phases::RunEnd;
 use super::recorder::{ProcessStats, Recorder};
 use crate::doctor::{Diagnosis, Verdict};
+use super::rows::RowDigest;
 use crate::histogram::{write_hgrm, HistStats};
 use crate::plot::{plot_fig3, plot_percentiles};
 use crate::report::{
     faults_section, hold_section, initial_grasp_section, stale_section, HoldReport, RunDir,
     Summary, TimeseriesRow,
 };
-use crate::restart::back_in_loop_at_s;
 
 /// What a finished run produced.
 #[derive(Debug, Clone)]
@@ -96,12 +96,13 @@ pub(super) fn write_report(
     cfg: &StackConfig,
     start: &StartPoint,
     dir: &RunDir,
-    rec: Recorder,
+    mut rec: Recorder,
     children: &Children,
     end: RunEnd,
     doctor: Option<&Diagnosis>,
 ) -> io::Result<RunOutcome> {
     let mode = rec.mode;
+    let recording = rec.finish_recording();
     let lost_at_s = rec.grasp_lost_seq.map(|seq| rec.seconds_at(seq));
     let drives_stopped_at_s = rec.drives_stopped_seq.map(|seq| rec.seconds_at(seq));
     let Recorder {
@@ -182,12 +183,11 @@ pub(super) fn write_report(
         "run",
         run_section(cfg, mode, &counts, children, &end, drives_stopped_at_s),
     )?;
-    summary.write_json(&dir.summary_json())?;
-    if rows.is_empty() {
-        eprintln!("supervisor: no sample was recorded; fig3.svg is not drawn");
-    } else if let Err(e) = plot_fig3(&rows, &dir.fig3_svg()) {
-        eprintln!("supervisor: fig3.svg was not drawn: {e}");
+    if let Some(r) = &recording {
+        insert(&mut summary, "recording", r)?;
     }
+    summary.write_json(&dir.summary_json())?;
+    draw_fig3(rows.plotted(), dir);
     Ok(RunOutcome {
         summary,
         dir: dir.dir.clone(),
@@ -242,13 +242,23 @@ fn stop_reason(
     })
 }
 
+/// `fig3.svg`, if a sample was recorded; a figure that cannot be drawn
+/// costs only itself.
+fn draw_fig3(rows: &[TimeseriesRow], dir: &RunDir) {
+    if rows.is_empty() {
+        eprintln!("supervisor: no sample was recorded; fig3.svg is not drawn");
+    } else if let Err(e) = plot_fig3(rows, &dir.fig3_svg()) {
+        eprintln!("supervisor: fig3.svg was not drawn: {e}");
+    }
+}
+
 /// The plant's hold, the controller's stale estimates, the fault
 /// schedule and the delay headroom, as `simulate` reports them (from the `DONE` lines of the
 /// plant and of the controller's last incarnation).
 fn safety_sections(
     cfg: &StackConfig,
     children: &Children,
-    rows: &[TimeseriesRow],
+    rows: &RowDigest,
 ) -> Vec<(&'static str, Value)> {
     let period_ns = cfg.control_period_ns();
     let plant = children.done(PLANT).cloned().unwrap_or_default();
@@ -278,16 +288,16 @@ fn safety_sections(
         ("faults", faults_section(cfg)),
         ("restarts", restarts_section(&children.restarts, rows)),
         ("silences", json!(children.silences)),
-        (
-            "delay_headroom",
-            json!(crate::headroom::delay_headroom(cfg, rows)),
-        ),
+        ("delay_headroom", {
+            let (ages, with_estimate) = rows.estimate_ages();
+            json!(crate::headroom::delay_headroom_of(cfg, ages, with_estimate))
+        }),
     ]
 }
 
 /// Each restart, with when the restarted process was back in the loop and
 /// its downtime (death to first accepted command), from the rows.
-fn restarts_section(restarts: &[Restart], rows: &[TimeseriesRow]) -> Value {
+fn restarts_section(restarts: &[Restart], rows: &RowDigest) -> Value {
     let entries: Vec<Value> = restarts
         .iter()
         .map(|r| {
@@ -295,7 +305,7 @@ fn restarts_section(restarts: &[Restart], rows: &[TimeseriesRow]) -> Value {
                 "vision" => FaultProcess::Vision,
                 _ => FaultProcess::Controller,
             };
-            let back = back_in_loop_at_s(process, r.died_at_run_s, rows);
+            let back = rows.back_in_loop_at_s(process, r.died_at_run_s);
             let mut v = json!(r);
             v["back_in_loop_at_s"] = json!(back);
             v["downtime_ms"] = json!(back.map(|b| (b - r.died_at_run_s) * 1e3));
