@@ -28,8 +28,15 @@
 //! running, and a deadline miss is a command finished more than one control
 //! period after its state was sampled (the plant has moved on). The age of
 //! the estimate at use, `t_computed_ns − capture_time_ns`, goes into the
-//! command and the telemetry. Faults are the supervisor's to inject
-//! (signals), not this process's.
+//! command and the telemetry; `t_computed_ns` is the one clock reading the
+//! decision used (taken before the law steps), so that the recorded command
+//! says exactly how old the law saw its estimate. Faults are the
+//! supervisor's to inject (signals), not this process's.
+//!
+//! # Replay
+//!
+//! With `--replay` (and `--mode lockstep`), the real-time decisions again,
+//! on what `supervisor replay` presents: see [`crate::replay`].
 //!
 //! # Stale estimates
 //!
@@ -40,8 +47,8 @@
 use core::time::Duration;
 
 use hand_bus::{
-    monotonic_ns, Bus, CycleTelemetry, PlantState, ProcessKind, Publisher, Subscriber,
-    TelemetryPublisher, TorqueCommand, VisionEstimate, NOT_MEASURED,
+    monotonic_ns, Bus, CycleTelemetry, PlantState, ProcessKind, TelemetryPublisher, VisionEstimate,
+    NOT_MEASURED,
 };
 
 use hand_stack::alloc::AllocWindow;
@@ -52,18 +59,14 @@ use hand_stack::child::{
 };
 use hand_stack::closed_loop::{CommandInfo, ControllerSim, StartPoint};
 use hand_stack::config::{Mode, RealtimeConfig, StackConfig};
-use hand_stack::convert::{command_sample, estimate_at_use, joint_reading};
+use hand_stack::convert::{estimate_at_use, joint_reading};
 use hand_stack::faults::{Activity, FaultPlan, FaultProcess};
 
-struct Ports {
-    states: Subscriber<PlantState>,
-    estimates: Subscriber<VisionEstimate>,
-    commands: Publisher<TorqueCommand>,
-    telemetry: TelemetryPublisher,
-}
+use crate::cycle::{answer, command_for, next_state, Ports};
 
-/// The controller process: see the module documentation.
-pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError> {
+/// The controller process: see the module documentation. `replay`: the
+/// loop of [`crate::replay`] instead of the mode's.
+pub fn run(cfg: &StackConfig, args: &ChildArgs, replay: bool) -> Result<DoneReport, ChildError> {
     let start = StartPoint::new(cfg)?;
     let bus = Bus::open(&args.instance, "controller")?;
     let names = bus.names().clone();
@@ -109,6 +112,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     }
     let mut controller = ControllerSim::new(cfg, &start);
     match args.mode {
+        _ if replay => crate::replay::replay(cfg, &ports, &mut controller, &mut done)?,
         Mode::Lockstep => lockstep(cfg, args, &ports, &mut controller, &mut done)?,
         Mode::Realtime => realtime(cfg, &ports, &mut controller, &mut done)?,
     }
@@ -117,49 +121,6 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     done.stale_estimate_episodes_total = total;
     done.stale_estimate_episodes = episodes.iter().map(Into::into).collect();
     Ok(done)
-}
-
-/// Waits for the next state (oldest first). `None` on stop or on the
-/// plant's `STOPPING` state.
-fn next_state(
-    states: &Subscriber<PlantState>,
-    strategy: hand_bus::WaitStrategy,
-) -> Result<Option<PlantState>, ChildError> {
-    loop {
-        if let Some(s) = states.receive()? {
-            return Ok((!s.has_flag(PlantState::STOPPING)).then_some(s));
-        }
-        if stop_requested() {
-            return Ok(None);
-        }
-        states.wait(strategy, Duration::from_millis(100))?;
-    }
-}
-
-/// The command sample answering `state`, from `cmd`, with the estimate
-/// it used (none yet: the configured latency, `default_delay_ms`).
-fn command_for(
-    cmd: &hand_stack::closed_loop::Command,
-    seq: u64,
-    state: &PlantState,
-    estimate: Option<&VisionEstimate>,
-    now_ns: u64,
-    default_delay_ms: f64,
-) -> TorqueCommand {
-    let mut sample = command_sample(cmd);
-    sample.vision_delay_ms = default_delay_ms;
-    sample.seq = seq;
-    sample.answers_state_seq = state.seq;
-    sample.t_computed_ns = now_ns;
-    if let Some(e) = estimate.filter(|e| e.is_valid()) {
-        sample.estimate_seq = e.seq;
-        sample.estimate_age_ns = now_ns.saturating_sub(e.capture_time_ns);
-        sample.estimate_theta_o = e.theta_o_measured;
-        sample.vision_delay_ms = e.delay_ms;
-    } else if let Some(e) = estimate {
-        sample.vision_delay_ms = e.delay_ms;
-    }
-    sample
 }
 
 /// Lockstep: waits for vision's sample for state `k` (vision answers every
@@ -300,11 +261,14 @@ fn realtime(
                 latest = Some(e);
             }
         }
-        let now = monotonic_ns();
-        let used = latest.as_ref().and_then(|e| estimate_at_use(e, now));
-        let cmd = controller.step(state.seq, state.sim_time_ns, used, &joint_reading(&state));
-        let now = monotonic_ns();
-        let sample = command_for(&cmd, seq, &state, latest.as_ref(), now, default_delay_ms);
+        let sample = answer(
+            controller,
+            seq,
+            &state,
+            latest.as_ref(),
+            monotonic_ns(),
+            default_delay_ms,
+        );
         ports.commands.publish(sample)?;
         let end = monotonic_ns();
         if end > state.t_sample_ns + period {
