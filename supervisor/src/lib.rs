@@ -14,6 +14,7 @@ pub mod histogram;
 pub mod inject;
 pub mod plot;
 pub mod process;
+pub mod replay;
 pub mod report;
 pub mod restart;
 pub mod run;

@@ -48,6 +48,13 @@ enum Command {
     /// its grasp and its limits; 1: one did not (see faults.md); 2:
     /// refused.
     Faults(cli::faults::FaultsArgs),
+    /// A recorded run's controller decisions made again by the controller
+    /// binary, on the recorded states and estimates, compared bit for bit
+    /// with the recorded commands; writes DIR2/replay.json,
+    /// DIR2/commands.csv and DIR2/config.toml. Exit code 0: identical; 3:
+    /// a command differs (the first one and its field are printed); 2: the
+    /// recording or the arguments cannot be used; 1: the replay failed.
+    Replay(cli::replay::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,5 +65,6 @@ fn main() -> ExitCode {
         Command::Inject(args) => cli::inject::handle(args),
         Command::Bench(args) => cli::bench::handle(args),
         Command::Faults(args) => cli::faults::handle(args),
+        Command::Replay(args) => cli::replay::handle(args),
     }
 }

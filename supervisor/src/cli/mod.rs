@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod faults;
 pub mod inject;
+pub mod replay;
 pub mod run;
 pub mod simulate;
 pub mod sweep;
