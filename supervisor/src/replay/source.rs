@@ -35,7 +35,10 @@ pub fn read(path: &Path) -> Result<Recorded, SourceError> {
     for message in stream {
         let m = message.map_err(|e| bad(format!("is corrupt ({e})")))?;
         let broken = |e: crate::record::format::DecodeError| {
-            bad(format!("message on {} at {} ns: {e}", m.channel.topic, m.log_time))
+            bad(format!(
+                "message on {} at {} ns: {e}",
+                m.channel.topic, m.log_time
+            ))
         };
         if let Some(s) = PLANT_STATE.decode(&m) {
             topics.states.push(s.map_err(broken)?.sample);
