@@ -96,19 +96,35 @@ fn base_config(dir: &TempDir) -> PathBuf {
     )
 }
 
-fn assert_identical(recording: &Path, out: &Path, run_dir: &Path) {
+/// Replays `recording` of the run in `run_dir` and checks that it is
+/// identical, over every command the recording holds, made by `lifetimes`
+/// controller processes.
+fn assert_identical(recording: &Path, out: &Path, run_dir: &Path, lifetimes: u64) {
     let r = replay(recording, out, None);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     assert!(r.stdout.contains("identical"), "{}", r.stdout);
     let rep = report(out);
     assert_eq!(rep["verdict"], "identical");
     assert!(rep["first_difference"].is_null());
-    // Every command the controller process says it sent was replayed.
+    assert_eq!(rep["lifetimes"].as_u64(), Some(lifetimes));
+    // Every command the run recorded was replayed, none lost on the way.
     let s = summary(run_dir);
-    let sent = s["processes"]["controller"]["cycles"].as_u64().unwrap();
-    assert_eq!(rep["commands"].as_u64(), Some(sent));
-    assert_eq!(rep["lifetimes"].as_u64(), Some(1));
-    assert_eq!(commands_csv(out).len() as u64, sent);
+    let topics = s["recording"]["topics"]
+        .as_array()
+        .expect("recording.topics");
+    let commands = topics
+        .iter()
+        .find(|t| t["topic"] == "/controller/command")
+        .expect("the command channel");
+    assert_eq!(commands["lost"].as_u64(), Some(0));
+    let recorded = commands["messages"].as_u64().unwrap();
+    assert_eq!(rep["commands"].as_u64(), Some(recorded));
+    assert_eq!(commands_csv(out).len() as u64, recorded);
+    if lifetimes == 1 {
+        // ... and they are every command the controller says it sent.
+        let sent = s["processes"]["controller"]["cycles"].as_u64().unwrap();
+        assert_eq!(recorded, sent);
+    }
 }
 
 #[test]
@@ -116,14 +132,40 @@ fn a_real_time_run_replays_identically() {
     let _serial = serial();
     let dir = TempDir::new("replay-rt");
     let recording = recorded_run(&dir, "realtime", "2", &base_config(&dir), &[]);
-    assert_identical(&recording, &dir.join("replayed"), &dir.join("run"));
+    assert_identical(&recording, &dir.join("replayed"), &dir.join("run"), 1);
 }
 
 #[test]
 fn a_lockstep_run_with_record_replays_identically() {
+    let _serial = serial();
     let dir = TempDir::new("replay-ls");
     let recording = recorded_run(&dir, "lockstep", "2", &base_config(&dir), &["--record"]);
-    assert_identical(&recording, &dir.join("replayed"), &dir.join("run"));
+    assert_identical(&recording, &dir.join("replayed"), &dir.join("run"), 1);
+}
+
+#[test]
+fn a_run_with_a_controller_restart_replays_identically() {
+    let _serial = serial();
+    let dir = TempDir::new("replay-restart");
+    let config = write_config(
+        &dir,
+        "kill.toml",
+        &format!(
+            "[controller]\nmax_estimate_age_ms = {MAX_AGE_MS}\n\n\
+             [[faults]]\nat_s = 1.2\nprocess = \"controller\"\nkind = \"kill\"\nduration_ms = 50\n"
+        ),
+    );
+    let recording = recorded_run(&dir, "lockstep", "2.5", &config, &["--record"]);
+    let s = summary(&dir.join("run"));
+    assert_eq!(
+        s["restarts"].as_array().map(Vec::len),
+        Some(1),
+        "{}",
+        s["restarts"]
+    );
+    // The restarted controller resumed from what the plant held: replayed
+    // as a second process, from the same held state.
+    assert_identical(&recording, &dir.join("replayed"), &dir.join("run"), 2);
 }
 
 /// The first command after the step at `first_step_s` whose estimate the
@@ -190,5 +232,10 @@ fn a_missing_or_corrupt_recording_is_refused_with_exit_2() {
     let r = replay(&corrupt, &dir.join("out2"), None);
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     assert!(r.stderr.contains("not an MCAP recording"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains(&corrupt.display().to_string()),
+        "{}",
+        r.stderr
+    );
     assert!(!dir.join("out2/replay.json").exists());
 }

@@ -33,7 +33,7 @@ pub fn read(path: &Path) -> Result<Recorded, SourceError> {
     let mut topics = Recording::default();
     let mut commands = Vec::new();
     for message in stream {
-        let m = message.map_err(|e| bad(format!("is corrupt ({e})")))?;
+        let m = message.map_err(|e| bad(format!("is corrupt or not an MCAP recording ({e})")))?;
         let broken = |e: crate::record::format::DecodeError| {
             bad(format!(
                 "message on {} at {} ns: {e}",
