@@ -27,6 +27,10 @@
 //! seen). The supervisor presents each decision's estimate and state and
 //! takes the command answering it before presenting the next ([`controller`]);
 //! the process answers with the very function its real-time loop calls.
+//! A lockstep run's commands replay through the same function: its clock
+//! reading is the simulated time, and before the first frame its loop
+//! keeps vision's invalid estimate, whose latency is the configured one,
+//! which is also what the real-time path reports without an estimate.
 //! Running `ControllerSim` in-process would have been simpler, but would
 //! not prove the process's own path (its bus samples, its resume, its
 //! bookkeeping fields); this does, and costs one process start per
