@@ -60,3 +60,80 @@ pub fn read(path: &Path) -> Result<Recorded, SourceError> {
     })?;
     Ok(Recorded { topics, config })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::format::{encode, Recordable};
+    use hand_bus::{PlantState, TorqueCommand};
+    use std::collections::BTreeMap;
+
+    fn write<T: Recordable>(w: &mut mcap::Writer<std::fs::File>, channel: u16, samples: &[T]) {
+        for s in samples {
+            let t = s.publish_time_ns().unwrap_or(0);
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: 0,
+                log_time: t,
+                publish_time: t,
+            };
+            w.write_to_known_channel(&header, &encode(t, s.sequence(), s))
+                .unwrap();
+        }
+    }
+
+    /// A recording whose command channel holds `commands` in that file
+    /// order, beside a default config.toml.
+    fn recording(dir: &Path, commands: &[TorqueCommand]) -> std::path::PathBuf {
+        let path = dir.join("run.mcap");
+        let mut w = mcap::Writer::new(std::fs::File::create(&path).unwrap()).unwrap();
+        let none = BTreeMap::new();
+        let states = w.add_channel(0, PLANT_STATE.topic, "json", &none).unwrap();
+        let cmds = w
+            .add_channel(0, CONTROLLER_COMMAND.topic, "json", &none)
+            .unwrap();
+        let state = |seq| PlantState {
+            seq,
+            t_sample_ns: seq * 1000,
+            ..Default::default()
+        };
+        write(&mut w, states, &[state(0), state(1)]);
+        write(&mut w, cmds, commands);
+        w.finish().unwrap();
+        let cfg = StackConfig::default().to_toml_string();
+        std::fs::write(dir.join("config.toml"), cfg).unwrap();
+        path
+    }
+
+    fn command(seq: u64, t: u64) -> TorqueCommand {
+        TorqueCommand {
+            seq,
+            t_computed_ns: t,
+            estimate_theta_o: f64::NAN,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn commands_come_in_publication_order_with_their_nan_bits() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = recording(dir.path(), &[command(1, 2000), command(0, 1000)]);
+        let r = read(&path).unwrap();
+        assert_eq!(r.topics.states.len(), 2);
+        let seqs: Vec<u64> = r.topics.commands.iter().map(|c| c.seq).collect();
+        assert_eq!(seqs, vec![0, 1]);
+        assert_eq!(
+            r.topics.commands[0].estimate_theta_o.to_bits(),
+            f64::NAN.to_bits()
+        );
+    }
+
+    #[test]
+    fn a_missing_configuration_says_where_it_was_looked_for() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = recording(dir.path(), &[command(0, 1000)]);
+        std::fs::remove_file(dir.path().join("config.toml")).unwrap();
+        let err = read(&path).err().unwrap().to_string();
+        assert!(err.contains("config.toml beside the recording"), "{err}");
+    }
+}
