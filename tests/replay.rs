@@ -143,9 +143,11 @@ fn a_lockstep_run_with_record_replays_identically() {
     assert_identical(&recording, &dir.join("replayed"), &dir.join("run"), 1);
 }
 
-#[test]
-fn a_run_with_a_controller_restart_replays_identically() {
-    let _serial = serial();
+/// A run of `mode` whose controller is killed at 1.2 s (the supervisor's
+/// SIGKILL in real time, the schedule in lockstep) and restarted: the
+/// restarted controller resumed from what the plant held, and replays as
+/// a second process from the same held state.
+fn assert_a_restart_replays_identically(mode: &str, extra: &[&str]) {
     let dir = TempDir::new("replay-restart");
     let config = write_config(
         &dir,
@@ -155,7 +157,7 @@ fn a_run_with_a_controller_restart_replays_identically() {
              [[faults]]\nat_s = 1.2\nprocess = \"controller\"\nkind = \"kill\"\nduration_ms = 50\n"
         ),
     );
-    let recording = recorded_run(&dir, "lockstep", "2.5", &config, &["--record"]);
+    let recording = recorded_run(&dir, mode, "2.5", &config, extra);
     let s = summary(&dir.join("run"));
     assert_eq!(
         s["restarts"].as_array().map(Vec::len),
@@ -163,9 +165,19 @@ fn a_run_with_a_controller_restart_replays_identically() {
         "{}",
         s["restarts"]
     );
-    // The restarted controller resumed from what the plant held: replayed
-    // as a second process, from the same held state.
     assert_identical(&recording, &dir.join("replayed"), &dir.join("run"), 2);
+}
+
+#[test]
+fn a_real_time_run_with_a_controller_restart_replays_identically() {
+    let _serial = serial();
+    assert_a_restart_replays_identically("realtime", &[]);
+}
+
+#[test]
+fn a_lockstep_run_with_a_controller_restart_replays_identically() {
+    let _serial = serial();
+    assert_a_restart_replays_identically("lockstep", &["--record"]);
 }
 
 /// The first command after the step at `first_step_s` whose estimate the
