@@ -18,6 +18,7 @@ pub mod interval_plot;
 pub mod plot;
 pub mod process;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod restart;
 pub mod run;

@@ -60,6 +60,13 @@ enum Command {
     /// what it found and what to change. Exit code 0: nothing blocks a
     /// real-time run; 1: something does.
     Doctor(cli::doctor::DoctorArgs),
+    /// A recorded run's controller decisions made again by the controller
+    /// binary, on the recorded states and estimates, compared bit for bit
+    /// with the recorded commands; writes DIR2/replay.json,
+    /// DIR2/commands.csv and DIR2/config.toml. Exit code 0: identical; 3:
+    /// a command differs (the first one and its field are printed); 2: the
+    /// recording or the arguments cannot be used; 1: the replay failed.
+    Replay(cli::replay::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -72,5 +79,6 @@ fn main() -> ExitCode {
         Command::Faults(args) => cli::faults::handle(args),
         Command::Top(args) => cli::top::handle(args),
         Command::Doctor(args) => cli::doctor::handle(args),
+        Command::Replay(args) => cli::replay::handle(args),
     }
 }

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod doctor;
 pub mod faults;
 pub mod inject;
+pub mod replay;
 pub mod run;
 pub mod simulate;
 pub mod sweep;
