@@ -19,8 +19,8 @@ use serde_json::{json, Value};
 use super::children::{exit_text, ChildFailure, Children, Restart, CONTROLLER, PLANT, VISION};
 use super::phases::RunEnd;
 use super::recorder::{ProcessStats, Recorder};
-use crate::doctor::{Diagnosis, Verdict};
 use super::rows::RowDigest;
+use crate::doctor::{Diagnosis, Verdict};
 use crate::histogram::{write_hgrm, HistStats};
 use crate::plot::{plot_fig3, plot_percentiles};
 use crate::report::{
