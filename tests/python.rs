@@ -5,6 +5,8 @@
 //! is checked against the run's own record: the states against the
 //! timeseries rows with the same sample number, the plant's records
 //! against the same rows, the estimates against the records' commands.
+//! And the example that loads a recording (`load_mcap.py`, with Python's
+//! `mcap` reader and numpy) gives back the rows of the run it recorded.
 //!
 //! The environment (`target/python-venv`, pinned by
 //! `tests/python/requirements.txt`) is built by `tests/setup-venv` when
@@ -212,4 +214,53 @@ fn python_reads_a_running_stack_as_the_run_records_it() {
         checked >= 5,
         "only {checked} estimates were used by a record read"
     );
+}
+
+/// The columns `load_mcap.py --topic TOPIC` prints for a recording.
+fn mcap_columns(python: &Path, mcap: &Path, topic: &str) -> serde_json::Map<String, Value> {
+    let out = Command::new(python)
+        .arg(repo_root().join("crates/hand-bus/python/examples/load_mcap.py"))
+        .arg(mcap)
+        .args(["--topic", topic])
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .output()
+        .expect("running load_mcap.py");
+    assert!(out.status.success(), "{}", output_of("load_mcap.py", &out));
+    match serde_json::from_slice(&out.stdout).expect("load_mcap.py prints JSON") {
+        Value::Object(columns) => columns,
+        other => panic!("not a map of columns: {other}"),
+    }
+}
+
+#[test]
+fn the_python_example_loads_a_recording_as_the_run_wrote_it() {
+    let python = python_venv("python-venv", "tests/python/requirements.txt");
+    let dir = TempDir::new("python-mcap");
+    let out = dir.join("run");
+    let instance = unique_instance("python-mcap");
+    let mut args = run_args(&out, "lockstep", "2", None, &instance);
+    args.push("--record".into());
+    let run = run_supervisor(&strs(&args), &[]);
+    assert_eq!(run.code(), Some(0), "{}", run.stderr);
+
+    let rows = timeseries(&out);
+    assert_eq!(rows.len(), 2000);
+    let columns = mcap_columns(&python, &out.join("run.mcap"), "/plant/record");
+    let column_of = |name: &str| -> Vec<&Value> {
+        columns[name]
+            .as_array()
+            .unwrap_or_else(|| panic!("no column {name}"))
+            .iter()
+            .collect()
+    };
+    let seq: Vec<u64> = column_of("state.seq").into_iter().map(uint).collect();
+    // Lockstep records every sample, in order, and nothing after the run.
+    assert_eq!(seq, (0..2000).collect::<Vec<u64>>());
+    let theta_o = column_of("state.theta_o");
+    let u11 = column_of("torques[0]");
+    let (theta_col, u11_col) = (column("theta_o_deg"), column("u_11_nm"));
+    for (k, row) in rows.iter().enumerate() {
+        assert_eq!(row[theta_col], float(theta_o[k]).to_degrees(), "θo of {k}");
+        assert_eq!(row[u11_col], float(u11[k]), "u11 of {k}");
+    }
 }

@@ -1,6 +1,6 @@
 //! `run.mcap`: the recording of every topic of a run, read back with the
-//! `mcap` crate (and, where `HAND_STACK_MCAP_PYTHON` names a Python with
-//! the `mcap` package, with Python's streaming reader too).
+//! `mcap` crate, and a file cut by SIGKILL with Python's `mcap` streaming
+//! reader too (in the Python readers' environment, `target/python-venv`).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -9,10 +9,6 @@ use std::time::{Duration, Instant};
 use hand_bus::{PlantRecord, PlantState};
 use stack_tests::*;
 use supervisor::record::format::{self, Stamped};
-
-/// Names a Python interpreter that has the `mcap` package, for the
-/// cross-check of a cut file with Python's streaming reader.
-const PYTHON_ENV: &str = "HAND_STACK_MCAP_PYTHON";
 
 fn read(dir: &Path) -> Vec<u8> {
     let path = dir.join(format::FILE_NAME);
@@ -238,13 +234,10 @@ fn a_recording_cut_by_sigkill_reads_up_to_its_last_chunk() {
         kept + 2000 >= rows,
         "{kept} records in the cut file, {rows} rows in the CSV"
     );
-    if let Some(python) = std::env::var_os(PYTHON_ENV) {
-        let count = python_message_count(Path::new(&python), &out.join(format::FILE_NAME));
-        let rust: usize = by_topic.values().map(Vec::len).sum();
-        assert_eq!(count, rust, "Python's streaming reader read another count");
-    } else {
-        eprintln!("{PYTHON_ENV} is not set: the cut file is not read with Python's mcap");
-    }
+    let python = python_venv("python-venv", "tests/python/requirements.txt");
+    let count = python_message_count(&python, &out.join(format::FILE_NAME));
+    let rust: usize = by_topic.values().map(Vec::len).sum();
+    assert_eq!(count, rust, "Python's streaming reader read another count");
 }
 
 /// The messages Python's `mcap` streaming reader reads from `file` before
