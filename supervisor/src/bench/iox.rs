@@ -45,12 +45,22 @@ pub type FrameOut = SampleMut<ipc::Service, BenchFrame, ()>;
 /// A received frame, read in place.
 pub type FrameIn = Sample<ipc::Service, BenchFrame, ()>;
 
+/// How a [`StateEnd`] waits for the next sample.
+#[derive(Debug, Clone, Copy)]
+enum StateWait {
+    /// The stack's own wait (spin, block on the futex word, or both).
+    Strategy(WaitStrategy),
+    /// Blocking on the topic's iceoryx2 event, the stack's hand-off before
+    /// the futex word (`Subscriber::wait_on_iceoryx2_event`).
+    Iceoryx2Event,
+}
+
 /// One process's end of the state ping-pong, with the sample it sends
 /// next and the one it received last.
 pub struct StateEnd {
     tx: hand_bus::Publisher<PlantState>,
     rx: hand_bus::Subscriber<PlantState>,
-    strategy: WaitStrategy,
+    wait: StateWait,
     /// The sample to send next.
     pub out: PlantState,
     /// The sample received last.
@@ -65,10 +75,27 @@ impl StateEnd {
         rx: hand_bus::Subscriber<PlantState>,
         strategy: WaitStrategy,
     ) -> Self {
+        Self::waiting(tx, rx, StateWait::Strategy(strategy))
+    }
+
+    /// The end publishing on `tx` and receiving on `rx`, blocking on the
+    /// iceoryx2 event of `rx`.
+    pub fn on_iceoryx2_event(
+        tx: hand_bus::Publisher<PlantState>,
+        rx: hand_bus::Subscriber<PlantState>,
+    ) -> Self {
+        Self::waiting(tx, rx, StateWait::Iceoryx2Event)
+    }
+
+    fn waiting(
+        tx: hand_bus::Publisher<PlantState>,
+        rx: hand_bus::Subscriber<PlantState>,
+        wait: StateWait,
+    ) -> Self {
         Self {
             tx,
             rx,
-            strategy,
+            wait,
             out: PlantState::default(),
             got: PlantState::default(),
         }
@@ -85,11 +112,16 @@ impl StateEnd {
     #[inline]
     pub fn wait_receive(&mut self, slice: Duration, slices: u32) -> Result<bool, String> {
         for _ in 0..slices {
-            if let Some(s) = self
-                .rx
-                .wait_receive(self.strategy, slice)
-                .map_err(|e| e.to_string())?
-            {
+            let got = match self.wait {
+                StateWait::Strategy(strategy) => self.rx.wait_receive(strategy, slice),
+                StateWait::Iceoryx2Event => match self.rx.wait_on_iceoryx2_event(slice) {
+                    Ok(hand_bus::WaitOutcome::Ready) => self.rx.receive(),
+                    Ok(_) => Ok(None),
+                    Err(e) => Err(e),
+                },
+            }
+            .map_err(|e| e.to_string())?;
+            if let Some(s) = got {
                 self.got = s;
                 return Ok(true);
             }

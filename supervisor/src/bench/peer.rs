@@ -25,7 +25,6 @@ use super::payload::{
     stamp, word_buffer, BenchFrame, FRAME_WORDS,
 };
 use super::proc::process_cpu_s;
-use super::roundtrip::EventStateEnd;
 use super::sock::{
     as_bytes, as_bytes_mut, efd_read, efd_write, recv_msg, send_msg, set_recv_timeout, SockKind,
 };
@@ -222,7 +221,7 @@ fn roundtrip(
             let tx = ServiceNames::new(&need(tx, "tx")?).map_err(|e| e.to_string())?;
             let rx = ServiceNames::new(&need(rx, "rx")?).map_err(|e| e.to_string())?;
             let bus = Bus::open(tx.instance(), "peer").map_err(|e| e.to_string())?;
-            serve(&mut EventStateEnd::new(
+            serve(&mut StateEnd::on_iceoryx2_event(
                 bus.publisher(&tx.plant_state())
                     .map_err(|e| e.to_string())?,
                 bus.subscriber(&rx.plant_state())
@@ -299,31 +298,6 @@ impl EchoSide for StateEnd {
 
     fn reply(&mut self, _seq: u64, kind: u64) -> Result<(), String> {
         // The echo is make_state(seq) with the kind: whole on every message.
-        self.out.watchdog_trips = kind;
-        self.send()?;
-        Ok(())
-    }
-}
-
-impl EchoSide for EventStateEnd {
-    fn prepare(&mut self, seq: u64) -> Result<(), String> {
-        self.out = make_state(seq, kind::NORMAL);
-        Ok(())
-    }
-
-    fn receive(&mut self) -> Result<(u64, u64), String> {
-        if self.wait_receive(SLICE, SLICES)? {
-            read_state_header(&self.got)
-        } else {
-            Err("no message for 30 s".into())
-        }
-    }
-
-    fn verify_body(&mut self, seq: u64) -> Result<(), String> {
-        check_state(&self.got, seq, self.got.watchdog_trips, true)
-    }
-
-    fn reply(&mut self, _seq: u64, kind: u64) -> Result<(), String> {
         self.out.watchdog_trips = kind;
         self.send()?;
         Ok(())

@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use hand_bus::{monotonic_ns, Bus, PlantState, ServiceNames, WaitOutcome, WaitStrategy};
+use hand_bus::{monotonic_ns, Bus, ServiceNames, WaitStrategy};
 use hdrhistogram::Histogram;
 use indicatif::ProgressBar;
 
@@ -237,81 +237,9 @@ fn run_iox_state_event(
     let peer = spawn_connected(plan, &args, || {
         tx.subscriber_count() >= 1 && rx.publisher_count() >= 1
     })?;
-    let mut side = EventStateEnd::new(tx, rx);
+    let mut side = StateEnd::on_iceoryx2_event(tx, rx);
     let detail = "hand_bus Publisher/Subscriber on plant_state topics, both ends blocking on the iceoryx2 event (Subscriber::wait_on_iceoryx2_event: ppoll on the listener's socket, then its try_wait), the stack's hand-off before the futex word".to_owned();
     drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
-}
-
-/// One end of the state ping-pong that waits on the iceoryx2 event.
-pub(super) struct EventStateEnd {
-    tx: hand_bus::Publisher<PlantState>,
-    rx: hand_bus::Subscriber<PlantState>,
-    /// The sample to send next.
-    pub out: PlantState,
-    /// The sample received last.
-    pub got: PlantState,
-}
-
-impl EventStateEnd {
-    pub(super) fn new(
-        tx: hand_bus::Publisher<PlantState>,
-        rx: hand_bus::Subscriber<PlantState>,
-    ) -> Self {
-        Self {
-            tx,
-            rx,
-            out: PlantState::default(),
-            got: PlantState::default(),
-        }
-    }
-
-    /// Publishes `out`; how many subscribers it reached.
-    #[inline]
-    pub(super) fn send(&self) -> Result<usize, String> {
-        self.tx.publish(self.out).map_err(|e| e.to_string())
-    }
-
-    /// Waits up to `slices` times `slice` on the event and keeps the sample
-    /// in `got` (true), or none came (false).
-    #[inline]
-    pub(super) fn wait_receive(&mut self, slice: Duration, slices: u32) -> Result<bool, String> {
-        for _ in 0..slices {
-            let outcome = self
-                .rx
-                .wait_on_iceoryx2_event(slice)
-                .map_err(|e| e.to_string())?;
-            if outcome == WaitOutcome::Ready {
-                if let Some(s) = self.rx.receive().map_err(|e| e.to_string())? {
-                    self.got = s;
-                    return Ok(true);
-                }
-            }
-        }
-        Ok(false)
-    }
-}
-
-impl PingSide for EventStateEnd {
-    fn prepare(&mut self, seq: u64, kind: u64) -> Result<(), String> {
-        self.out = make_state(seq, kind);
-        Ok(())
-    }
-
-    #[inline]
-    fn exchange(&mut self) -> Result<(), String> {
-        if self.send()? == 0 {
-            return Err("the peer's subscriber is gone".into());
-        }
-        if self.wait_receive(WAIT_SLICE, WAIT_SLICES)? {
-            Ok(())
-        } else {
-            Err("no echo within 10 s".into())
-        }
-    }
-
-    fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String> {
-        check_state(&self.got, seq, kind, kind & kind::CHECK != 0)
-    }
 }
 
 /// The frame over iceoryx2 directly, written in the loan.
