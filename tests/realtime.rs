@@ -13,16 +13,8 @@ use std::time::{Duration, Instant};
 
 use hand_bus::{Bus, PlantState, TorqueCommand, WaitStrategy, NOT_MEASURED};
 
-const HISTOGRAMS: [&str; 8] = [
-    "plant_wakeup",
-    "vision_wakeup",
-    "controller_wakeup",
-    "plant_compute",
-    "vision_compute",
-    "controller_compute",
-    "sensor_to_actuator",
-    "estimate_age",
-];
+/// Every histogram of a run's report, by the name of its file.
+const HISTOGRAMS: [&str; 8] = hand_bus::AGGREGATE_HISTOGRAMS;
 
 #[test]
 fn realtime_run_writes_the_report_with_every_histogram() {

@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use std::fs::File;
 
 use control_laws::Trajectory;
-use hand_bus::{CycleTelemetry, PlantRecord, PlantState, NOT_MEASURED};
+use hand_bus::{CycleTelemetry, PlantRecord, PlantState, AGGREGATE_HISTOGRAMS, NOT_MEASURED};
 use hand_stack::config::{Mode, StackConfig};
 use hand_stack::convert::sample_record_of;
 use hdrhistogram::Histogram;
@@ -75,34 +75,33 @@ impl Histograms {
         }
     }
 
-    /// Every histogram by the name of its `histograms/NAME.hgrm`.
+    /// Every histogram by the name of its `histograms/NAME.hgrm`, in the
+    /// order of [`hand_bus::AGGREGATE_HISTOGRAMS`].
     pub(super) fn named(&self) -> Vec<(&'static str, &Histogram<u64>)> {
-        vec![
-            ("plant_wakeup", self.wakeup[PLANT].histogram()),
-            ("vision_wakeup", self.wakeup[VISION].histogram()),
-            ("controller_wakeup", self.wakeup[CONTROLLER].histogram()),
-            ("plant_compute", self.compute[PLANT].histogram()),
-            ("vision_compute", self.compute[VISION].histogram()),
-            ("controller_compute", self.compute[CONTROLLER].histogram()),
-            ("sensor_to_actuator", self.sensor_to_actuator.histogram()),
-            ("estimate_age", self.estimate_age.histogram()),
-        ]
+        AGGREGATE_HISTOGRAMS
+            .into_iter()
+            .zip(self.windowed())
+            .map(|(name, r)| (name, r.histogram()))
+            .collect()
     }
 
-    /// Every histogram with its intervals, in the order of [`Histograms::named`].
+    /// Every histogram with its intervals, by name, in the order of
+    /// [`Histograms::named`].
     pub(super) fn windowed_mut(&mut self) -> [(&'static str, &mut WindowedRecorder); 8] {
         let [pw, vw, cw] = &mut self.wakeup;
         let [pc, vc, cc] = &mut self.compute;
-        [
-            ("plant_wakeup", pw),
-            ("vision_wakeup", vw),
-            ("controller_wakeup", cw),
-            ("plant_compute", pc),
-            ("vision_compute", vc),
-            ("controller_compute", cc),
-            ("sensor_to_actuator", &mut self.sensor_to_actuator),
-            ("estimate_age", &mut self.estimate_age),
-        ]
+        let recorders = [
+            pw,
+            vw,
+            cw,
+            pc,
+            vc,
+            cc,
+            &mut self.sensor_to_actuator,
+            &mut self.estimate_age,
+        ];
+        let mut names = AGGREGATE_HISTOGRAMS.into_iter();
+        recorders.map(|r| (names.next().expect("one name per histogram"), r))
     }
 
     /// Every histogram with its intervals, in the order of [`Histograms::named`].
