@@ -228,6 +228,7 @@ impl StackRunner for FakeStack {
                 cpu_s: 0.1,
                 wall_s: 1.0,
                 detail: "fake".into(),
+                slices: None,
             },
             StackRow {
                 name: "stack-wake-plant".into(),
@@ -237,6 +238,7 @@ impl StackRunner for FakeStack {
                 cpu_s: 0.1,
                 wall_s: 1.0,
                 detail: "fake".into(),
+                slices: None,
             },
         ])
     }
@@ -295,9 +297,79 @@ fn a_missing_peer_says_how_to_build_it() {
     assert!(e.to_string().contains("cargo build -p supervisor"), "{e}");
 }
 
+/// The stack case's slices: each factor's two conditions and the left-out
+/// switch seconds add up to the run's sensor-to-actuator count; every
+/// condition had slices; the recording says which seconds it was paused,
+/// all of them in a slice without recording or at a switch.
+fn assert_slices_account_for_the_run(sliced: &[&Value], s2a_count: u64, stack_summary: &Value) {
+    let count = |id: &str| {
+        let c = sliced.iter().find(|c| c["id"] == id).unwrap();
+        if id != "stack-s2a-switch-seconds" {
+            assert!(u(&c["slices"], "slices") >= 1, "{id}: {c}");
+        }
+        u(c, "count")
+    };
+    let left_out = count("stack-s2a-switch-seconds");
+    assert!(left_out > 0, "the switch seconds hold samples");
+    assert_eq!(
+        count("stack-s2a-recording-off") + count("stack-s2a-recording-on") + left_out,
+        s2a_count
+    );
+    assert_eq!(
+        count("stack-s2a-viewers-0") + count("stack-s2a-viewers-2") + left_out,
+        s2a_count
+    );
+    let recording = &stack_summary["recording"];
+    assert!(u(recording, "paused_messages") > 0, "{recording}");
+    let paused = recording["paused_seconds"]
+        .as_array()
+        .expect("paused seconds");
+    assert!(!paused.is_empty(), "{recording}");
+    for s in paused.iter().map(|s| s.as_u64().unwrap()) {
+        // 2 s slices, recording off in the even ones.
+        assert!(
+            (s / 2) % 2 == 0 || s % 2 == 0,
+            "paused in second {s}: {recording}"
+        );
+    }
+}
+
+/// The stack case's ratios are in `bench.json`, its targets in `bench.md`.
+fn assert_stack_ratios_and_targets(json: &Value, out: &Path) {
+    let ratios = &json["ratios"];
+    for k in [
+        "stack_s2a_p50_over_roundtrip_p50",
+        "stack_wake_plant_p99_over_bare_p99",
+        "stack_wake_vision_p99_over_bare_p99",
+        "stack_s2a_p50_recording_on_over_off",
+        "stack_s2a_p50_viewers_2_over_0",
+    ] {
+        assert!(
+            ratios[k].as_f64().is_some_and(|v| v > 0.0),
+            "{k} in {ratios}"
+        );
+    }
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(md.contains("## The whole stack in real time"), "{md}");
+    assert!(
+        md.contains("stack-s2a p50 / iceoryx2-block state round trip p50"),
+        "{md}"
+    );
+    assert!(md.contains("controller's compute"), "{md}");
+    assert!(
+        md.contains("slices recording run.mcap / slices with it paused"),
+        "{md}"
+    );
+    assert!(
+        md.contains("slices with 2 live viewers / slices with none"),
+        "{md}"
+    );
+}
+
 /// `supervisor bench --quick` as a user runs it: cases 1 and 2, and case 3
 /// with the real stack (three processes over iceoryx2 in real time for
-/// 2 s, started by `supervisor::run::run` from beside the executable).
+/// 24 s of interleaved slices, started by `supervisor::run::run` from
+/// beside the executable, two viewers attached in half of them).
 #[test]
 fn quick_bench_with_the_real_stack() {
     let _serial = serial();
@@ -332,17 +404,24 @@ fn quick_bench_with_the_real_stack() {
             "stack-wake-plant",
             "stack-wake-vision",
             "stack-wake-controller",
-            "stack-controller-compute"
+            "stack-controller-compute",
+            "stack-s2a-recording-off",
+            "stack-s2a-recording-on",
+            "stack-s2a-viewers-0",
+            "stack-s2a-viewers-2",
+            "stack-s2a-switch-seconds",
         ],
         "{json}"
     );
     // Each case is its histogram in the stack's own report (`stack/`): the
     // same count. The plant runs exactly one cycle per period (catch-up):
-    // 1 kHz for the quick mode's 2 s. The others may skip a sample on a
-    // loaded machine, which their report counts, never more than that.
-    let samples = (1000.0 * json["machine"]["cycle_s"].as_f64().unwrap()).round() as u64;
+    // 1 kHz for the run's length (its slices). The others may skip a sample
+    // on a loaded machine, which their report counts, never more than that.
     let stack_summary = summary(&out.join("stack"));
-    for c in &stack {
+    let samples = u(&stack_summary["run"], "samples_expected");
+    let (whole, sliced) = stack.split_at(5);
+    assert_slices_account_for_the_run(sliced, u(whole[0], "count"), &stack_summary);
+    for c in whole {
         let id = c["id"].as_str().unwrap();
         let histogram = match id {
             "stack-s2a" => "sensor_to_actuator",
@@ -375,24 +454,7 @@ fn quick_bench_with_the_real_stack() {
             "{id}"
         );
     }
-    let ratios = &json["ratios"];
-    for k in [
-        "stack_s2a_p50_over_roundtrip_p50",
-        "stack_wake_plant_p99_over_bare_p99",
-        "stack_wake_vision_p99_over_bare_p99",
-    ] {
-        assert!(
-            ratios[k].as_f64().is_some_and(|v| v > 0.0),
-            "{k} in {ratios}"
-        );
-    }
-    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
-    assert!(md.contains("## The whole stack in real time"), "{md}");
-    assert!(
-        md.contains("stack-s2a p50 / iceoryx2-block state round trip p50"),
-        "{md}"
-    );
-    assert!(md.contains("controller's compute"), "{md}");
+    assert_stack_ratios_and_targets(&json, &out);
     // The run's own report is kept beside the bench's.
     assert!(out.join("stack/summary.json").is_file());
 }

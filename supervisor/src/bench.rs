@@ -567,6 +567,9 @@ pub struct StackRow {
     pub wall_s: f64,
     /// How it was run.
     pub detail: String,
+    /// A row merged from slices: their count and the medians of their
+    /// percentiles.
+    pub slices: Option<SliceMedians>,
 }
 
 /// What a [`StackRunner`] gets.
@@ -1184,20 +1187,22 @@ impl<'a> CaseRun<'a> {
             progress: self.pb,
         };
         for r in runner.run(&ctx)? {
+            let mut case = row(
+                &r.name,
+                r.name.clone(),
+                r.payload_bytes,
+                CaseKind::Stack,
+                &r.hist,
+                Costs {
+                    bench_s: None,
+                    peer_s: Some(r.cpu_s),
+                    wall_s: r.wall_s,
+                },
+                r.detail,
+            );
+            case.slices = r.slices;
             self.measured.push(Measured {
-                row: row(
-                    &r.name,
-                    r.name.clone(),
-                    r.payload_bytes,
-                    CaseKind::Stack,
-                    &r.hist,
-                    Costs {
-                        bench_s: None,
-                        peer_s: Some(r.cpu_s),
-                        wall_s: r.wall_s,
-                    },
-                    r.detail,
-                ),
+                row: case,
                 hist: r.hist,
                 stack_role: Some(r.role),
             });

@@ -349,6 +349,37 @@ impl Comparisons {
         }
     }
 
+    /// The stack's interleaved slices: sensor-to-actuator p50 with
+    /// recording on against off, with two viewers against none, merged
+    /// per condition within the one run.
+    fn stack_slices(&mut self, measured: &[Measured]) {
+        let stack_row = |name: &str| {
+            measured
+                .iter()
+                .map(|m| &m.row)
+                .find(|r| r.kind == CaseKind::Stack && r.name == name)
+        };
+        for (what, key, a, b) in [
+            (
+                "stack-s2a p50, slices recording run.mcap / slices with it paused (same run)",
+                "stack_s2a_p50_recording_on_over_off",
+                "stack-s2a-recording-on",
+                "stack-s2a-recording-off",
+            ),
+            (
+                "stack-s2a p50, slices with 2 live viewers / slices with none (same run)",
+                "stack_s2a_p50_viewers_2_over_0",
+                "stack-s2a-viewers-2",
+                "stack-s2a-viewers-0",
+            ),
+        ] {
+            if let (Some(a), Some(b)) = (stack_row(a), stack_row(b)) {
+                self.put(key, a.p50_ns, b.p50_ns);
+            }
+            self.target(what.into(), key.into(), 1.1);
+        }
+    }
+
     /// Sensor-to-actuator against what it is made of: the hand-off round
     /// trip of its strategy plus the controller's compute (both p50).
     fn s2a_over_handoff_and_compute(&mut self, measured: &[Measured], s2a: &CaseRow, rt: &str) {
@@ -402,6 +433,7 @@ pub(super) fn assemble(
     comparisons.layer(measured);
     comparisons.cycles(measured);
     comparisons.stack(measured, &mut notes);
+    comparisons.stack_slices(measured);
     let (ratios, targets) = comparisons.checked();
     BenchReport {
         machine,

@@ -18,7 +18,13 @@
 //! - `stack-wake-controller`: the controller has no timer; its "wake-up" is
 //!   the state's publication → the controller running, a one-way hand-off,
 //!   reported without a target;
-//! - `stack-controller-compute`: the controller's wake → command published.
+//! - `stack-controller-compute`: the controller's wake → command published;
+//! - `stack-s2a-recording-off`, `stack-s2a-recording-on`,
+//!   `stack-s2a-viewers-0`, `stack-s2a-viewers-2`: the sensor-to-actuator
+//!   latency of the same run by slice condition, and
+//!   `stack-s2a-switch-seconds`, the seconds left out at the switches (see
+//!   [`slices`]: the run is cut into interleaved slices with recording off
+//!   and on, with no viewer and with two).
 //!
 //! Scheduling: a configuration without any `[realtime]` priority that waits
 //! with `block` gets the layout [`RealtimeStack::effective_config`]
@@ -42,15 +48,19 @@
 
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 use hand_bus::WaitStrategy;
 use hdrhistogram::Histogram;
 
 use super::{BenchError, StackContext, StackRole, StackRow, StackRunner, STATE_BYTES};
-use crate::run::{run, RunOptions, RunOutcome};
+use crate::run::{run, RecordingSwitch, RunError, RunOptions, RunOutcome};
 use hand_stack::child::wait_strategy;
 use hand_stack::config::StackConfig;
 use hand_stack::config::{Mode, RealtimeConfig};
+use slices::{SliceTally, Viewers, SLICE_S};
+
+pub mod slices;
 
 /// The whole stack in real-time mode, for [`super::run_bench_with`].
 #[derive(Debug, Clone)]
@@ -120,28 +130,135 @@ fn failure(detail: String) -> BenchError {
 }
 
 impl StackRunner for RealtimeStack {
+    fn progress_units(&self, ctx_duration_s: f64) -> u64 {
+        slices::slices_for(ctx_duration_s) * SLICE_S * 1000
+    }
+
     fn run(&mut self, ctx: &StackContext<'_>) -> Result<Vec<StackRow>, BenchError> {
-        let cfg = self.effective_config(ctx.duration_s, ctx.priority);
+        let slice_count = slices::slices_for(ctx.duration_s);
+        let cfg = self.effective_config((slice_count * SLICE_S) as f64, ctx.priority);
         cfg.validate()
             .map_err(|e| BenchError::Options(format!("the stack's configuration: {e}")))?;
         let out = ctx.out.join("stack");
+        let switch = Arc::new(RecordingSwitch::default());
         let opts = RunOptions {
             config: cfg.clone(),
             out: out.clone(),
             mode: Mode::Realtime,
             linger: Default::default(),
-            record: RunOptions::default_record(Mode::Realtime),
+            record: true,
+            recording_switch: Some(switch.clone()),
         };
+        let supervisor = crate::process::sibling_binary("supervisor").map_err(|e| {
+            failure(format!(
+                "the slices' viewers are `supervisor top --headless`, and no supervisor binary was found \
+                 ({e:?}): run the bench as `target/release/supervisor bench`, or set {}",
+                crate::process::BIN_DIR_ENV
+            ))
+        })?;
+        let mut viewers = Viewers::new(supervisor, cfg.instance());
         // The run prints its own lines (and a progress line on a
         // terminal); keep the bench's bar out of their way.
-        let outcome = ctx
+        let (outcome, driven) = ctx
             .progress
-            .suspend(|| run(&opts))
-            .map_err(|e| failure(format!("supervisor::run refused or failed: {e}")))?;
+            .suspend(|| run_in_slices(&opts, &switch, &mut viewers, slice_count));
+        let outcome =
+            outcome.map_err(|e| failure(format!("supervisor::run refused or failed: {e}")))?;
         ctx.progress.inc(self.progress_units(ctx.duration_s));
         check_outcome(&outcome, &out)?;
-        rows(&outcome, &cfg, &out)
+        driven.map_err(|e| failure(format!("the slices' viewers: {e}")))?;
+        let mut all = rows(&outcome, &cfg, &out)?;
+        all.extend(slice_rows(&outcome, &cfg, &out, slice_count)?);
+        Ok(all)
     }
+}
+
+/// Runs the stack on a thread of its own while this one drives the
+/// slices' conditions.
+fn run_in_slices(
+    opts: &RunOptions,
+    switch: &RecordingSwitch,
+    viewers: &mut Viewers,
+    slice_count: u64,
+) -> (Result<RunOutcome, RunError>, Result<(), String>) {
+    std::thread::scope(|s| {
+        let stack = s.spawn(|| run(opts));
+        let driven = slices::drive(switch, viewers, slice_count, || !stack.is_finished());
+        let outcome = stack.join().unwrap_or_else(|_| {
+            Err(RunError::Io(std::io::Error::other(
+                "the run's thread panicked",
+            )))
+        });
+        (outcome, driven)
+    })
+}
+
+/// The rows of the slices: sensor-to-actuator merged per condition from
+/// the run's per-second intervals, and the seconds left out.
+fn slice_rows(
+    outcome: &RunOutcome,
+    cfg: &StackConfig,
+    out: &Path,
+    slice_count: u64,
+) -> Result<Vec<StackRow>, BenchError> {
+    let hlog = out.join("histograms").join("sensor_to_actuator.hlog");
+    let tally = SliceTally::of(&slices::read_intervals(&hlog)?, slice_count);
+    let cpu = outcome.cpu_s("plant").unwrap_or(0.0) + outcome.cpu_s("controller").unwrap_or(0.0);
+    let common = format!(
+        "{slice_count} slices of {SLICE_S} s in one run (recording off/on every slice, 0/{v} viewers \
+         every two), the first second of each slice left out; from {}",
+        hlog.display(),
+        v = slices::VIEWERS,
+    );
+    let [rec_off, rec_on] = tally.recording;
+    let [view_0, view_2] = tally.viewers;
+    let conditions = [
+        (
+            "stack-s2a-recording-off",
+            rec_off,
+            "recording paused (drained and counted, not written)",
+        ),
+        ("stack-s2a-recording-on", rec_on, "recording run.mcap"),
+        ("stack-s2a-viewers-0", view_0, "no viewer"),
+        (
+            "stack-s2a-viewers-2",
+            view_2,
+            "two `supervisor top --headless` viewers attached",
+        ),
+    ];
+    let wall_share = |slices: u64| (slices * (SLICE_S - 1)) as f64;
+    let mut rows: Vec<StackRow> = conditions
+        .into_iter()
+        .map(|(name, m, what)| StackRow {
+            name: name.into(),
+            role: StackRole::Info,
+            payload_bytes: STATE_BYTES,
+            slices: Some(m.medians()),
+            wall_s: wall_share(m.slices.len() as u64),
+            hist: m.hist,
+            cpu_s: cpu,
+            detail: format!(
+                "sensor to actuator in the slices with {what}, merged over the other factor's levels; \
+                 CPU: the whole run's plant + controller; {common}"
+            ),
+        })
+        .collect();
+    rows.push(StackRow {
+        name: "stack-s2a-switch-seconds".into(),
+        role: StackRole::Info,
+        payload_bytes: STATE_BYTES,
+        hist: tally.left_out,
+        cpu_s: cpu,
+        wall_s: tally.left_out_seconds.len() as f64,
+        slices: None,
+        detail: format!(
+            "sensor to actuator in the seconds left out (at each switch, and any after the last slice): \
+             seconds {:?}; {common}; run length {} s",
+            tally.left_out_seconds,
+            cfg.duration_s()
+        ),
+    });
+    Ok(rows)
 }
 
 /// The run's failure, if it had one: a process that failed, the plant
@@ -217,6 +334,7 @@ fn rows(outcome: &RunOutcome, cfg: &StackConfig, out: &Path) -> Result<Vec<Stack
             role: StackRole::SensorToActuator { strategy },
             payload_bytes: STATE_BYTES,
             hist: s2a,
+            slices: None,
             cpu_s: cpu("plant") + cpu("controller"),
             wall_s,
             detail: format!(
@@ -235,6 +353,7 @@ fn rows(outcome: &RunOutcome, cfg: &StackConfig, out: &Path) -> Result<Vec<Stack
             role: StackRole::WakeUp,
             payload_bytes: 0,
             hist: plant_wake,
+            slices: None,
             cpu_s: cpu("plant"),
             wall_s,
             detail: format!(
@@ -246,6 +365,7 @@ fn rows(outcome: &RunOutcome, cfg: &StackConfig, out: &Path) -> Result<Vec<Stack
             role: StackRole::WakeUp,
             payload_bytes: 0,
             hist: hist("vision_wakeup")?,
+            slices: None,
             cpu_s: cpu("vision"),
             wall_s,
             detail: format!(
@@ -257,6 +377,7 @@ fn rows(outcome: &RunOutcome, cfg: &StackConfig, out: &Path) -> Result<Vec<Stack
             role: StackRole::Info,
             payload_bytes: STATE_BYTES,
             hist: hist("controller_wakeup")?,
+            slices: None,
             cpu_s: cpu("controller"),
             wall_s,
             detail: format!(
@@ -269,6 +390,7 @@ fn rows(outcome: &RunOutcome, cfg: &StackConfig, out: &Path) -> Result<Vec<Stack
             role: StackRole::Info,
             payload_bytes: 0,
             hist: hist("controller_compute")?,
+            slices: None,
             cpu_s: cpu("controller"),
             wall_s,
             detail: format!(

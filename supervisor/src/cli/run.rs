@@ -194,6 +194,7 @@ pub fn handle(args: RunArgs) -> ExitCode {
         mode: args.mode,
         linger,
         record: (RunOptions::default_record(args.mode) || args.record) && !args.no_record,
+        recording_switch: None,
     };
     let result = run(&opts);
     if let Linger::UntilViewerQuits(v) = &opts.linger {

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Args;
-use supervisor::top::app::{run_view, TopOptions};
+use supervisor::top::app::{run_headless, run_view, TopOptions};
 
 /// The arguments of `supervisor top`.
 #[derive(Args)]
@@ -16,6 +16,11 @@ pub struct TopArgs {
     /// Print one snapshot as plain text and exit.
     #[arg(long)]
     once: bool,
+    /// Run the view's loop (the same polls and frames, ten a second)
+    /// without a terminal, drawing off-screen, until SIGTERM: a viewer's
+    /// load on the stack, as the bench attaches it.
+    #[arg(long, conflicts_with = "once")]
+    headless: bool,
     /// A `supervisor sweep --find-critical` directory: the headroom is
     /// taken from its measured critical delay (else the prediction π/(2K)).
     #[arg(long, value_name = "DIR")]
@@ -35,11 +40,16 @@ pub fn handle(args: TopArgs) -> ExitCode {
             print!("{text}");
         })
     } else {
-        run_view(TopOptions {
+        let opts = TopOptions {
             instance: args.instance,
             study: args.study,
             wait,
-        })
+        };
+        if args.headless {
+            run_headless(opts)
+        } else {
+            run_view(opts)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -34,6 +34,10 @@ pub struct RecordingWriter {
     last_flush_ns: u64,
     scratch: Vec<u8>,
     failure: Option<String>,
+    /// Paused (the bench's slices without recording): messages are counted
+    /// but neither encoded nor written.
+    paused: bool,
+    paused_messages: u64,
 }
 
 /// What a recording holds, for the report.
@@ -49,6 +53,18 @@ pub struct RecordingSummary {
     pub lost: u64,
     /// Why the file stops early, if it does (the run went on).
     pub write_failure: Option<String>,
+    /// Messages counted in `messages` but not in the file because the
+    /// recording was paused then (not lost: see `paused_seconds`).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub paused_messages: u64,
+    /// The run's seconds (by the supervisor's clock) in which the
+    /// recording was paused for a while; empty when it never was.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub paused_seconds: Vec<u64>,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl RecordingWriter {
@@ -72,6 +88,8 @@ impl RecordingWriter {
             last_flush_ns: now_ns,
             scratch: Vec::with_capacity(4096),
             failure: None,
+            paused: false,
+            paused_messages: 0,
         };
         w.declare_all(ground_truth).map_err(failed)?;
         Ok(w)
@@ -159,6 +177,10 @@ impl RecordingWriter {
         if self.failure.is_some() {
             return;
         }
+        if self.paused {
+            self.paused_messages += 1;
+            return;
+        }
         let Some(channel_id) = self.topics.get(topic).map(|t| t.channel_id) else {
             return;
         };
@@ -184,6 +206,11 @@ impl RecordingWriter {
                 t.counter.publisher_replaced();
             }
         }
+    }
+
+    /// Pauses (`true`) or resumes the writing; the counting goes on.
+    pub fn set_paused(&mut self, paused: bool) {
+        self.paused = paused;
     }
 
     /// Puts the open chunk into the file if the last one went there
@@ -224,6 +251,8 @@ impl RecordingWriter {
                 .fold(0u64, |a, t| a.saturating_add(t.lost.unwrap_or(0))),
             topics,
             write_failure: self.failure,
+            paused_messages: self.paused_messages,
+            paused_seconds: Vec::new(),
         }
     }
 }

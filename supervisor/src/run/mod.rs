@@ -79,6 +79,7 @@ pub use crate::process::BIN_DIR_ENV;
 pub use children::{ChildFailure, CHILD_BINARIES, STOP_GRACE};
 pub use live::{Linger, Viewer, PUBLISH_PERIOD};
 pub use phases::{END_GRACE_NS, SAFE_OUTPUT_MARGIN, SETUP_TIMEOUT, START_LEAD_NS};
+pub use recording::RecordingSwitch;
 pub use report::RunOutcome;
 
 use children::{find_child_binaries, Children};
@@ -117,6 +118,9 @@ pub struct RunOptions {
     /// Whether the run writes `run.mcap` (by default real-time runs do,
     /// lockstep ones do not: see [`RunOptions::default_record`]).
     pub record: bool,
+    /// A switch that pauses and resumes the recording during the run (the
+    /// bench's slices); `None`: it records throughout.
+    pub recording_switch: Option<std::sync::Arc<RecordingSwitch>>,
 }
 
 impl RunOptions {
@@ -163,7 +167,10 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
         let canopen = cfg.plant.backend == hand_stack::config::PlantBackend::Canopen;
         let path = dir.dir.join(crate::record::format::FILE_NAME);
         let writer = crate::record::RecordingWriter::create(&path, canopen, monotonic_ns())?;
-        rec.recording = Some(recording::Recording::new(writer));
+        rec.recording = Some(recording::Recording::new(
+            writer,
+            opts.recording_switch.clone(),
+        ));
     }
     let histograms_dir = dir.dir.join("histograms");
     let live = live::Live::open(&bus, cfg, histograms_dir.clone())?;

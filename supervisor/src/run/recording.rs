@@ -1,6 +1,14 @@
 //! What the recorder hands to `run.mcap`: every sample the ports receive,
 //! the supervisor's fault actions and restarts. Nothing here when the run
 //! does not record (lockstep without `--record`).
+//!
+//! A [`RecordingSwitch`] lets another thread (the bench's slices) pause the
+//! writing: while paused the samples are still drained and counted, only
+//! not encoded nor written, and the summary lists the paused seconds.
+
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 
 use hand_bus::{CycleTelemetry, ProcessKind};
 use hand_stack::faults::FaultProcess;
@@ -10,9 +18,33 @@ use super::recorder::Recorder;
 use crate::record::format::{self, Channel, FaultEvent, Recordable, RestartEvent};
 use crate::record::RecordingWriter;
 
+/// Pauses and resumes a run's recording from outside the run, and tells
+/// when the run started (its slices are on the run's axis).
+#[derive(Debug, Default)]
+pub struct RecordingSwitch {
+    paused: AtomicBool,
+    /// The run's `t0` on the monotonic clock; 0 until it is set.
+    t0_ns: AtomicU64,
+}
+
+impl RecordingSwitch {
+    /// Pauses (`true`) or resumes the writing; it takes effect at the
+    /// recorder's next pass (within a millisecond or so).
+    pub fn set_paused(&self, paused: bool) {
+        self.paused.store(paused, Ordering::Relaxed);
+    }
+
+    /// The run's start `t0` (`hand_bus::monotonic_ns`), once it is set.
+    pub fn t0_ns(&self) -> Option<u64> {
+        Some(self.t0_ns.load(Ordering::Relaxed)).filter(|&t| t != 0)
+    }
+}
+
 /// The run's recording and the supervisor's own events in it.
 pub(super) struct Recording {
     writer: RecordingWriter,
+    switch: Option<Arc<RecordingSwitch>>,
+    paused_seconds: BTreeSet<u64>,
     fault_events: u64,
     restart_events: u64,
     /// By restart index: whether its `died` event and its `started` event
@@ -21,9 +53,11 @@ pub(super) struct Recording {
 }
 
 impl Recording {
-    pub(super) fn new(writer: RecordingWriter) -> Self {
+    pub(super) fn new(writer: RecordingWriter, switch: Option<Arc<RecordingSwitch>>) -> Self {
         Self {
             writer,
+            switch,
+            paused_seconds: BTreeSet::new(),
             fault_events: 0,
             restart_events: 0,
             restarts_written: Vec::new(),
@@ -46,9 +80,21 @@ impl Recorder {
         }
     }
 
-    /// Puts what is recorded into the file, once a second.
+    /// Puts what is recorded into the file, once a second; follows the
+    /// switch, if the run has one.
     pub(super) fn flush_recording_if_due(&mut self, now_ns: u64) {
+        let epoch_ns = self.epoch_ns;
         if let Some(r) = &mut self.recording {
+            if let Some(switch) = &r.switch {
+                if epoch_ns != 0 {
+                    switch.t0_ns.store(epoch_ns, Ordering::Relaxed);
+                }
+                let paused = switch.paused.load(Ordering::Relaxed);
+                r.writer.set_paused(paused);
+                if paused && now_ns >= epoch_ns && epoch_ns != 0 {
+                    r.paused_seconds.insert((now_ns - epoch_ns) / 1_000_000_000);
+                }
+            }
             r.writer.flush_if_due(now_ns);
         }
     }
@@ -113,7 +159,11 @@ impl Recorder {
 
     /// Closes the recording, if the run has one.
     pub(super) fn finish_recording(&mut self) -> Option<crate::record::RecordingSummary> {
-        self.recording.take().map(|r| r.writer.finish())
+        self.recording.take().map(|r| {
+            let mut summary = r.writer.finish();
+            summary.paused_seconds = r.paused_seconds.into_iter().collect();
+            summary
+        })
     }
 }
 

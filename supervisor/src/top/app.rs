@@ -3,13 +3,20 @@
 //! (`]`/`[`: 100 ms), through [`crate::inject`] on a thread of its own so
 //! the view keeps refreshing while the stack answers; `q` (or Esc, or
 //! Ctrl-C) quits. SIGTERM also quits, restoring the terminal.
+//!
+//! [`run_headless`] is the same loop without a terminal: the same polls,
+//! the same frames drawn at the same rate into an off-screen buffer
+//! (ratatui's `TestBackend`), no keys; SIGTERM ends it. The bench attaches
+//! such viewers to measure what live viewers cost the stack.
 
 use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant};
 
 use hand_bus::StackAggregates;
+use ratatui::backend::{Backend, TestBackend};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use ratatui::Terminal;
 
 use super::text::controller_text;
 use super::trace::Trace;
@@ -48,34 +55,60 @@ struct App {
 /// Runs the view until `q`; `Err` with the reason when no stack runs.
 pub fn run_view(opts: TopOptions) -> Result<(), String> {
     let source = Source::open(&opts.instance).map_err(|e| e.to_string())?;
-    let until = Instant::now() + opts.wait.max(super::DISCOVERY_TIMEOUT);
-    while !source.stack_present() {
-        if Instant::now() >= until || hand_stack::signals::stop_requested() {
-            return Err(no_stack_message(&opts.instance));
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let mut app = App {
-        opts,
-        aggregates: None,
-        trace: Trace::default(),
-        measured: None,
-        status: KEYS.into(),
-        pending: None,
-        target_delay_ms: None,
-    };
+    let mut app = App::wait_for_stack(opts, &source)?;
     let mut terminal = ratatui::try_init().map_err(|e| format!("cannot open the terminal: {e}"))?;
-    let result = app.event_loop(&source, &mut terminal);
+    let result = app.event_loop(&source, &mut terminal, App::keys);
     ratatui::restore();
     result
 }
 
+/// The size of the headless view's off-screen frame: a common terminal.
+pub const HEADLESS_SIZE: (u16, u16) = (120, 40);
+
+/// Runs the view's loop without a terminal until SIGTERM (or SIGINT):
+/// [`FRAME_PERIOD`] between frames, as the screen waits for its keys.
+pub fn run_headless(opts: TopOptions) -> Result<(), String> {
+    let source = Source::open(&opts.instance).map_err(|e| e.to_string())?;
+    let mut app = App::wait_for_stack(opts, &source)?;
+    let mut terminal = Terminal::new(TestBackend::new(HEADLESS_SIZE.0, HEADLESS_SIZE.1))
+        .map_err(|e| e.to_string())?;
+    app.event_loop(&source, &mut terminal, |_| {
+        std::thread::sleep(FRAME_PERIOD);
+        Ok(false)
+    })
+}
+
 impl App {
-    fn event_loop(
+    /// Waits for the stack to appear; the view's first state.
+    fn wait_for_stack(opts: TopOptions, source: &Source) -> Result<Self, String> {
+        let until = Instant::now() + opts.wait.max(super::DISCOVERY_TIMEOUT);
+        while !source.stack_present() {
+            if Instant::now() >= until || hand_stack::signals::stop_requested() {
+                return Err(no_stack_message(&opts.instance));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(App {
+            opts,
+            aggregates: None,
+            trace: Trace::default(),
+            measured: None,
+            status: KEYS.into(),
+            pending: None,
+            target_delay_ms: None,
+        })
+    }
+
+    /// Poll, draw, then `wait` until the next frame (`true`: quit).
+    fn event_loop<B: Backend>(
         &mut self,
         source: &Source,
-        terminal: &mut ratatui::DefaultTerminal,
-    ) -> Result<(), String> {
+        terminal: &mut Terminal<B>,
+        mut wait: impl FnMut(&mut Self) -> Result<bool, String>,
+    ) -> Result<(), String>
+    where
+        B::Error: std::fmt::Display,
+    {
         loop {
             self.poll(source)?;
             let present = source.stack_present();
@@ -94,7 +127,7 @@ impl App {
                     )
                 })
                 .map_err(|e| e.to_string())?;
-            if hand_stack::signals::stop_requested() || self.keys()? {
+            if hand_stack::signals::stop_requested() || wait(self)? {
                 return Ok(());
             }
         }
