@@ -6,9 +6,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use hand_bus::{PlantRecord, PlantState};
+use hand_bus::{PlantRecord, PlantState, VisionEstimate};
+use hand_stack::config::StackConfig;
 use stack_tests::*;
-use supervisor::record::format::{self, Stamped};
+use supervisor::record::format::{self, CameraFrame, Stamped};
 
 fn read(dir: &Path) -> Vec<u8> {
     let path = dir.join(format::FILE_NAME);
@@ -95,6 +96,8 @@ fn a_realtime_run_records_every_topic_and_loses_nothing() {
         let expected = topic != format::PLANT_GROUND_TRUTH.topic;
         assert_eq!(declared.contains(&topic), expected, "{topic}: {declared:?}");
     }
+    // The camera's frames only with --record-frames.
+    assert!(!declared.contains(&format::VISION_FRAME.topic));
 
     // The file's messages are the report's, and none was lost.
     let (by_topic, cut) = messages_by_topic(&bytes);
@@ -327,4 +330,106 @@ fn a_killed_controllers_restart_is_recorded_and_its_successor_loses_nothing() {
         .collect();
     assert_eq!(counts[format::CONTROLLER_COMMAND.topic]["publishers"], 2);
     assert_eq!(s["recording"]["lost"], 0, "{:#}", s["recording"]);
+}
+
+/// The image estimator at 30 frames a second: the frames are rendered.
+const IMAGE_CONFIG: &str = "[vision]\nestimator = \"image\"\nframe_rate_hz = 30\n";
+
+#[test]
+fn record_frames_records_every_rendered_frame_and_its_pixels_show_the_object() {
+    let _serial = serial();
+    let dir = TempDir::new("rec-frames");
+    let config = write_config(&dir, "stack.toml", IMAGE_CONFIG);
+    let out = dir.join("run");
+    let mut args = run_args(
+        &out,
+        "realtime",
+        "2",
+        Some(&config),
+        &unique_instance("rec-frames"),
+    );
+    args.push("--record-frames".into());
+    let finished = run_supervisor(&strs(&args), &[]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    let s = summary(&out);
+    let (by_topic, cut) = messages_by_topic(&read(&out));
+    assert!(!cut);
+
+    // Every frame vision rendered is in the file, but those the report
+    // counts as lost.
+    let frames = decode_all::<CameraFrame>(&by_topic[format::VISION_FRAME.topic]);
+    let (messages, lost) = reported_counts(&s)[format::VISION_FRAME.topic];
+    let rendered = s["estimator"]["frames_rendered"].as_u64().unwrap();
+    assert!(rendered >= 30, "{rendered} frames rendered in 2 s at 30 Hz");
+    assert_eq!(frames.len() as u64, messages);
+    assert_eq!(messages, rendered - lost.expect("frames are counted"));
+    for f in &frames {
+        assert_eq!(f.sequence, f.sample.seq);
+        assert_eq!(
+            (f.sample.width, f.sample.height, f.sample.step),
+            (640, 480, 640)
+        );
+        assert_eq!(f.sample.encoding, "mono8");
+        let pixels = f.sample.pixels().expect("the data is base64");
+        assert_eq!(pixels.len(), 640 * 480, "frame {}", f.sample.seq);
+    }
+    assert_frames_show_the_estimated_object(&config, &frames, &by_topic);
+}
+
+/// The estimator, run on a recorded frame's pixels, finds the θ_o that
+/// vision estimated from that frame (and recorded on /vision/estimate).
+fn assert_frames_show_the_estimated_object(
+    config: &Path,
+    frames: &[Stamped<CameraFrame>],
+    by_topic: &BTreeMap<String, Vec<Vec<u8>>>,
+) {
+    let cfg = StackConfig::from_toml_str(&std::fs::read_to_string(config).unwrap(), config)
+        .expect("the test's configuration loads");
+    let estimator = camera_model::EstimatorConfig::for_image(&cfg.image_config());
+    let estimates: BTreeMap<u64, f64> =
+        decode_all::<VisionEstimate>(&by_topic[format::VISION_ESTIMATE.topic])
+            .into_iter()
+            .filter(|e| e.sample.valid == 1)
+            .map(|e| (e.sample.frame_seq, e.sample.theta_o_measured))
+            .collect();
+    let mut compared = 0;
+    for f in frames.iter().take(10) {
+        let Some(&recorded) = estimates.get(&f.sample.seq) else {
+            continue;
+        };
+        let pixels = f.sample.pixels().unwrap();
+        let found = camera_model::estimate_orientation(&pixels, 640, 480, &estimator)
+            .expect("the frame has the configured size")
+            .unwrap_or_else(|| panic!("no object in frame {}", f.sample.seq));
+        assert_eq!(
+            found.theta_rad.to_bits(),
+            recorded.to_bits(),
+            "frame {}",
+            f.sample.seq
+        );
+        compared += 1;
+    }
+    assert!(compared >= 5, "only {compared} frames had their estimate");
+}
+
+#[test]
+fn record_frames_is_refused_when_no_frame_is_rendered() {
+    let dir = TempDir::new("rec-frames-truth");
+    let out = dir.join("run");
+    let mut args = run_args(
+        &out,
+        "realtime",
+        "1",
+        None,
+        &unique_instance("rec-frames-truth"),
+    );
+    args.push("--record-frames".into());
+    let finished = run_supervisor(&strs(&args), &[]);
+    assert_eq!(finished.code(), Some(2), "{}", finished.stderr);
+    assert!(
+        finished.stderr.contains("estimator = \"image\""),
+        "{}",
+        finished.stderr
+    );
+    assert!(!out.join(format::FILE_NAME).exists());
 }

@@ -131,6 +131,7 @@ impl StackRunner for RealtimeStack {
             mode: Mode::Realtime,
             linger: Default::default(),
             record: RunOptions::default_record(Mode::Realtime),
+            record_frames: false,
         };
         // The run prints its own lines (and a progress line on a
         // terminal); keep the bench's bar out of their way.

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use hand_stack::config::{CanTransportKind, Mode, PlantBackend, StackConfig};
+use hand_stack::config::{CanTransportKind, EstimatorKind, Mode, PlantBackend, StackConfig};
 use supervisor::hardware::DriveEmulator;
 use supervisor::run::{run, Linger, RunError, RunOptions, RunOutcome, Viewer};
 
@@ -54,6 +54,12 @@ pub struct RunArgs {
     /// Do not write DIR/run.mcap.
     #[arg(long)]
     no_record: bool,
+    /// Record the camera's frames too, on run.mcap's /vision/frame
+    /// (foxglove.RawImage, about 400 KB per frame); implies --record.
+    /// Needs a configuration whose estimator renders them
+    /// ([vision] estimator = "image").
+    #[arg(long, conflicts_with = "no_record")]
+    record_frames: bool,
     #[command(flatten)]
     drives: DriveArgs,
 }
@@ -181,6 +187,12 @@ pub fn handle(args: RunArgs) -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    if args.record_frames && cfg.vision.estimator != EstimatorKind::Image {
+        eprintln!(
+            "supervisor: --record-frames records the camera's rendered frames, and this configuration renders none (vision.estimator = \"truth\"); set [vision] estimator = \"image\" in --config, or leave out --record-frames"
+        );
+        return ExitCode::from(REFUSED);
+    }
     let linger = match linger_of(args.top, args.linger, cfg.instance(), &args.out) {
         Ok(l) => l,
         Err(e) => {
@@ -193,7 +205,9 @@ pub fn handle(args: RunArgs) -> ExitCode {
         out: args.out,
         mode: args.mode,
         linger,
-        record: (RunOptions::default_record(args.mode) || args.record) && !args.no_record,
+        record: (RunOptions::default_record(args.mode) || args.record || args.record_frames)
+            && !args.no_record,
+        record_frames: args.record_frames,
     };
     let result = run(&opts);
     if let Linger::UntilViewerQuits(v) = &opts.linger {

@@ -16,12 +16,15 @@
 
 use std::marker::PhantomData;
 
+use base64::display::Base64Display;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use base64::Engine as _;
 use hand_bus::{
     ControlReply, ControlRequest, CycleTelemetry, PlantRecord, PlantState, ProcessKind,
-    TorqueCommand, VisionEstimate,
+    TorqueCommand, VisionEstimate, VisionFrame,
 };
 use serde::de::DeserializeOwned;
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Serialize, Serializer};
 use serde_json::{json, Map, Value};
 
 /// The file a run writes into its directory.
@@ -64,6 +67,9 @@ pub trait Recordable: Serialize + DeserializeOwned {
     /// A value whose JSON shows every field's kind (integers as integers,
     /// floats as floats): [`json_schema`] is derived from it.
     fn example() -> Self;
+    /// What the schema derived from [`Recordable::example`] cannot say
+    /// (a string that is base64, a bounded integer); nothing by default.
+    fn refine_schema(_schema: &mut Value) {}
 }
 
 /// A channel of the recording, bound to the type of its messages.
@@ -102,7 +108,9 @@ impl<T: Recordable> Channel<T> {
 
     /// The JSON Schema of its messages, as written into the recording.
     pub fn schema(&self) -> Value {
-        json_schema(self.schema_name, &T::example())
+        let mut schema = json_schema(self.schema_name, &T::example());
+        T::refine_schema(&mut schema);
+        schema
     }
 
     /// Decodes `message` if it is on this channel: `None` for a message of
@@ -150,6 +158,10 @@ pub const SUPERVISOR_FAULT: Channel<FaultEvent> =
 pub const SUPERVISOR_RESTART: Channel<RestartEvent> =
     Channel::new("/supervisor/restart", "hand_stack.RestartEvent");
 
+/// The camera's frames (`supervisor run --record-frames`, estimator
+/// `image`), as Foxglove's `foxglove.RawImage`, which its Image panel shows.
+pub const VISION_FRAME: Channel<CameraFrame> = Channel::new("/vision/frame", "foxglove.RawImage");
+
 /// The telemetry channel of `process` (plant, vision or controller).
 pub fn telemetry_channel(process: ProcessKind) -> Option<Channel<CycleTelemetry>> {
     match process {
@@ -160,8 +172,9 @@ pub fn telemetry_channel(process: ProcessKind) -> Option<Channel<CycleTelemetry>
     }
 }
 
-/// Every topic a recording can hold, in the order the writer declares
-/// them. `/plant/ground_truth` only with a hardware backend.
+/// Every topic a recording holds, in the order the writer declares them.
+/// `/plant/ground_truth` only with a hardware backend; not listed:
+/// [`VISION_FRAME`], only with `--record-frames`.
 pub const TOPICS: [&str; 12] = [
     PLANT_STATE.topic,
     PLANT_GROUND_TRUTH.topic,
@@ -220,6 +233,104 @@ pub struct RestartEvent {
     /// When its successor was started, s (NaN in a `died` event).
     #[serde(with = "hand_bus::json_f64")]
     pub restarted_at_s: f64,
+}
+
+/// A time as Foxglove's schemas have it (`foxglove.Time`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct FoxgloveTime {
+    /// Whole seconds.
+    pub sec: u64,
+    /// Nanoseconds, 0 to 999 999 999.
+    pub nsec: u32,
+}
+
+impl FoxgloveTime {
+    /// `ns` nanoseconds.
+    pub fn from_ns(ns: u64) -> Self {
+        Self {
+            sec: ns / 1_000_000_000,
+            nsec: (ns % 1_000_000_000) as u32,
+        }
+    }
+}
+
+/// The `frame_id` of every camera frame: the camera's optical frame.
+pub const CAMERA_FRAME_ID: &str = "camera";
+/// The pixel encoding of every camera frame.
+pub const CAMERA_ENCODING: &str = "mono8";
+
+/// A camera frame as recorded: the fields of `foxglove.RawImage` (JSON:
+/// `data` is the pixels in base64), then the frame's own number and
+/// exposure time. Read back with [`CameraFrame::pixels`]; written from the
+/// frame in shared memory by [`CameraFrameRef`].
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CameraFrame {
+    /// The exposure time.
+    pub timestamp: FoxgloveTime,
+    /// [`CAMERA_FRAME_ID`].
+    pub frame_id: String,
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// [`CAMERA_ENCODING`].
+    pub encoding: String,
+    /// Bytes per row (mono8: the width).
+    pub step: u32,
+    /// The pixels, row-major, row 0 at the top, in base64 (standard
+    /// alphabet, padded).
+    pub data: String,
+    /// The camera's frame number (the estimate's `frame_seq`).
+    pub seq: u64,
+    /// The exposure time stamp, ns (the `timestamp` in one number).
+    pub capture_time_ns: u64,
+}
+
+impl CameraFrame {
+    /// The pixels, decoded from `data`.
+    pub fn pixels(&self) -> Result<Vec<u8>, base64::DecodeError> {
+        BASE64.decode(&self.data)
+    }
+}
+
+/// A [`VisionFrame`] in shared memory, serialised as a [`CameraFrame`]: its
+/// pixels go straight from the sample into the message's base64, with no
+/// copy in between.
+#[derive(Serialize)]
+pub struct CameraFrameRef<'a> {
+    timestamp: FoxgloveTime,
+    frame_id: &'static str,
+    width: u32,
+    height: u32,
+    encoding: &'static str,
+    step: u32,
+    #[serde(serialize_with = "base64_of")]
+    data: &'a [u8],
+    seq: u64,
+    capture_time_ns: u64,
+}
+
+impl<'a> CameraFrameRef<'a> {
+    /// The message of `frame`.
+    pub fn of(frame: &'a VisionFrame) -> Self {
+        Self {
+            timestamp: FoxgloveTime::from_ns(frame.capture_time_ns),
+            frame_id: CAMERA_FRAME_ID,
+            width: frame.width,
+            height: frame.height,
+            encoding: CAMERA_ENCODING,
+            step: frame.width,
+            data: frame.image(),
+            seq: frame.seq,
+            capture_time_ns: frame.capture_time_ns,
+        }
+    }
+}
+
+/// Streams `bytes` as base64 into the serialiser's output (serde_json
+/// writes a `collect_str` without an intermediate string).
+fn base64_of<S: Serializer>(bytes: &&[u8], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&Base64Display::new(bytes, &BASE64))
 }
 
 /// Why a message did not decode.
@@ -392,6 +503,32 @@ impl Recordable for ControlReply {
     }
 }
 
+impl Recordable for CameraFrame {
+    /// A frame carries only its exposure time: it is published when it is
+    /// rendered, which the recorder knows by when it received it.
+    fn publish_time_ns(&self) -> Option<u64> {
+        None
+    }
+    fn sequence(&self) -> u64 {
+        self.seq
+    }
+    fn example() -> Self {
+        Self::default()
+    }
+    /// As Foxglove's own `foxglove.RawImage` JSON Schema says.
+    fn refine_schema(schema: &mut Value) {
+        let p = &mut schema["properties"];
+        p["data"]["contentEncoding"] = json!("base64");
+        p["timestamp"]["title"] = json!("time");
+        p["timestamp"]["properties"]["nsec"]["maximum"] = json!(999_999_999);
+        schema["description"] = json!(
+            "A camera frame of the hand stack as foxglove.RawImage (mono8, data in base64), \
+             stamped with the time the supervisor received it (ns) and its frame number, \
+             with its own frame number `seq` and exposure time `capture_time_ns`."
+        );
+    }
+}
+
 impl Recordable for FaultEvent {
     fn publish_time_ns(&self) -> Option<u64> {
         Some(self.sent_ns)
@@ -532,6 +669,42 @@ mod tests {
         };
         let err = CONTROLLER_COMMAND.decode(&wrong).unwrap().unwrap_err();
         assert!(err.to_string().contains("another version"), "{err}");
+    }
+
+    #[test]
+    fn a_frame_is_recorded_as_a_raw_image_whose_pixels_decode() {
+        let mut frame = Box::new(VisionFrame {
+            seq: 41,
+            capture_time_ns: 3_000_000_007,
+            width: 5,
+            height: 3,
+            payload: [0; hand_bus::FRAME_PAYLOAD_BYTES],
+        });
+        for (i, p) in frame.payload[..15].iter_mut().enumerate() {
+            *p = (i * 17) as u8;
+        }
+        frame.payload[15] = 0xff; // beyond the image: not recorded
+        let data = encode(9, 41, &CameraFrameRef::of(&frame));
+        let back: Stamped<CameraFrame> = decode(&data).unwrap();
+        let f = &back.sample;
+        assert_eq!(
+            (back.sequence, f.seq, f.capture_time_ns),
+            (41, 41, 3_000_000_007)
+        );
+        assert_eq!(f.timestamp, FoxgloveTime { sec: 3, nsec: 7 });
+        assert_eq!((f.width, f.height, f.step), (5, 3, 5));
+        assert_eq!(
+            (f.encoding.as_str(), f.frame_id.as_str()),
+            ("mono8", "camera")
+        );
+        assert_eq!(f.pixels().unwrap(), frame.payload[..15].to_vec());
+        let schema = VISION_FRAME.schema();
+        assert_eq!(schema["title"], "foxglove.RawImage");
+        let p = &schema["properties"];
+        assert_eq!(p["data"]["type"], "string");
+        assert_eq!(p["data"]["contentEncoding"], "base64");
+        assert_eq!(p["timestamp"]["properties"]["nsec"]["type"], "integer");
+        assert_eq!(p["step"]["type"], "integer");
     }
 
     #[test]

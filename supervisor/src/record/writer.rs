@@ -8,10 +8,10 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
-use hand_bus::{CycleTelemetry, ProcessKind};
+use hand_bus::{CycleTelemetry, ProcessKind, VisionFrame};
 use serde::Serialize;
 
-use super::format::{self, Channel, Recordable};
+use super::format::{self, CameraFrameRef, Channel, Recordable};
 use super::sequence::{SequenceCounter, TopicLoss};
 
 /// The largest chunk, uncompressed: a chunk is closed when it passes this.
@@ -53,8 +53,13 @@ pub struct RecordingSummary {
 
 impl RecordingWriter {
     /// Creates `path` anew and declares its channels (the ground truth's
-    /// only when `ground_truth`).
-    pub fn create(path: &Path, ground_truth: bool, now_ns: u64) -> std::io::Result<Self> {
+    /// only when `ground_truth`, the camera frames' only when `frames`).
+    pub fn create(
+        path: &Path,
+        ground_truth: bool,
+        frames: bool,
+        now_ns: u64,
+    ) -> std::io::Result<Self> {
         let file = BufWriter::new(crate::files::create_new(path)?);
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
@@ -74,6 +79,9 @@ impl RecordingWriter {
             failure: None,
         };
         w.declare_all(ground_truth).map_err(failed)?;
+        if frames {
+            w.declare(&format::VISION_FRAME).map_err(failed)?;
+        }
         Ok(w)
     }
 
@@ -173,6 +181,18 @@ impl RecordingWriter {
         if let Err(e) = self.mcap.write_to_known_channel(&header, &self.scratch) {
             self.fail(e);
         }
+    }
+
+    /// Records a camera frame where it lies (in shared memory), received
+    /// at `received_ns`: its pixels are read once, into the message's
+    /// base64. Nothing when the recording has no frame channel.
+    pub fn write_frame(&mut self, frame: &VisionFrame, received_ns: u64) {
+        let topic = format::VISION_FRAME.topic;
+        let Some(t) = self.topics.get_mut(topic) else {
+            return;
+        };
+        t.counter.take(frame.seq, 0);
+        self.put(topic, &CameraFrameRef::of(frame), frame.seq, received_ns);
     }
 
     /// `process` died and will be restarted: its topics' next numbers are

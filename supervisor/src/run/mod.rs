@@ -117,6 +117,9 @@ pub struct RunOptions {
     /// Whether the run writes `run.mcap` (by default real-time runs do,
     /// lockstep ones do not: see [`RunOptions::default_record`]).
     pub record: bool,
+    /// Whether `run.mcap` also holds the camera's frames (`--record-frames`;
+    /// with `record` only, and estimator `image`).
+    pub record_frames: bool,
 }
 
 impl RunOptions {
@@ -147,7 +150,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let start = StartPoint::new(cfg)?;
     let instance = cfg.instance();
     let bus = Bus::open(instance, "supervisor")?;
-    let ports = Ports::open(&bus, cfg, opts.record)?;
+    let ports = Ports::open(&bus, cfg, opts.record, opts.record_frames)?;
 
     // Refused before anything starts: the directory cannot hold a report.
     let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
@@ -162,7 +165,12 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     if opts.record {
         let canopen = cfg.plant.backend == hand_stack::config::PlantBackend::Canopen;
         let path = dir.dir.join(crate::record::format::FILE_NAME);
-        let writer = crate::record::RecordingWriter::create(&path, canopen, monotonic_ns())?;
+        let writer = crate::record::RecordingWriter::create(
+            &path,
+            canopen,
+            opts.record_frames,
+            monotonic_ns(),
+        )?;
         rec.recording = Some(recording::Recording::new(writer));
     }
     let histograms_dir = dir.dir.join("histograms");

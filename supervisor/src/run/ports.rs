@@ -8,6 +8,7 @@
 use hand_bus::{
     monotonic_ns, Bus, BusError, ControlReply, ControlRequest, CycleTelemetry, PlantRecord,
     PlantState, ProcessKind, Subscriber, TelemetryPublisher, TorqueCommand, VisionEstimate,
+    VisionFrame,
 };
 use hand_stack::config::{PlantBackend, StackConfig};
 
@@ -22,6 +23,8 @@ struct RecordedOnly {
     commands: Subscriber<TorqueCommand>,
     control: Subscriber<ControlRequest>,
     replies: Subscriber<ControlReply>,
+    /// `--record-frames`: the camera's frames.
+    frames: Option<Subscriber<VisionFrame>>,
 }
 
 /// The supervisor's subscriptions and its telemetry publisher.
@@ -44,8 +47,14 @@ const TELEMETRY_OF: [ProcessKind; 3] = [
 
 impl Ports {
     /// Opens the ports of the stack `cfg` describes; with `recording`, also
-    /// those of the topics only the recording needs.
-    pub(super) fn open(bus: &Bus, cfg: &StackConfig, recording: bool) -> Result<Self, BusError> {
+    /// those of the topics only the recording needs, the camera frames'
+    /// only with `frames` too.
+    pub(super) fn open(
+        bus: &Bus,
+        cfg: &StackConfig,
+        recording: bool,
+        frames: bool,
+    ) -> Result<Self, BusError> {
         let n = bus.names();
         let canopen = cfg.plant.backend == PlantBackend::Canopen;
         // The drives' backend publishes the object's pose, which the
@@ -65,6 +74,9 @@ impl Ports {
                     commands: bus.recording_subscriber(&n.controller_command())?,
                     control: bus.recording_subscriber(&n.supervisor_control())?,
                     replies: bus.recording_subscriber(&n.control_reply(ProcessKind::Vision))?,
+                    frames: frames
+                        .then(|| bus.recording_subscriber(&n.vision_frame()))
+                        .transpose()?,
                 })
             })
             .transpose()?;
@@ -130,6 +142,13 @@ impl Ports {
                 .drain(|s| rec.record(&format::SUPERVISOR_CONTROL, &s, now))?;
             r.replies
                 .drain(|s| rec.record(&format::VISION_CONTROL_REPLY, &s, now))?;
+            if let Some(frames) = &r.frames {
+                // 300 KB each: read in place, never copied out.
+                while frames
+                    .receive_in_place(|f| rec.record_frame(f, now))?
+                    .is_some()
+                {}
+            }
         }
         rec.flush_recording_if_due(now);
         Ok(())

@@ -2,7 +2,7 @@
 //! the supervisor's fault actions and restarts. Nothing here when the run
 //! does not record (lockstep without `--record`).
 
-use hand_bus::{CycleTelemetry, ProcessKind};
+use hand_bus::{CycleTelemetry, ProcessKind, VisionFrame};
 use hand_stack::faults::FaultProcess;
 
 use super::children::Restart;
@@ -43,6 +43,13 @@ impl Recorder {
     pub(super) fn record_telemetry(&mut self, process: ProcessKind, r: &CycleTelemetry) {
         if let Some(rec) = &mut self.recording {
             rec.writer.write_telemetry(process, r);
+        }
+    }
+
+    /// Records a camera frame, read where it lies, received at `now_ns`.
+    pub(super) fn record_frame(&mut self, frame: &VisionFrame, now_ns: u64) {
+        if let Some(r) = &mut self.recording {
+            r.writer.write_frame(frame, now_ns);
         }
     }
 
