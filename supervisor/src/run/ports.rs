@@ -143,11 +143,18 @@ impl Ports {
             r.replies
                 .drain(|s| rec.record(&format::VISION_CONTROL_REPLY, &s, now))?;
             if let Some(frames) = &r.frames {
-                // 300 KB each: read in place, never copied out.
-                while frames
-                    .receive_in_place(|f| rec.record_frame(f, now))?
-                    .is_some()
-                {}
+                // 300 KB each: read in place, never copied out. At most a
+                // buffer's worth per call: a recorder slower than the
+                // camera loses frames (counted) instead of starving every
+                // other topic and the run's supervision.
+                for _ in 0..hand_bus::Qos::FRAME.recorder_buffer {
+                    if frames
+                        .receive_in_place(|f| rec.record_frame(f, now))?
+                        .is_none()
+                    {
+                        break;
+                    }
+                }
             }
         }
         rec.flush_recording_if_due(now);
