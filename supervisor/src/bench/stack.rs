@@ -148,6 +148,7 @@ impl StackRunner for RealtimeStack {
             linger: Default::default(),
             record: true,
             recording_switch: Some(switch.clone()),
+            record_frames: false,
         };
         let supervisor = crate::process::sibling_binary("supervisor").map_err(|e| {
             failure(format!(

@@ -121,6 +121,9 @@ pub struct RunOptions {
     /// A switch that pauses and resumes the recording during the run (the
     /// bench's slices); `None`: it records throughout.
     pub recording_switch: Option<std::sync::Arc<RecordingSwitch>>,
+    /// Whether `run.mcap` also holds the camera's frames (`--record-frames`;
+    /// with `record` only, and estimator `image`).
+    pub record_frames: bool,
 }
 
 impl RunOptions {
@@ -151,7 +154,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let start = StartPoint::new(cfg)?;
     let instance = cfg.instance();
     let bus = Bus::open(instance, "supervisor")?;
-    let ports = Ports::open(&bus, cfg, opts.record)?;
+    let ports = Ports::open(&bus, cfg, opts.record, opts.record_frames)?;
 
     // Refused before anything starts: the directory cannot hold a report.
     let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
@@ -166,7 +169,12 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     if opts.record {
         let canopen = cfg.plant.backend == hand_stack::config::PlantBackend::Canopen;
         let path = dir.dir.join(crate::record::format::FILE_NAME);
-        let writer = crate::record::RecordingWriter::create(&path, canopen, monotonic_ns())?;
+        let writer = crate::record::RecordingWriter::create(
+            &path,
+            canopen,
+            opts.record_frames,
+            monotonic_ns(),
+        )?;
         rec.recording = Some(recording::Recording::new(
             writer,
             opts.recording_switch.clone(),

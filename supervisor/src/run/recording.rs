@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
-use hand_bus::{CycleTelemetry, ProcessKind};
+use hand_bus::{CycleTelemetry, ProcessKind, VisionFrame};
 use hand_stack::faults::FaultProcess;
 
 use super::children::Restart;
@@ -77,6 +77,13 @@ impl Recorder {
     pub(super) fn record_telemetry(&mut self, process: ProcessKind, r: &CycleTelemetry) {
         if let Some(rec) = &mut self.recording {
             rec.writer.write_telemetry(process, r);
+        }
+    }
+
+    /// Records a camera frame, read where it lies, received at `now_ns`.
+    pub(super) fn record_frame(&mut self, frame: &VisionFrame, now_ns: u64) {
+        if let Some(r) = &mut self.recording {
+            r.writer.write_frame(frame, now_ns);
         }
     }
 
