@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use hand_bus::{monotonic_ns, Bus, ServiceNames, WaitStrategy};
+use hand_bus::{monotonic_ns, Bus, PlantState, ServiceNames, WaitStrategy};
 use hdrhistogram::Histogram;
 use indicatif::ProgressBar;
 
@@ -192,27 +192,14 @@ fn run_iox_state(
     pb: &ProgressBar,
 ) -> Result<RoundTripResult, BenchError> {
     let strategy = iox_strategy(plan);
-    let ping = ServiceNames::new(&format!("{}-ping", plan.tag))?;
-    let pong = ServiceNames::new(&format!("{}-pong", plan.tag))?;
-    let bus = Bus::open(ping.instance(), "bench")?;
-    let tx = bus.publisher(&ping.plant_state())?;
-    let rx = bus.subscriber(&pong.plant_state())?;
     args.extend(strategy_args(strategy));
-    args.extend([
-        "--tx".to_owned(),
-        pong.instance().to_owned(),
-        "--rx".to_owned(),
-        ping.instance().to_owned(),
-    ]);
-    let peer = spawn_connected(plan, &args, || {
-        tx.subscriber_count() >= 1 && rx.publisher_count() >= 1
-    })?;
-    let mut side = StateEnd::new(tx, rx, strategy);
     let detail = format!(
         "hand_bus Publisher/Subscriber on plant_state topics (the stack's path and QoS: buffer 64, history 1; publish copies the value into the loan), {}",
         strategy_text(strategy)
     );
-    drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
+    run_state_ping_pong(plan, args, pb, detail, |tx, rx| {
+        StateEnd::new(tx, rx, strategy)
+    })
 }
 
 /// The state sample over `hand_bus`, both ends blocking on the topics'
@@ -220,8 +207,21 @@ fn run_iox_state(
 /// before the futex, measured beside it.
 fn run_iox_state_event(
     plan: &RoundTripPlan<'_>,
+    args: Vec<String>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let detail = "hand_bus Publisher/Subscriber on plant_state topics, both ends blocking on the iceoryx2 event (Subscriber::wait_on_iceoryx2_event: ppoll on the listener's socket, then its try_wait), the stack's hand-off before the futex word".to_owned();
+    run_state_ping_pong(plan, args, pb, detail, StateEnd::on_iceoryx2_event)
+}
+
+/// The state ping-pong over `hand_bus` with the peer started on `args`,
+/// this end made by `end` from its publisher and subscriber.
+fn run_state_ping_pong(
+    plan: &RoundTripPlan<'_>,
     mut args: Vec<String>,
     pb: &ProgressBar,
+    detail: String,
+    end: impl FnOnce(hand_bus::Publisher<PlantState>, hand_bus::Subscriber<PlantState>) -> StateEnd,
 ) -> Result<RoundTripResult, BenchError> {
     let ping = ServiceNames::new(&format!("{}-ping", plan.tag))?;
     let pong = ServiceNames::new(&format!("{}-pong", plan.tag))?;
@@ -237,8 +237,7 @@ fn run_iox_state_event(
     let peer = spawn_connected(plan, &args, || {
         tx.subscriber_count() >= 1 && rx.publisher_count() >= 1
     })?;
-    let mut side = StateEnd::on_iceoryx2_event(tx, rx);
-    let detail = "hand_bus Publisher/Subscriber on plant_state topics, both ends blocking on the iceoryx2 event (Subscriber::wait_on_iceoryx2_event: ppoll on the listener's socket, then its try_wait), the stack's hand-off before the futex word".to_owned();
+    let mut side = end(tx, rx);
     drive(&mut side, peer, plan, pb).map(|m| result(m, detail))
 }
 
