@@ -42,7 +42,7 @@ pub(crate) fn next_state(
 /// the estimate's age at it as `estimate_age_ns`, so that a recorded
 /// command holds every input of its decision besides the state and the
 /// estimate it names: `supervisor replay` presents them to this function
-/// again ([`crate::replay`]).
+/// again (the process's replay loop).
 pub(crate) fn answer(
     controller: &mut ControllerSim,
     seq: u64,

@@ -2,9 +2,9 @@
 //!
 //! JSON has no NaN or infinity, and `serde_json` writes them as `null`,
 //! which reads back as an error (or, worse, as a number elsewhere). The
-//! sample types of [`samples`](crate::samples) carry NaN on purpose (for
-//! instance [`TorqueCommand::estimate_theta_o`](crate::TorqueCommand)
-//! before the first estimate), and a replay compares them bit for bit. So
+//! bus's sample types carry NaN on purpose (for instance a command's
+//! `estimate_theta_o` before the first estimate), and a replay compares
+//! them bit for bit. So
 //! a finite value is written as a JSON number (shortest round trip, read
 //! back exactly with `serde_json`'s `float_roundtrip`), and any other as a
 //! string: `"inf"`, `"-inf"`, `"NaN"` for Rust's `f64::NAN`, and
