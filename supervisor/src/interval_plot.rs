@@ -110,13 +110,7 @@ fn panel(
             .label(*label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 13))
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()?;
+    crate::plot::draw_legend(&mut chart, 13, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 

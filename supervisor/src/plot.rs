@@ -67,6 +67,23 @@ const SERIES: [RGBColor; 8] = [
 /// screen can show.
 const MAX_BUCKETS: usize = 1000;
 
+/// Draws `chart`'s legend as every plot of the supervisor does: labels of
+/// `font_px` in a nearly opaque white box with a grey border, at
+/// `position`.
+pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    font_px: u32,
+    position: SeriesLabelPosition,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", font_px))
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()
+}
+
 /// Fig. 3 of the paper from a run's rows: (a) θ_o and θ_o^d, (b) θ₁₁ − θ₁₁^d,
 /// (c) θ₂₁ − θ₂₁^d, all in degrees over time, written as SVG at `path`.
 pub fn plot_fig3(rows: &[TimeseriesRow], path: &Path) -> Result<(), PlotError> {
@@ -157,13 +174,7 @@ fn panel(
             .label(name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 16))
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()?;
+    draw_legend(&mut chart, 16, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 
@@ -261,13 +272,7 @@ pub fn percentiles_svg(
                 .label(*name)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
         }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 16))
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(160, 160, 160))
-            .draw()?;
+        draw_legend(&mut chart, 16, SeriesLabelPosition::UpperLeft)?;
         root.present()?;
     }
     Ok(svg)

@@ -165,13 +165,7 @@ fn panel(
             v.map(|v| Cross::new((d, clamp(v)), 7, colour.stroke_width(3)))
         }))?;
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 14))
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()?;
+    crate::plot::draw_legend(&mut chart, 14, SeriesLabelPosition::UpperLeft)?;
     Ok(())
 }
 
@@ -304,13 +298,7 @@ fn jitter_panel(
         }))?
         .label("linear loop K/s, the same adversary")
         .legend(move |(x, y)| Circle::new((x + 12, y), 6, linear.stroke_width(1)));
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 13))
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()?;
+    crate::plot::draw_legend(&mut chart, 13, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 
@@ -424,13 +412,7 @@ fn cost_panel(
             })
         }))?;
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 13))
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()?;
+    crate::plot::draw_legend(&mut chart, 13, SeriesLabelPosition::UpperLeft)?;
     Ok(())
 }
 
