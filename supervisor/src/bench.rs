@@ -149,6 +149,10 @@ pub enum Transport {
     IoxBlockEvent,
     /// iceoryx2, spin for `spin_ns` then block: the stack's hybrid.
     IoxSpinThenBlock,
+    /// iceoryx2, poll yielding the core for
+    /// [`LOCKSTEP_YIELD_NS`](hand_stack::child::LOCKSTEP_YIELD_NS), then
+    /// block: lockstep's hand-off.
+    IoxYieldThenBlock,
     /// A blocking Unix domain socket.
     Uds,
     /// Two eventfds, no payload: the floor of a blocking wake-up.
@@ -157,11 +161,12 @@ pub enum Transport {
 
 impl Transport {
     /// Every transport, in report order.
-    pub const ALL: [Transport; 6] = [
+    pub const ALL: [Transport; 7] = [
         Transport::IoxSpin,
         Transport::IoxBlock,
         Transport::IoxBlockEvent,
         Transport::IoxSpinThenBlock,
+        Transport::IoxYieldThenBlock,
         Transport::Uds,
         Transport::Eventfd,
     ];
@@ -173,6 +178,7 @@ impl Transport {
             Transport::IoxBlock => "iceoryx2-block",
             Transport::IoxBlockEvent => "iceoryx2-block-event",
             Transport::IoxSpinThenBlock => "iceoryx2-spin-then-block",
+            Transport::IoxYieldThenBlock => "iceoryx2-yield-then-block",
             Transport::Uds => "uds",
             Transport::Eventfd => "eventfd",
         }
@@ -184,6 +190,9 @@ impl Transport {
             Transport::IoxSpin => Some(WaitStrategy::Spin),
             Transport::IoxBlock | Transport::IoxBlockEvent => Some(WaitStrategy::Block),
             Transport::IoxSpinThenBlock => Some(WaitStrategy::SpinThenBlock { spin_ns }),
+            Transport::IoxYieldThenBlock => Some(WaitStrategy::YieldThenBlock {
+                yield_ns: hand_stack::child::LOCKSTEP_YIELD_NS,
+            }),
             Transport::Uds | Transport::Eventfd => None,
         }
     }
@@ -195,12 +204,16 @@ impl Transport {
             WaitStrategy::Spin => Transport::IoxSpin,
             WaitStrategy::Block => Transport::IoxBlock,
             WaitStrategy::SpinThenBlock { .. } => Transport::IoxSpinThenBlock,
+            WaitStrategy::YieldThenBlock { .. } => Transport::IoxYieldThenBlock,
         }
     }
 
     fn peer_arg(self) -> &'static str {
         match self {
-            Transport::IoxSpin | Transport::IoxBlock | Transport::IoxSpinThenBlock => "iceoryx2",
+            Transport::IoxSpin
+            | Transport::IoxBlock
+            | Transport::IoxSpinThenBlock
+            | Transport::IoxYieldThenBlock => "iceoryx2",
             Transport::IoxBlockEvent => "iceoryx2-event",
             Transport::Uds => "uds",
             Transport::Eventfd => "eventfd",

@@ -119,6 +119,11 @@ fn lockstep_round_trip_spin_then_block() {
 }
 
 #[test]
+fn lockstep_round_trip_yield_then_block() {
+    lockstep_round_trip(WaitStrategy::YieldThenBlock { yield_ns: 50_000 });
+}
+
+#[test]
 fn burst_within_buffer_arrives_in_order_and_latest_is_newest() {
     let bus = Bus::open(&unique_instance("burst"), "t").unwrap();
     let topic = bus.names().plant_state();
@@ -183,6 +188,9 @@ fn waits_time_out_without_a_sample() {
         WaitStrategy::Block,
         WaitStrategy::Spin,
         WaitStrategy::SpinThenBlock { spin_ns: 5_000_000 },
+        WaitStrategy::YieldThenBlock {
+            yield_ns: 5_000_000,
+        },
     ] {
         let t0 = monotonic_ns();
         assert_eq!(

@@ -87,6 +87,30 @@ pub enum WaitStrategy {
         /// How long to spin before blocking, in ns.
         spin_ns: u64,
     },
+    /// Poll the buffer for up to `yield_ns`, handing the core to any other
+    /// runnable task (`sched_yield`) between polls, then block for the rest
+    /// of the timeout. Lockstep's wait: its processes answer each other
+    /// within a few µs, sooner than a futex sleep and wake-up across cores
+    /// costs on a virtual machine, while a plain spinner would hold the
+    /// core its peer needs to answer when the machine has fewer cores than
+    /// busy processes. A yield that kept the caller off its core for
+    /// longer than a peer's answer takes (other work holds the core) makes
+    /// this subscriber block without polling for the next 50 ms: a yield to
+    /// a CPU-bound task costs a whole scheduler slice, a futex wake-up
+    /// does not.
+    YieldThenBlock {
+        /// How long to poll (yielding) before blocking, in ns.
+        yield_ns: u64,
+    },
+}
+
+/// What a polling wait does between two polls.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pause {
+    /// A few `spin_loop` hints: the core stays ours.
+    Spin,
+    /// `sched_yield`: the core goes to any other runnable task first.
+    Yield,
 }
 
 /// How a wait ended.
@@ -195,6 +219,7 @@ impl Bus {
             subscriber,
             listener: std::cell::OnceCell::new(),
             wake: open_wake(topic.name())?,
+            polling_resumes_ns: core::cell::Cell::new(0),
         })
     }
 
@@ -623,6 +648,17 @@ impl Publisher<VisionFrame> {
     }
 }
 
+/// [`WaitStrategy::YieldThenBlock`]: a yield that kept the caller off its
+/// core this long (ns) means other work holds the core for whole
+/// scheduler slices (a compiler, another stack, a host stealing the vCPU),
+/// not a peer of the stack answering within µs. Every further yield would
+/// cost a slice, where a futex wake-up gets the sleeper back at once.
+const YIELD_CONTENDED_NS: u64 = 500_000;
+
+/// How long a subscriber whose yield found its core contended blocks
+/// instead of polling, ns, before it tries polling again.
+const CONTENDED_BLOCK_NS: u64 = 50_000_000;
+
 /// `spin_loop` hints between two polls of a spinning wait.
 const SPIN_PAUSES: u32 = 4;
 
@@ -636,6 +672,10 @@ pub struct Subscriber<T: BusSample> {
     /// stack's subscribers cost their publishers no event notification.
     listener: std::cell::OnceCell<Listener<ipc::Service>>,
     wake: WakeWord,
+    /// [`WaitStrategy::YieldThenBlock`]: no polling before this time
+    /// (monotonic ns), set when a yield found the core contended
+    /// ([`YIELD_CONTENDED_NS`]).
+    polling_resumes_ns: core::cell::Cell<u64>,
 }
 
 impl<T: BusSample> Debug for Subscriber<T> {
@@ -714,14 +754,30 @@ impl<T: BusSample> Subscriber<T> {
         let deadline = monotonic_ns().saturating_add(timeout_ns);
         match strategy {
             WaitStrategy::Block => self.block_until(deadline),
-            WaitStrategy::Spin => self.spin_until(deadline),
+            WaitStrategy::Spin => self.poll_until(deadline, Pause::Spin),
             WaitStrategy::SpinThenBlock { spin_ns } => {
-                let spin_deadline = monotonic_ns().saturating_add(spin_ns).min(deadline);
-                match self.spin_until(spin_deadline)? {
-                    WaitOutcome::TimedOut => self.block_until(deadline),
-                    other => Ok(other),
+                self.poll_then_block(spin_ns, Pause::Spin, deadline)
+            }
+            WaitStrategy::YieldThenBlock { yield_ns } => {
+                if monotonic_ns() < self.polling_resumes_ns.get() {
+                    self.block_until(deadline)
+                } else {
+                    self.poll_then_block(yield_ns, Pause::Yield, deadline)
                 }
             }
+        }
+    }
+
+    fn poll_then_block(
+        &self,
+        poll_ns: u64,
+        pause: Pause,
+        deadline_ns: u64,
+    ) -> Result<WaitOutcome, BusError> {
+        let poll_deadline = monotonic_ns().saturating_add(poll_ns).min(deadline_ns);
+        match self.poll_until(poll_deadline, pause)? {
+            WaitOutcome::TimedOut => self.block_until(deadline_ns),
+            other => Ok(other),
         }
     }
 
@@ -738,7 +794,7 @@ impl<T: BusSample> Subscriber<T> {
         }
     }
 
-    fn spin_until(&self, deadline_ns: u64) -> Result<WaitOutcome, BusError> {
+    fn poll_until(&self, deadline_ns: u64, pause: Pause) -> Result<WaitOutcome, BusError> {
         loop {
             if self.has_samples()? {
                 return Ok(WaitOutcome::Ready);
@@ -746,12 +802,25 @@ impl<T: BusSample> Subscriber<T> {
             if monotonic_ns() >= deadline_ns {
                 return Ok(WaitOutcome::TimedOut);
             }
-            // A few pauses between polls, not more: on the bench machine
-            // (AMD EPYC, 2 vCPUs) 64 pauses made each poll ~2 µs apart and
-            // the spinning round trip 2 µs slower (frame p50 3.9 → 1.9 µs
-            // with 4; 1 is no better).
-            for _ in 0..SPIN_PAUSES {
-                core::hint::spin_loop();
+            match pause {
+                // A few pauses between polls, not more: on the bench
+                // machine (AMD EPYC, 2 vCPUs) 64 pauses made each poll
+                // ~2 µs apart and the spinning round trip 2 µs slower
+                // (frame p50 3.9 → 1.9 µs with 4; 1 is no better).
+                Pause::Spin => {
+                    for _ in 0..SPIN_PAUSES {
+                        core::hint::spin_loop();
+                    }
+                }
+                Pause::Yield => {
+                    let before = monotonic_ns();
+                    std::thread::yield_now();
+                    let after = monotonic_ns();
+                    if after - before > YIELD_CONTENDED_NS {
+                        self.polling_resumes_ns.set(after + CONTENDED_BLOCK_NS);
+                        return Ok(WaitOutcome::TimedOut);
+                    }
+                }
             }
         }
     }

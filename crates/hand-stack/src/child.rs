@@ -61,6 +61,11 @@ pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
 /// to 48 samples (it drains in batches).
 pub const LOCKSTEP_WINDOW: u64 = 48;
 
+/// Lockstep's wait: how long a process polls for its peer's answer,
+/// yielding its core between polls, before it sleeps on the topic's futex
+/// (see [`wait_strategy`]).
+pub const LOCKSTEP_YIELD_NS: u64 = 50_000;
+
 /// The command line shared by the three child binaries.
 #[derive(Debug, Clone, clap::Parser)]
 pub struct ChildArgs {
@@ -436,14 +441,19 @@ pub fn child_main(
 }
 
 /// How a process of `mode` waits for a sample: in real time the strategy
-/// of `[realtime]`; in lockstep always [`WaitStrategy::Block`]. The
-/// lockstep processes form a chain in which only one works at a time, so
-/// a spinning waiter takes a core from the one that works: measured on a
-/// 2-core machine, `spin` makes a 21 s lockstep run a hundred times
-/// slower, and even `spin-then-block` with 20 µs is twice as slow.
+/// of `[realtime]`; in lockstep [`WaitStrategy::YieldThenBlock`] for
+/// [`LOCKSTEP_YIELD_NS`]. The lockstep processes form a chain in which
+/// only one works at a time and each answers its peer within µs. Measured
+/// on a 2-core virtual machine, the 21 s lockstep run took 0.87–1.0 s
+/// blocking on the futex word (the wake-up of an idle vCPU costs more than
+/// the work between two hops), 2.5 s with `spin-then-block` 50 µs (a
+/// spinner holds the core the next process of the chain needs), and
+/// 0.52–0.75 s polling with a yield between polls.
 pub fn wait_strategy(mode: Mode, cfg: &StackConfig) -> WaitStrategy {
     if mode == Mode::Lockstep {
-        return WaitStrategy::Block;
+        return WaitStrategy::YieldThenBlock {
+            yield_ns: LOCKSTEP_YIELD_NS,
+        };
     }
     match cfg.realtime.wait_strategy {
         config::WaitStrategy::Block => WaitStrategy::Block,

@@ -282,10 +282,12 @@ impl FramePorts {
         let deadline = monotonic_ns().saturating_add(timeout_ns);
         match strategy {
             WaitStrategy::Block => self.block_until(deadline),
-            WaitStrategy::Spin => self.spin_until(deadline),
-            WaitStrategy::SpinThenBlock { spin_ns } => {
-                let spin_deadline = monotonic_ns().saturating_add(spin_ns).min(deadline);
-                if self.spin_until(spin_deadline)? {
+            WaitStrategy::Spin => self.spin_until(deadline, false),
+            WaitStrategy::SpinThenBlock { spin_ns: poll_ns }
+            | WaitStrategy::YieldThenBlock { yield_ns: poll_ns } => {
+                let yielding = matches!(strategy, WaitStrategy::YieldThenBlock { .. });
+                let poll_deadline = monotonic_ns().saturating_add(poll_ns).min(deadline);
+                if self.spin_until(poll_deadline, yielding)? {
                     Ok(true)
                 } else {
                     self.block_until(deadline)
@@ -300,7 +302,9 @@ impl FramePorts {
             .map_err(|e| format!("checking the frame buffer: {e:?}"))
     }
 
-    fn spin_until(&self, deadline_ns: u64) -> Result<bool, String> {
+    /// Polls until a frame is buffered (true) or `deadline_ns` (false),
+    /// yielding the core between polls when `yielding`.
+    fn spin_until(&self, deadline_ns: u64, yielding: bool) -> Result<bool, String> {
         loop {
             if self.has_samples()? {
                 return Ok(true);
@@ -308,8 +312,12 @@ impl FramePorts {
             if monotonic_ns() >= deadline_ns {
                 return Ok(false);
             }
-            for _ in 0..SPIN_PAUSES {
-                core::hint::spin_loop();
+            if yielding {
+                std::thread::yield_now();
+            } else {
+                for _ in 0..SPIN_PAUSES {
+                    core::hint::spin_loop();
+                }
             }
         }
     }

@@ -64,6 +64,7 @@ enum StrategyArg {
     Spin,
     Block,
     SpinThenBlock,
+    YieldThenBlock,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -135,6 +136,7 @@ pub fn peer_main() -> ExitCode {
                 StrategyArg::Spin => WaitStrategy::Spin,
                 StrategyArg::Block => WaitStrategy::Block,
                 StrategyArg::SpinThenBlock => WaitStrategy::SpinThenBlock { spin_ns },
+                StrategyArg::YieldThenBlock => WaitStrategy::YieldThenBlock { yield_ns: spin_ns },
             };
             roundtrip(transport, payload, strategy, tx, rx, fd, fd2, sock)
         }

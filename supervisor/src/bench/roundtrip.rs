@@ -377,6 +377,12 @@ fn strategy_args(strategy: WaitStrategy) -> Vec<String> {
             "--spin-ns".into(),
             spin_ns.to_string(),
         ],
+        WaitStrategy::YieldThenBlock { yield_ns } => vec![
+            "--strategy".into(),
+            "yield-then-block".into(),
+            "--spin-ns".into(),
+            yield_ns.to_string(),
+        ],
     }
 }
 
@@ -388,6 +394,12 @@ fn strategy_text(strategy: WaitStrategy) -> String {
             format!(
                 "both ends spin {} µs, then block on the event",
                 spin_ns as f64 / 1e3
+            )
+        }
+        WaitStrategy::YieldThenBlock { yield_ns } => {
+            format!(
+                "both ends poll {} µs yielding the core between polls, then block on the futex word",
+                yield_ns as f64 / 1e3
             )
         }
     }

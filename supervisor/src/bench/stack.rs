@@ -118,6 +118,9 @@ fn strategy_text(s: WaitStrategy) -> String {
         WaitStrategy::SpinThenBlock { spin_ns } => {
             format!("spin-then-block ({} µs)", spin_ns as f64 / 1e3)
         }
+        WaitStrategy::YieldThenBlock { yield_ns } => {
+            format!("yield-then-block ({} µs)", yield_ns as f64 / 1e3)
+        }
     }
 }
 
