@@ -370,6 +370,40 @@ fn assert_stack_ratios_and_targets(json: &Value, out: &Path) {
     );
 }
 
+/// The lockstep part of case 3: three whole-process runs of each kind (the
+/// quick bench's), their last reports byte-identical, and the ratio of the
+/// medians in `bench.json` and as a target in `bench.md`.
+fn assert_lockstep_against_simulate(walls: &[&Value], json: &Value, out: &Path) {
+    for row in walls {
+        let id = row["id"].as_str().unwrap();
+        assert_eq!(u(row, "count"), 3, "{id}: {row}");
+        assert!(u(row, "p50_ns") > 0, "{id}: {row}");
+        assert_eq!(hgrm_total_count(&out.join(format!("{id}.hgrm"))), 3, "{id}");
+    }
+    let csv =
+        |kind: &str| std::fs::read(out.join("lockstep").join(kind).join("timeseries.csv")).unwrap();
+    let lockstep = csv("lockstep");
+    // The paper's 21 s at 1 kHz: a header and 21000 rows.
+    assert_eq!(lockstep.iter().filter(|&&b| b == b'\n').count(), 21_001);
+    assert!(
+        lockstep == csv("simulate"),
+        "lockstep's timeseries differs from simulate's"
+    );
+    let ratio = json["ratios"]["stack_lockstep_wall_p50_over_simulate_p50"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no lockstep ratio in {}", json["ratios"]));
+    let expected = u(walls[0], "p50_ns") as f64 / u(walls[1], "p50_ns") as f64;
+    assert!(
+        (ratio - expected).abs() < 1e-12,
+        "{ratio} against {expected}"
+    );
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(
+        md.contains("lockstep run wall time / simulate wall time"),
+        "{md}"
+    );
+}
+
 /// `supervisor bench --quick` as a user runs it: cases 1 and 2, and case 3
 /// with the real stack (three processes over iceoryx2 in real time for
 /// 24 s of interleaved slices, started by `supervisor::run::run` from
@@ -414,6 +448,8 @@ fn quick_bench_with_the_real_stack() {
             "stack-s2a-viewers-0",
             "stack-s2a-viewers-2",
             "stack-s2a-switch-seconds",
+            "stack-lockstep-wall",
+            "stack-simulate-wall",
         ],
         "{json}"
     );
@@ -423,8 +459,10 @@ fn quick_bench_with_the_real_stack() {
     // on a loaded machine, which their report counts, never more than that.
     let stack_summary = summary(&out.join("stack"));
     let samples = u(&stack_summary["run"], "samples_expected");
-    let (whole, sliced) = stack.split_at(5);
+    let (whole, rest) = stack.split_at(5);
+    let (sliced, walls) = rest.split_at(5);
     assert_slices_account_for_the_run(sliced, u(whole[0], "count"), &stack_summary);
+    assert_lockstep_against_simulate(walls, &json, &out);
     for c in whole {
         let id = c["id"].as_str().unwrap();
         let histogram = match id {

@@ -449,17 +449,34 @@ pub fn child_main(
 /// the work between two hops), 2.5 s with `spin-then-block` 50 µs (a
 /// spinner holds the core the next process of the chain needs), and
 /// 0.52–0.75 s polling with a yield between polls.
+///
+/// `HAND_STACK_LOCKSTEP_WAIT=block` in the supervisor's environment (the
+/// processes inherit it) makes lockstep block instead, to compare the two
+/// on a machine; the results are the same either way.
 pub fn wait_strategy(mode: Mode, cfg: &StackConfig) -> WaitStrategy {
     if mode == Mode::Lockstep {
-        return WaitStrategy::YieldThenBlock {
-            yield_ns: LOCKSTEP_YIELD_NS,
-        };
+        return lockstep_wait(std::env::var(LOCKSTEP_WAIT_ENV).ok().as_deref());
     }
     match cfg.realtime.wait_strategy {
         config::WaitStrategy::Block => WaitStrategy::Block,
         config::WaitStrategy::Spin => WaitStrategy::Spin,
         config::WaitStrategy::SpinThenBlock => WaitStrategy::SpinThenBlock {
             spin_ns: cfg.realtime.spin_ns,
+        },
+    }
+}
+
+/// The environment variable that picks lockstep's wait (see
+/// [`wait_strategy`]).
+pub const LOCKSTEP_WAIT_ENV: &str = "HAND_STACK_LOCKSTEP_WAIT";
+
+/// Lockstep's wait for the value of [`LOCKSTEP_WAIT_ENV`]: `block`, or
+/// (anything else, or unset) yield-then-block.
+fn lockstep_wait(choice: Option<&str>) -> WaitStrategy {
+    match choice {
+        Some("block") => WaitStrategy::Block,
+        _ => WaitStrategy::YieldThenBlock {
+            yield_ns: LOCKSTEP_YIELD_NS,
         },
     }
 }
@@ -579,5 +596,20 @@ pub fn wait_connected(expect: &[Expect<'_>]) -> Result<bool, ChildError> {
             )));
         }
         std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lockstep_blocks_only_when_asked() {
+        assert_eq!(lockstep_wait(Some("block")), WaitStrategy::Block);
+        let yielding = WaitStrategy::YieldThenBlock {
+            yield_ns: LOCKSTEP_YIELD_NS,
+        };
+        assert_eq!(lockstep_wait(None), yielding);
+        assert_eq!(lockstep_wait(Some("yield")), yielding);
     }
 }

@@ -9,7 +9,10 @@
 //!   loop's (target ≤ 1.5);
 //! - with case 3, `<row>_p50_over_roundtrip_p50` for a sensor-to-actuator
 //!   row over the state round trip of its wait strategy (target ≤ 1.5), and
-//!   `<row>_p99_over_bare_p99` for each wake-up row (≤ 1.5).
+//!   `<row>_p99_over_bare_p99` for each wake-up row (≤ 1.5), and
+//!   `stack_lockstep_wall_p50_over_simulate_p50`, the 21 s experiment's
+//!   lockstep run over its in-process simulation, whole-process wall times
+//!   (≤ 2.5).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -380,6 +383,30 @@ impl Comparisons {
         }
     }
 
+    /// Lockstep's whole-process wall time against the in-process
+    /// simulation's, medians of the alternating runs.
+    fn lockstep(&mut self, measured: &[Measured]) {
+        let key = "stack_lockstep_wall_p50_over_simulate_p50";
+        let row = |name: &str| {
+            measured
+                .iter()
+                .map(|m| &m.row)
+                .find(|r| r.kind == CaseKind::Stack && r.name == name)
+        };
+        if let (Some(l), Some(s)) = (
+            row(super::stack::lockstep::LOCKSTEP_ROW),
+            row(super::stack::lockstep::SIMULATE_ROW),
+        ) {
+            self.put(key, l.p50_ns, s.p50_ns);
+        }
+        self.target(
+            "lockstep run wall time / simulate wall time, the paper's 21 s experiment (medians of alternating runs, byte-identical timeseries)"
+                .into(),
+            key.into(),
+            2.5,
+        );
+    }
+
     /// Sensor-to-actuator against what it is made of: the hand-off round
     /// trip of its strategy plus the controller's compute (both p50).
     fn s2a_over_handoff_and_compute(&mut self, measured: &[Measured], s2a: &CaseRow, rt: &str) {
@@ -434,6 +461,7 @@ pub(super) fn assemble(
     comparisons.cycles(measured);
     comparisons.stack(measured, &mut notes);
     comparisons.stack_slices(measured);
+    comparisons.lockstep(measured);
     let (ratios, targets) = comparisons.checked();
     BenchReport {
         machine,

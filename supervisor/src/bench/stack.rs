@@ -19,6 +19,9 @@
 //!   the state's publication → the controller running, a one-way hand-off,
 //!   reported without a target;
 //! - `stack-controller-compute`: the controller's wake → command published;
+//! - `stack-lockstep-wall`, `stack-simulate-wall`: the paper's experiment
+//!   in lockstep against the same in one process, whole-process wall
+//!   times of alternating runs (see [`lockstep`]);
 //! - `stack-s2a-recording-off`, `stack-s2a-recording-on`,
 //!   `stack-s2a-viewers-0`, `stack-s2a-viewers-2`: the sensor-to-actuator
 //!   latency of the same run by slice condition, and
@@ -60,6 +63,7 @@ use hand_stack::config::StackConfig;
 use hand_stack::config::{Mode, RealtimeConfig};
 use slices::{SliceTally, Viewers, SLICE_S};
 
+pub mod lockstep;
 pub mod slices;
 
 /// The whole stack in real-time mode, for [`super::run_bench_with`].
@@ -160,6 +164,7 @@ impl StackRunner for RealtimeStack {
                 crate::process::BIN_DIR_ENV
             ))
         })?;
+        let supervisor_exe = supervisor.clone();
         let mut viewers = Viewers::new(supervisor, cfg.instance());
         // The run prints its own lines (and a progress line on a
         // terminal); keep the bench's bar out of their way.
@@ -173,6 +178,18 @@ impl StackRunner for RealtimeStack {
         driven.map_err(|e| failure(format!("the slices' viewers: {e}")))?;
         let mut all = rows(&outcome, &cfg, &out)?;
         all.extend(slice_rows(&outcome, &cfg, &out, slice_count)?);
+        let lockstep_dir = ctx.out.join("lockstep");
+        std::fs::create_dir_all(&lockstep_dir).map_err(|source| BenchError::Io {
+            what: format!("creating {}", lockstep_dir.display()),
+            source,
+        })?;
+        ctx.progress.set_message("stack-lockstep-wall");
+        let runs = if ctx.quick {
+            lockstep::QUICK_RUNS
+        } else {
+            lockstep::RUNS
+        };
+        all.extend(lockstep::compare(&supervisor_exe, &lockstep_dir, runs)?);
         Ok(all)
     }
 }
