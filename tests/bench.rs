@@ -9,7 +9,7 @@ use std::process::Command;
 use hdrhistogram::Histogram;
 use serde_json::Value;
 use supervisor::bench::{
-    run_bench, run_bench_with, BenchCase, BenchError, BenchOptions, CycleKind, Payload,
+    run_bench, run_bench_with, BenchCase, BenchError, BenchOptions, CycleKind, Payload, Placement,
     StackContext, StackRole, StackRow, StackRunner, Transport,
 };
 use supervisor::histogram::new_latency_histogram;
@@ -29,21 +29,83 @@ fn u(v: &Value, k: &str) -> u64 {
         .unwrap_or_else(|| panic!("{k} missing or not an integer in {v}"))
 }
 
-/// The blocking hand-offs ran in interleaved slices (their counts, merged
-/// to exactly the samples asked for, are checked with every case).
-fn assert_handoffs_interleaved(cases: &[Value]) {
-    for id in [
-        "iceoryx2-block-state",
-        "iceoryx2-block-event-state",
-        "eventfd",
-    ] {
-        let c = cases.iter().find(|c| c["id"] == id).unwrap();
+const HANDOFFS: [&str; 3] = [
+    "iceoryx2-block-state",
+    "iceoryx2-block-event-state",
+    "eventfd",
+];
+
+/// The ids of the pinned hand-offs a machine with `allowed` CPUs runs:
+/// same-core always, cross-core with two CPUs or more.
+fn pinned_ids(allowed: &[usize]) -> Vec<String> {
+    let mut placements = vec!["same-core"];
+    if allowed.len() >= 2 {
+        placements.push("cross-core");
+    }
+    placements
+        .iter()
+        .flat_map(|p| HANDOFFS.map(|h| format!("{h}-{p}")))
+        .collect()
+}
+
+/// The CPUs the bench may use, from its report.
+fn allowed_cpus(json: &Value) -> Vec<usize> {
+    json["machine"]["allowed_cpus"]
+        .as_array()
+        .expect("machine.allowed_cpus is an array")
+        .iter()
+        .map(|c| c.as_u64().unwrap() as usize)
+        .collect()
+}
+
+/// The blocking hand-offs, pinned or not, ran in the same interleaved
+/// slices (their counts, merged to exactly the samples asked for, are
+/// checked with every case), each with the slices' medians.
+fn assert_handoffs_interleaved(cases: &[Value], pinned: &[String]) {
+    let ids = HANDOFFS
+        .iter()
+        .map(|h| h.to_string())
+        .chain(pinned.iter().cloned());
+    for id in ids {
+        let c = cases.iter().find(|c| c["id"] == id.as_str()).unwrap();
         assert!(
             c["detail"]
                 .as_str()
-                .is_some_and(|d| d.contains("slices interleaved")),
+                .is_some_and(|d| d.contains("5 slices interleaved")),
             "{id}: {c}"
         );
+        assert_eq!(u(&c["slices"], "slices"), 5, "{id}: {c}");
+    }
+}
+
+/// Each pinned row ran where it was pinned, as both ends saw it: one CPU
+/// for both ends on same-core, the first two allowed CPUs on cross-core.
+fn assert_pinned_where_asked(cases: &[Value], pinned: &[String], allowed: &[usize]) {
+    for id in pinned {
+        let c = cases.iter().find(|c| c["id"] == id.as_str()).unwrap();
+        let p = &c["pinned"];
+        let (bench, peer) = (u(p, "bench_cpu") as usize, u(p, "peer_cpu") as usize);
+        let ran_on = |k: &str| -> Vec<usize> {
+            p[k].as_array()
+                .unwrap_or_else(|| panic!("{id}: no {k} in {p}"))
+                .iter()
+                .map(|v| v.as_u64().unwrap() as usize)
+                .collect()
+        };
+        assert_eq!(ran_on("bench_ran_on"), [bench], "{id}: {p}");
+        assert_eq!(ran_on("peer_ran_on"), [peer], "{id}: {p}");
+        assert_eq!(bench, allowed[0], "{id}: {p}");
+        if id.ends_with("-same-core") {
+            assert_eq!(p["placement"], "same-core", "{id}");
+            assert_eq!(bench, peer, "{id}: {p}");
+        } else {
+            assert_eq!(p["placement"], "cross-core", "{id}");
+            assert_ne!(bench, peer, "{id}: {p}");
+            assert_eq!(peer, allowed[1], "{id}: {p}");
+        }
+        // Its own name, never the unpinned case's: the report finds rows by
+        // name.
+        assert_eq!(c["name"], id.replace("-state", ""), "{id}");
     }
 }
 
@@ -78,6 +140,10 @@ fn quick_bench_writes_a_consistent_report() {
     }
     expected.push(("iceoryx2-block-event-state".into(), SAMPLES));
     expected.push(("eventfd".into(), SAMPLES));
+    let allowed = allowed_cpus(&json);
+    assert!(!allowed.is_empty(), "{machine}");
+    let pinned = pinned_ids(&allowed);
+    expected.extend(pinned.iter().map(|id| (id.clone(), SAMPLES)));
     expected.push(("iceoryx2-plain-spin-state".into(), SAMPLES));
     expected.push(("periodic-cycle".into(), opts.cycles()));
     expected.push(("bare-loop".into(), opts.cycles()));
@@ -123,7 +189,8 @@ fn quick_bench_writes_a_consistent_report() {
         let hgrm = out.join(format!("{id}.hgrm"));
         assert_eq!(hgrm_total_count(&hgrm), *count, "{}", hgrm.display());
     }
-    assert_handoffs_interleaved(cases);
+    assert_handoffs_interleaved(cases, &pinned);
+    assert_pinned_where_asked(cases, &pinned, &allowed);
     let state_bytes = std::mem::size_of::<hand_bus::PlantState>() as u64;
     for (id, bytes) in [
         ("uds-state", state_bytes),
@@ -136,6 +203,7 @@ fn quick_bench_writes_a_consistent_report() {
     }
 
     assert_ratios(&json, cyclictest_ran);
+    assert_handoff_ratios(&json, &out, allowed.len() >= 2);
     assert_cycle_slices(cases, cyclictest_ran);
     assert_readable_report(&out);
 }
@@ -161,6 +229,57 @@ fn assert_ratios(json: &Value, cyclictest_ran: bool) {
             "{k} in {ratios:?}"
         );
     }
+}
+
+/// The futex hand-off over the eventfd floor, p50 and p99, unpinned, on
+/// one core and (with two CPUs) across two: each the ratio of its rows'
+/// slice medians, and a target in `bench.md`, met or missed.
+fn assert_handoff_ratios(json: &Value, out: &Path, cross_core: bool) {
+    let cases = json["cases"].as_array().unwrap();
+    let medians = |id: &str| {
+        let c = cases.iter().find(|c| c["id"] == id).unwrap();
+        (u(&c["slices"], "p50_ns"), u(&c["slices"], "p99_ns"))
+    };
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    let mut placements = vec![""];
+    placements.push("-same-core");
+    if cross_core {
+        placements.push("-cross-core");
+    }
+    for suffix in placements {
+        let (b50, b99) = medians(&format!("iceoryx2-block-state{suffix}"));
+        let (f50, f99) = medians(&format!("eventfd{suffix}"));
+        for (pct, b, f) in [("p50", b50, f50), ("p99", b99, f99)] {
+            let key = format!(
+                "iceoryx2_block_state_over_eventfd_{pct}{}",
+                suffix.replace('-', "_")
+            );
+            let v = json["ratios"][&key]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{key} in {}", json["ratios"]));
+            assert!((v - b as f64 / f as f64).abs() < 1e-9, "{key}: {v}");
+            let line = md
+                .lines()
+                .find(|l| {
+                    l.contains(&format!(
+                        "| iceoryx2-block-state{suffix} {pct} / eventfd{suffix} {pct}"
+                    ))
+                })
+                .unwrap_or_else(|| panic!("no {key} target in {md}"));
+            assert!(line.contains(&format!("{v:.3}")), "{line}");
+            assert!(
+                line.ends_with("| met |") || line.ends_with("| **missed** |"),
+                "{line}"
+            );
+        }
+    }
+    if !cross_core {
+        assert!(md.contains("the cross-core cases were skipped"), "{md}");
+    }
+    assert!(
+        md.contains("two spinners at SCHED_FIFO on one core never yield"),
+        "{md}"
+    );
 }
 
 /// The cycle cases (cyclictest too, where it ran) ran in the same 5
@@ -197,7 +316,8 @@ fn assert_readable_report(out: &Path) {
         let s = std::fs::read_to_string(out.join(svg)).unwrap();
         assert!(s.contains("<svg"), "{svg}");
         assert!(
-            s.contains("iceoryx2-spin-frame") || svg == "cycle.svg",
+            s.contains("iceoryx2-spin-frame") && s.contains("eventfd-same-core")
+                || svg == "cycle.svg",
             "{svg}"
         );
     }
@@ -499,4 +619,88 @@ fn quick_bench_with_the_real_stack() {
     assert_stack_ratios_and_targets(&json, &out);
     // The run's own report is kept beside the bench's.
     assert!(out.join("stack/summary.json").is_file());
+}
+
+/// Pins the calling thread to `cpu` (the bench reads its allowed CPUs from
+/// the thread that runs it).
+fn pin_this_thread(cpu: usize) {
+    // SAFETY: an all-zero cpu_set_t is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: `cpu` is below CPU_SETSIZE on any machine this runs on.
+    unsafe { libc::CPU_SET(cpu, &mut set) };
+    // SAFETY: a valid set of the size passed, for the calling thread.
+    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of_val(&set), &set) };
+    assert_eq!(rc, 0, "{}", std::io::Error::last_os_error());
+}
+
+/// With one CPU allowed the same-core hand-offs run, both ends on it, and
+/// the cross-core ones are skipped with a note, not a failure.
+#[test]
+fn one_allowed_cpu_skips_the_cross_core_cases() {
+    let _serial = serial();
+    let dir = TempDir::new("bench-one-cpu");
+    let out = dir.join("out");
+    let mut opts = quick(&out);
+    opts.samples = 300;
+    let handoffs = [
+        (Transport::IoxBlock, Payload::State),
+        (Transport::IoxBlockEvent, Payload::State),
+        (Transport::Eventfd, Payload::Empty),
+    ];
+    let mut cases: Vec<BenchCase> = handoffs
+        .iter()
+        .map(|&(transport, payload)| BenchCase::RoundTrip { transport, payload })
+        .collect();
+    for placement in [Placement::SameCore, Placement::CrossCore] {
+        cases.extend(
+            handoffs
+                .iter()
+                .map(|&(transport, payload)| BenchCase::PinnedRoundTrip {
+                    transport,
+                    payload,
+                    placement,
+                }),
+        );
+    }
+    opts.cases = Some(cases);
+    // The test's own first allowed CPU, for a thread of its own.
+    let cpu = std::thread::spawn(|| {
+        // SAFETY: sched_getcpu takes no argument.
+        usize::try_from(unsafe { libc::sched_getcpu() }).unwrap()
+    })
+    .join()
+    .unwrap();
+    let report = std::thread::spawn(move || {
+        pin_this_thread(cpu);
+        run_bench(&opts).unwrap_or_else(|e| panic!("{e}"))
+    })
+    .join()
+    .unwrap();
+    assert_eq!(report.machine.allowed_cpus, [cpu]);
+    let ids: Vec<&str> = report.cases.iter().map(|c| c.id.as_str()).collect();
+    let mut expected: Vec<String> = HANDOFFS.iter().map(|h| h.to_string()).collect();
+    expected.extend(pinned_ids(&[cpu]));
+    assert_eq!(ids, expected);
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let cases = json["cases"].as_array().unwrap();
+    for c in cases {
+        assert_eq!(u(c, "count"), 300, "{c}");
+        let id = c["id"].as_str().unwrap();
+        assert_eq!(
+            hgrm_total_count(&out.join(format!("{id}.hgrm"))),
+            300,
+            "{id}"
+        );
+    }
+    let pinned = pinned_ids(&[cpu]);
+    assert_handoffs_interleaved(cases, &pinned);
+    assert_pinned_where_asked(cases, &pinned, &[cpu]);
+    assert_handoff_ratios(&json, &out, false);
+    let cross = report
+        .targets
+        .iter()
+        .find(|t| t.ratio == "iceoryx2_block_state_over_eventfd_p50_cross_core")
+        .expect("the cross-core target is listed");
+    assert_eq!(cross.met, None, "not measured, not missed");
 }

@@ -252,6 +252,28 @@ impl Payload {
     }
 }
 
+/// Where the two ends of a pinned round trip run (`sched_setaffinity`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Placement {
+    /// Both on one CPU: the wake-up needs no inter-processor interrupt
+    /// (the woken end runs when the waker blocks).
+    SameCore,
+    /// On two CPUs: every wake-up is an inter-processor interrupt (on a
+    /// VM, a VM exit).
+    CrossCore,
+}
+
+impl Placement {
+    /// `same-core` or `cross-core`, the suffix of the case's id.
+    pub fn label(self) -> &'static str {
+        match self {
+            Placement::SameCore => "same-core",
+            Placement::CrossCore => "cross-core",
+        }
+    }
+}
+
 /// The loops of case 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum CycleKind {
@@ -278,6 +300,17 @@ pub enum BenchCase {
     /// The floor of the spinning state round trip: iceoryx2's plain
     /// publish-subscribe, no `hand_bus` layer, two threads on two cores.
     PlainSpin,
+    /// A blocking hand-off of `roundtrip::HANDOFF_GROUP` with both ends
+    /// pinned (spinning pairs are not pinned: two spinners on one core at
+    /// SCHED_FIFO never yield).
+    PinnedRoundTrip {
+        /// How.
+        transport: Transport,
+        /// With what.
+        payload: Payload,
+        /// Where.
+        placement: Placement,
+    },
 }
 
 impl BenchCase {
@@ -306,6 +339,15 @@ impl BenchCase {
             transport: Transport::Eventfd,
             payload: Payload::Empty,
         });
+        for placement in [Placement::SameCore, Placement::CrossCore] {
+            for (transport, payload) in roundtrip::HANDOFF_GROUP {
+                v.push(BenchCase::PinnedRoundTrip {
+                    transport,
+                    payload,
+                    placement,
+                });
+            }
+        }
         v.push(BenchCase::PlainSpin);
         v.push(BenchCase::Cycle(CycleKind::Periodic));
         v.push(BenchCase::Cycle(CycleKind::Bare));
@@ -322,6 +364,11 @@ impl BenchCase {
             BenchCase::Cycle(CycleKind::Bare) => "bare-loop",
             BenchCase::Cyclictest => "cyclictest",
             BenchCase::PlainSpin => "iceoryx2-plain-spin",
+            BenchCase::PinnedRoundTrip {
+                transport,
+                placement,
+                ..
+            } => pinned_name(*transport, *placement),
         }
     }
 
@@ -334,8 +381,36 @@ impl BenchCase {
                 payload: p @ (Payload::State | Payload::Frame),
             } => format!("{}-{}", transport.name(), p.label()),
             BenchCase::PlainSpin => format!("{}-state", self.name()),
+            BenchCase::PinnedRoundTrip {
+                transport,
+                payload,
+                placement,
+            } => format!(
+                "{}-{}",
+                BenchCase::RoundTrip {
+                    transport: *transport,
+                    payload: *payload
+                }
+                .id(),
+                placement.label()
+            ),
             other => other.name().to_owned(),
         }
+    }
+}
+
+/// The name of a pinned blocking hand-off (its own, so that the report
+/// never takes it for the unpinned case).
+fn pinned_name(transport: Transport, placement: Placement) -> &'static str {
+    match (transport, placement) {
+        (Transport::IoxBlock, Placement::SameCore) => "iceoryx2-block-same-core",
+        (Transport::IoxBlock, Placement::CrossCore) => "iceoryx2-block-cross-core",
+        (Transport::IoxBlockEvent, Placement::SameCore) => "iceoryx2-block-event-same-core",
+        (Transport::IoxBlockEvent, Placement::CrossCore) => "iceoryx2-block-event-cross-core",
+        (Transport::Eventfd, Placement::SameCore) => "eventfd-same-core",
+        (Transport::Eventfd, Placement::CrossCore) => "eventfd-cross-core",
+        // Refused by `BenchOptions::validate`.
+        _ => "pinned-round-trip",
     }
 }
 
@@ -431,7 +506,9 @@ impl BenchOptions {
     /// round trips or cycles.
     fn progress_units(&self, case: &BenchCase) -> u64 {
         match case {
-            BenchCase::RoundTrip { .. } | BenchCase::PlainSpin => self.warmup() + self.samples,
+            BenchCase::RoundTrip { .. }
+            | BenchCase::PinnedRoundTrip { .. }
+            | BenchCase::PlainSpin => self.warmup() + self.samples,
             BenchCase::Cycle(_) | BenchCase::Cyclictest => self.cycle_warmup() + self.cycles(),
         }
     }
@@ -447,6 +524,16 @@ impl BenchOptions {
         if !(c.is_finite() && c > 0.0 && c <= 3600.0) {
             return Err(BenchError::Options(format!(
                 "cycle_s {c} is outside (0, 3600] s"
+            )));
+        }
+        let pinned_spinner = self.cases.iter().flatten().find(|c| {
+            matches!(c, BenchCase::PinnedRoundTrip { transport, payload, .. }
+                if !roundtrip::HANDOFF_GROUP.contains(&(*transport, *payload)))
+        });
+        if let Some(c) = pinned_spinner {
+            return Err(BenchError::Options(format!(
+                "{} cannot be pinned: only the blocking hand-offs (iceoryx2-block and iceoryx2-block-event                  with the state sample, eventfd) run pinned; a spinning pair on one core at SCHED_FIFO never yields",
+                c.id()
             )));
         }
         if !(1..=99).contains(&self.priority) {
@@ -509,6 +596,26 @@ pub struct CaseRow {
     /// slice's p50 and p99 (what the cycle targets compare).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub slices: Option<SliceMedians>,
+    /// A pinned round trip: where it was asked to run and where its two
+    /// ends did run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pinned: Option<PinnedCpus>,
+}
+
+/// Where a pinned round trip's two ends ran, as they reported it
+/// (`sched_getcpu` at the end of every slice; the peer also at its start).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PinnedCpus {
+    /// Same core or cross core.
+    pub placement: Placement,
+    /// The CPU the bench's measuring thread was pinned to.
+    pub bench_cpu: usize,
+    /// The CPU the peer was pinned to.
+    pub peer_cpu: usize,
+    /// The CPUs the bench's thread was seen on, ascending.
+    pub bench_ran_on: Vec<usize>,
+    /// The CPUs the peer was seen on, ascending.
+    pub peer_ran_on: Vec<usize>,
 }
 
 /// The medians over a cycle case's slices of their percentiles.
@@ -658,6 +765,7 @@ fn row(
         wall_s,
         detail,
         slices: None,
+        pinned: None,
     }
 }
 
@@ -704,6 +812,11 @@ pub fn run_bench_with(
         pb.set_message(case.id());
         match *case {
             BenchCase::RoundTrip { transport, payload } => run.round_trip(i, transport, payload)?,
+            BenchCase::PinnedRoundTrip {
+                transport,
+                payload,
+                placement,
+            } => run.pinned_round_trip(i, transport, payload, placement)?,
             BenchCase::Cycle(kind) => run.cycle(kind)?,
             BenchCase::Cyclictest => run.cyclictest()?,
             BenchCase::PlainSpin => run.plain_spin(i)?,
@@ -751,7 +864,9 @@ fn interleaved_cycle_cases(cases: &[BenchCase]) -> Vec<BenchCase> {
         .filter(|c| match c {
             BenchCase::Cycle(_) => true,
             BenchCase::Cyclictest => cycle::find_cyclictest().is_some(),
-            BenchCase::RoundTrip { .. } | BenchCase::PlainSpin => false,
+            BenchCase::RoundTrip { .. }
+            | BenchCase::PinnedRoundTrip { .. }
+            | BenchCase::PlainSpin => false,
         })
         .collect();
     if v.len() >= 2 {
@@ -781,11 +896,14 @@ struct CaseRun<'a> {
     /// all; the others find their results in `cycle_done`.
     interleaved: Vec<BenchCase>,
     cycle_done: Vec<(BenchCase, cycle::MemberResult)>,
-    /// Every blocking hand-off of `roundtrip::HANDOFF_GROUP` in the list:
-    /// run them interleaved in slices; the later ones find their results
-    /// in `handoff_done`.
-    handoff_interleave: bool,
-    handoff_done: Vec<(Transport, roundtrip::RoundTripResult)>,
+    /// With every blocking hand-off of `roundtrip::HANDOFF_GROUP` in the
+    /// list: those, and the pinned ones of the list that this machine's
+    /// CPUs allow, each with its CPUs, run interleaved in slices; the
+    /// later ones find their results (by case id) in `handoff_done`.
+    handoff_group: Vec<(BenchCase, Option<roundtrip::CpuPair>)>,
+    handoff_done: Vec<(String, roundtrip::RoundTripResult)>,
+    /// The CPUs the bench may run on, where the pinned cases pick theirs.
+    allowed_cpus: Vec<usize>,
 }
 
 impl<'a> CaseRun<'a> {
@@ -798,6 +916,7 @@ impl<'a> CaseRun<'a> {
         cases: &[BenchCase],
     ) -> Self {
         static RUN: AtomicU64 = AtomicU64::new(0);
+        let allowed_cpus = proc::allowed_cpus();
         CaseRun {
             opts,
             peer_exe,
@@ -809,12 +928,9 @@ impl<'a> CaseRun<'a> {
             cycle_fifo: None,
             interleaved: interleaved_cycle_cases(cases),
             cycle_done: Vec::new(),
-            handoff_interleave: roundtrip::HANDOFF_GROUP
-                .iter()
-                .all(|&(transport, payload)| {
-                    cases.contains(&BenchCase::RoundTrip { transport, payload })
-                }),
+            handoff_group: roundtrip::handoff_group(cases, &allowed_cpus),
             handoff_done: Vec::new(),
+            allowed_cpus,
         }
     }
 
@@ -864,84 +980,152 @@ impl<'a> CaseRun<'a> {
             spin_ns: opts.spin_ns,
             peer_exe: self.peer_exe,
             tag: &tag,
+            pin: None,
         };
         let r = self.round_trip_result(&plan)?;
+        self.push_round_trip(case, payload, r, None)
+    }
+
+    /// Case 1, a blocking hand-off with both ends pinned to the CPUs of
+    /// `placement`; skipped with a note where only one CPU is allowed
+    /// for two.
+    fn pinned_round_trip(
+        &mut self,
+        index: usize,
+        transport: Transport,
+        payload: Payload,
+        placement: Placement,
+    ) -> Result<(), BenchError> {
+        let case = BenchCase::PinnedRoundTrip {
+            transport,
+            payload,
+            placement,
+        };
+        let id = case.id();
+        let opts = self.opts;
+        let Some(pin) = roundtrip::cpu_pair(placement, &self.allowed_cpus) else {
+            let note = format!(
+                "the cross-core cases were skipped: this process may run on CPU {:?} only (sched_getaffinity)",
+                self.allowed_cpus
+            );
+            if !self.notes.contains(&note) {
+                self.notes.push(note);
+            }
+            self.pb.inc(opts.progress_units(&case));
+            return Ok(());
+        };
+        let tag = format!("bench{}-{}-{index}", std::process::id(), self.run_no);
+        let plan = roundtrip::RoundTripPlan {
+            case: &id,
+            transport,
+            payload,
+            samples: opts.samples,
+            warmup: opts.warmup(),
+            spin_ns: opts.spin_ns,
+            peer_exe: self.peer_exe,
+            tag: &tag,
+            pin: Some(pin),
+        };
+        let mut r = self.round_trip_result(&plan)?;
+        r.detail = format!(
+            "{}; {}: the bench's thread pinned to CPU {}, the peer to CPU {} (seen on CPUs {:?} and {:?})",
+            r.detail,
+            placement.label(),
+            pin.bench,
+            pin.peer,
+            r.bench_cpus,
+            r.peer_cpus
+        );
+        let pinned = PinnedCpus {
+            placement,
+            bench_cpu: pin.bench,
+            peer_cpu: pin.peer,
+            bench_ran_on: r.bench_cpus.clone(),
+            peer_ran_on: r.peer_cpus.clone(),
+        };
+        self.push_round_trip(case, payload, r, Some(pinned))
+    }
+
+    /// The row of round trip `case` from its result `r`, which must hold
+    /// exactly the samples asked for.
+    fn push_round_trip(
+        &mut self,
+        case: BenchCase,
+        payload: Payload,
+        r: roundtrip::RoundTripResult,
+        pinned: Option<PinnedCpus>,
+    ) -> Result<(), BenchError> {
+        let id = case.id();
         let count = r.hist.len();
-        if count != opts.samples {
+        if count != self.opts.samples {
             return Err(BenchError::Case {
                 case: id,
-                detail: format!("{count} samples recorded, {} asked for", opts.samples),
+                detail: format!("{count} samples recorded, {} asked for", self.opts.samples),
             });
         }
+        let mut row = row(
+            case.name(),
+            id,
+            payload.bytes(),
+            CaseKind::Roundtrip,
+            &r.hist,
+            Costs {
+                bench_s: Some(r.cpu_bench_s),
+                peer_s: Some(r.cpu_peer_s),
+                wall_s: r.wall_s,
+            },
+            r.detail,
+        );
+        row.slices = r.slices;
+        row.pinned = pinned;
         self.measured.push(Measured {
-            row: row(
-                case.name(),
-                id,
-                payload.bytes(),
-                CaseKind::Roundtrip,
-                &r.hist,
-                Costs {
-                    bench_s: Some(r.cpu_bench_s),
-                    peer_s: Some(r.cpu_peer_s),
-                    wall_s: r.wall_s,
-                },
-                r.detail,
-            ),
+            row,
             hist: r.hist,
             stack_role: None,
         });
         Ok(())
     }
 
-    /// The result of round trip `plan`: run alone, or, for a blocking
-    /// hand-off, kept from (or run now with) the interleaved slices of the
-    /// whole hand-off group.
+    /// The result of round trip `plan`: run alone, or, for a member of the
+    /// hand-off group, kept from (or run now with) the interleaved slices
+    /// of the whole group.
     fn round_trip_result(
         &mut self,
         plan: &roundtrip::RoundTripPlan<'_>,
     ) -> Result<roundtrip::RoundTripResult, BenchError> {
-        let in_group = roundtrip::HANDOFF_GROUP
-            .iter()
-            .any(|&(t, p)| t == plan.transport && p == plan.payload);
-        if !(self.handoff_interleave && in_group) {
+        let ids: Vec<String> = self.handoff_group.iter().map(|(c, _)| c.id()).collect();
+        if !ids.iter().any(|id| id == plan.case) {
             return roundtrip::run(plan, self.pb);
         }
-        if let Some(k) = self
-            .handoff_done
-            .iter()
-            .position(|(t, _)| *t == plan.transport)
-        {
+        if let Some(k) = self.handoff_done.iter().position(|(id, _)| id == plan.case) {
             return Ok(self.handoff_done.swap_remove(k).1);
         }
-        let ids: Vec<String> = roundtrip::HANDOFF_GROUP
-            .iter()
-            .map(|&(transport, payload)| BenchCase::RoundTrip { transport, payload }.id())
-            .collect();
         let tags: Vec<String> = ids.iter().map(|id| format!("{}-{id}", plan.tag)).collect();
-        let plans: Vec<roundtrip::RoundTripPlan<'_>> = roundtrip::HANDOFF_GROUP
+        let plans: Vec<roundtrip::RoundTripPlan<'_>> = self
+            .handoff_group
             .iter()
             .zip(ids.iter().zip(&tags))
-            .map(
-                |(&(transport, payload), (id, tag))| roundtrip::RoundTripPlan {
+            .map(|((case, pin), (id, tag))| {
+                let (transport, payload) = roundtrip::handoff_of(case);
+                roundtrip::RoundTripPlan {
                     case: id,
                     transport,
                     payload,
                     tag,
+                    pin: *pin,
                     ..*plan
-                },
-            )
+                }
+            })
             .collect();
         let slices = if self.opts.quick { 5 } else { 10 };
         let mut results = roundtrip::run_interleaved(&plans, slices, self.pb)?;
-        let mine = results.remove(
-            plans
-                .iter()
-                .position(|p| p.transport == plan.transport)
-                .expect("the plan is in its group"),
-        );
-        let others = plans.iter().filter(|p| p.transport != plan.transport);
+        let mine = ids
+            .iter()
+            .position(|id| id == plan.case)
+            .expect("the plan is in its group");
+        let mine = results.remove(mine);
         self.handoff_done
-            .extend(others.map(|p| p.transport).zip(results));
+            .extend(ids.into_iter().filter(|id| id != plan.case).zip(results));
         Ok(mine)
     }
 

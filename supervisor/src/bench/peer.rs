@@ -3,7 +3,9 @@
 //!
 //! It is started by the bench only; its command line is an internal
 //! protocol. It reports on standard output as `key=value` lines:
-//! `cpu_s=` (CPU time of the recorded part), and for cycles `fifo=`,
+//! `cpu_s=` (CPU time of the recorded part), with `--cpu N` two `cpu=`
+//! lines (the CPU it ran on at its start and at its end, `sched_getcpu`),
+//! and for cycles `fifo=`,
 //! `mlock=`, `count=` and one `hist=<value>:<count>` per recorded
 //! histogram value, from which the bench rebuilds the histogram exactly.
 //! Warnings go to standard error. Exit status 0 means every message was
@@ -24,7 +26,7 @@ use super::payload::{
     check_body, check_state, fill_body, kind, make_state, read_header, read_state_header, set_kind,
     stamp, word_buffer, BenchFrame, FRAME_WORDS,
 };
-use super::proc::process_cpu_s;
+use super::proc::{current_cpu, pin_thread, process_cpu_s};
 use super::sock::{
     as_bytes, as_bytes_mut, efd_read, efd_write, recv_msg, send_msg, set_recv_timeout, SockKind,
 };
@@ -100,6 +102,9 @@ enum Mode {
         /// Socket type of `--fd`.
         #[arg(long)]
         sock: Option<String>,
+        /// Pin the process to this CPU before anything else.
+        #[arg(long)]
+        cpu: Option<usize>,
     },
     /// Run a 1 kHz-style cycle and record its wake-up latency.
     Cycle {
@@ -131,14 +136,24 @@ pub fn peer_main() -> ExitCode {
             fd,
             fd2,
             sock,
+            cpu,
         } => {
+            let pinned = match cpu.map(pinned_at) {
+                Some(Err(e)) => return fail(&e),
+                Some(Ok(c)) => Some(c),
+                None => None,
+            };
             let strategy = match strategy {
                 StrategyArg::Spin => WaitStrategy::Spin,
                 StrategyArg::Block => WaitStrategy::Block,
                 StrategyArg::SpinThenBlock => WaitStrategy::SpinThenBlock { spin_ns },
                 StrategyArg::YieldThenBlock => WaitStrategy::YieldThenBlock { yield_ns: spin_ns },
             };
-            roundtrip(transport, payload, strategy, tx, rx, fd, fd2, sock)
+            let r = roundtrip(transport, payload, strategy, tx, rx, fd, fd2, sock);
+            if let (Ok(()), Some(start)) = (&r, pinned) {
+                report_cpus(start);
+            }
+            r
         }
         Mode::Cycle {
             kind,
@@ -150,10 +165,28 @@ pub fn peer_main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("bench-peer: {e}");
-            ExitCode::FAILURE
-        }
+        Err(e) => fail(&e),
+    }
+}
+
+fn fail(e: &str) -> ExitCode {
+    eprintln!("bench-peer: {e}");
+    ExitCode::FAILURE
+}
+
+/// Pins the process to `cpu` (its only thread so far; the threads it makes
+/// later inherit it) and returns the CPU it then runs on.
+fn pinned_at(cpu: usize) -> Result<usize, String> {
+    pin_thread(cpu).map_err(|e| format!("cannot pin to CPU {cpu} (--cpu): {e}"))?;
+    current_cpu().ok_or_else(|| "sched_getcpu failed".to_owned())
+}
+
+/// The CPUs the pinned peer ran on, at its start and now, for the bench
+/// to check and report.
+fn report_cpus(start: usize) {
+    println!("cpu={start}");
+    if let Some(end) = current_cpu() {
+        println!("cpu={end}");
     }
 }
 

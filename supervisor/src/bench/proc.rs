@@ -240,3 +240,85 @@ impl Peer {
         })
     }
 }
+
+/// The CPUs the calling thread may run on (`sched_getaffinity`), in
+/// ascending order; empty if the kernel does not say.
+pub fn allowed_cpus() -> Vec<usize> {
+    match thread_affinity() {
+        // SAFETY: CPU_ISSET reads the set only, below CPU_SETSIZE.
+        Ok(set) => (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+            .collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// The CPU the calling thread runs on now (`sched_getcpu`).
+pub fn current_cpu() -> Option<usize> {
+    // SAFETY: sched_getcpu takes no argument.
+    usize::try_from(unsafe { libc::sched_getcpu() }).ok()
+}
+
+fn thread_affinity() -> std::io::Result<libc::cpu_set_t> {
+    // SAFETY: an all-zero cpu_set_t is the empty set; the kernel writes at
+    // most its size.
+    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+    // SAFETY: `set` is writable and its size is passed.
+    let rc = unsafe { libc::sched_getaffinity(0, core::mem::size_of_val(&set), &mut set) };
+    if rc == 0 {
+        Ok(set)
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+fn set_thread_affinity(set: &libc::cpu_set_t) -> std::io::Result<()> {
+    // SAFETY: `set` is a valid cpu_set_t of the size passed.
+    let rc = unsafe { libc::sched_setaffinity(0, core::mem::size_of_val(set), set) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// Pins the calling thread to `cpu` for good (the peer, at its start;
+/// every thread it creates later inherits it).
+pub fn pin_thread(cpu: usize) -> std::io::Result<()> {
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return Err(std::io::Error::other(format!(
+            "CPU {cpu} is beyond CPU_SETSIZE"
+        )));
+    }
+    // SAFETY: an all-zero cpu_set_t is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+    // SAFETY: `cpu` is below CPU_SETSIZE, checked above.
+    unsafe { libc::CPU_SET(cpu, &mut set) };
+    set_thread_affinity(&set)
+}
+
+/// The calling thread pinned to one CPU until this is dropped, which
+/// gives it back the CPUs it had (the bench's thread, for one pinned
+/// round trip; the cases after it run where the kernel puts them).
+pub struct ThreadPin {
+    previous: libc::cpu_set_t,
+}
+
+impl ThreadPin {
+    /// Pins the calling thread to `cpu`.
+    pub fn to(cpu: usize) -> std::io::Result<ThreadPin> {
+        let previous = thread_affinity()?;
+        pin_thread(cpu)?;
+        Ok(ThreadPin { previous })
+    }
+}
+
+impl Drop for ThreadPin {
+    fn drop(&mut self) {
+        if let Err(e) = set_thread_affinity(&self.previous) {
+            eprintln!(
+                "supervisor bench: the bench thread stays pinned ({e}); later cases run on one CPU"
+            );
+        }
+    }
+}

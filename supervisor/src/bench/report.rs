@@ -12,7 +12,11 @@
 //!   `<row>_p99_over_bare_p99` for each wake-up row (≤ 1.5), and
 //!   `stack_lockstep_wall_p50_over_simulate_p50`, the 21 s experiment's
 //!   lockstep run over its in-process simulation, whole-process wall times
-//!   (≤ 2.5).
+//!   (≤ 2.5);
+//! - `iceoryx2_block_state_over_eventfd_p50`, `…_p99`: the futex hand-off
+//!   of the state over the eventfd floor, medians of the interleaved
+//!   slices (targets ≤ 1.5 and ≤ 2), and the same with both ends pinned,
+//!   suffixed `_same_core` and `_cross_core`.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -23,8 +27,8 @@ use hand_bus::{apply_rt, RtConfig};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    BenchError, BenchOptions, BenchReport, CaseKind, CaseRow, Measured, Payload, StackRole,
-    Transport,
+    BenchCase, BenchError, BenchOptions, BenchReport, CaseKind, CaseRow, Measured, Payload,
+    Placement, StackRole, Transport,
 };
 use crate::histogram::write_hgrm;
 use crate::plot::plot_percentiles;
@@ -34,6 +38,11 @@ use crate::plot::plot_percentiles;
 pub struct MachineInfo {
     /// Online CPUs.
     pub cores: usize,
+    /// The CPUs the bench may run on (`sched_getaffinity`), where the
+    /// pinned round trips take theirs: the first for same-core, the first
+    /// two for cross-core.
+    #[serde(default)]
+    pub allowed_cpus: Vec<usize>,
     /// Kernel release (`uname -r`).
     pub kernel: String,
     /// Kernel build (`uname -v`; says PREEMPT_RT or PREEMPT_DYNAMIC).
@@ -121,6 +130,7 @@ impl MachineInfo {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         MachineInfo {
             cores,
+            allowed_cpus: super::proc::allowed_cpus(),
             kernel: field(&u.release),
             kernel_version: field(&u.version),
             rt_granted,
@@ -428,6 +438,67 @@ impl Comparisons {
         );
     }
 
+    /// The futex hand-off against the eventfd floor, unpinned, on one
+    /// core and across two, p50 and p99 of the slice medians (the whole
+    /// run's where a case did not run in slices).
+    fn handoffs(&mut self, measured: &[Measured]) {
+        for placement in [None, Some(Placement::SameCore), Some(Placement::CrossCore)] {
+            let case = |transport, payload| match placement {
+                None => BenchCase::RoundTrip { transport, payload },
+                Some(placement) => BenchCase::PinnedRoundTrip {
+                    transport,
+                    payload,
+                    placement,
+                },
+            };
+            let block = case(Transport::IoxBlock, Payload::State);
+            let floor = case(Transport::Eventfd, Payload::Empty);
+            let medians = |r: &CaseRow| {
+                r.slices
+                    .map_or((r.p50_ns, r.p99_ns), |m| (m.p50_ns, m.p99_ns))
+            };
+            let rows = (
+                find(measured, block.name(), Payload::State.bytes()),
+                find(measured, floor.name(), 0),
+            );
+            let (suffix, placed) = match placement {
+                None => (String::new(), "unpinned".to_owned()),
+                Some(p) => (
+                    format!("_{}", snake(p.label())),
+                    format!(
+                        "both ends pinned {}",
+                        match p {
+                            Placement::SameCore =>
+                                "to one CPU (a wake-up without an inter-processor interrupt)",
+                            Placement::CrossCore =>
+                                "to two CPUs (every wake-up an inter-processor interrupt)",
+                        }
+                    ),
+                ),
+            };
+            for (pct, limit) in [("p50", 1.5), ("p99", 2.0)] {
+                let key = format!("iceoryx2_block_state_over_eventfd_{pct}{suffix}");
+                if let (Some(b), Some(f)) = rows {
+                    let ((b50, b99), (f50, f99)) = (medians(b), medians(f));
+                    if pct == "p50" {
+                        self.put(&key, b50, f50);
+                    } else {
+                        self.put(&key, b99, f99);
+                    }
+                }
+                self.target(
+                    format!(
+                        "{} {pct} / {} {pct}, {placed} (the futex hand-off over the blocking wake-up floor, slice medians)",
+                        block.id(),
+                        floor.id()
+                    ),
+                    key,
+                    limit,
+                );
+            }
+        }
+    }
+
     /// The ratios, and each target met, missed or not measured.
     fn checked(self) -> (BTreeMap<String, f64>, Vec<TargetCheck>) {
         let ratios = self.ratios;
@@ -462,6 +533,8 @@ pub(super) fn assemble(
     comparisons.stack(measured, &mut notes);
     comparisons.stack_slices(measured);
     comparisons.lockstep(measured);
+    comparisons.handoffs(measured);
+    placement_note(measured, &mut notes);
     let (ratios, targets) = comparisons.checked();
     BenchReport {
         machine,
@@ -470,6 +543,22 @@ pub(super) fn assemble(
         targets,
         notes,
     }
+}
+
+/// Where the round trips ran, when some ran pinned: which ones, and why
+/// the spinning pairs are not among them.
+fn placement_note(measured: &[Measured], notes: &mut Vec<String>) {
+    if !measured.iter().any(|m| m.row.pinned.is_some()) {
+        return;
+    }
+    notes.push(
+        "The `-same-core` and `-cross-core` rows are the blocking hand-offs with the bench's thread and its \
+         peer pinned (sched_setaffinity) to one CPU, or to two (the first two the bench may use), in the same \
+         interleaved slices as the unpinned ones; every other round trip runs where the kernel puts it. The \
+         spinning cases are not pinned (iceoryx2-plain-spin pins its two threads to CPUs 0 and 1, cross core): \
+         two spinners at SCHED_FIFO on one core never yield, so a spinning pair only ever runs pinned cross core."
+            .to_owned(),
+    );
 }
 
 fn io_err(what: String) -> impl FnOnce(std::io::Error) -> BenchError {

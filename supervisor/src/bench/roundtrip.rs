@@ -27,12 +27,12 @@ use super::payload::{
     check_body, check_header, check_state, fill_body, kind, make_state, stamp, touch_body,
     word_buffer, BenchFrame, CHECK_EVERY, FRAME_WORDS,
 };
-use super::proc::{thread_cpu_s, Peer, PeerOutput};
+use super::proc::{current_cpu, thread_cpu_s, Peer, PeerOutput, ThreadPin};
 use super::sock::{
     as_bytes, as_bytes_mut, efd_read, efd_write, eventfd, pair_for, recv_msg, send_msg,
     set_recv_timeout, SockKind,
 };
-use super::{BenchError, Payload, Transport};
+use super::{BenchCase, BenchError, Payload, Placement, SliceMedians, Transport};
 use crate::histogram::LatencyRecorder;
 
 /// How long the bench waits for one echo before it calls the case failed.
@@ -48,6 +48,22 @@ pub(super) struct RoundTripResult {
     pub cpu_peer_s: f64,
     pub wall_s: f64,
     pub detail: String,
+    /// The CPUs the bench's thread ran on (pinned cases only; `sched_getcpu`
+    /// at the end of each run), ascending.
+    pub bench_cpus: Vec<usize>,
+    /// The CPUs the peer reported it ran on (pinned cases only).
+    pub peer_cpus: Vec<usize>,
+    /// Run in slices: the medians of the slices' p50 and p99.
+    pub slices: Option<SliceMedians>,
+}
+
+/// Where the two ends of a pinned round trip run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct CpuPair {
+    /// The bench's measuring thread.
+    pub bench: usize,
+    /// The peer process (`bench-peer --cpu`).
+    pub peer: usize,
 }
 
 /// Everything a round-trip case needs to know.
@@ -61,6 +77,8 @@ pub(super) struct RoundTripPlan<'a> {
     pub peer_exe: &'a Path,
     /// Unique within the machine: names the iceoryx2 services.
     pub tag: &'a str,
+    /// Both ends pinned, or `None`: wherever the kernel puts them.
+    pub pin: Option<CpuPair>,
 }
 
 /// The bench's end of a ping-pong.
@@ -73,18 +91,45 @@ trait PingSide {
     fn verify(&mut self, seq: u64, kind: u64) -> Result<(), String>;
 }
 
-/// Runs one round-trip case.
+/// Runs one round-trip case; a pinned one with the bench's thread on its
+/// CPU for the run (given back its CPUs after) and the peer told its own.
 pub(super) fn run(
     plan: &RoundTripPlan<'_>,
     pb: &ProgressBar,
 ) -> Result<RoundTripResult, BenchError> {
-    let args = vec![
+    let Some(pin) = plan.pin else {
+        return run_placed(plan, Vec::new(), pb);
+    };
+    let guard = ThreadPin::to(pin.bench).map_err(|e| {
+        io_error(
+            plan,
+            &format!("pinning the bench thread to CPU {}", pin.bench),
+            e,
+        )
+    })?;
+    let r = run_placed(plan, vec!["--cpu".to_owned(), pin.peer.to_string()], pb);
+    let bench_cpu = current_cpu();
+    drop(guard);
+    let mut r = r?;
+    r.bench_cpus = bench_cpu.into_iter().collect();
+    Ok(r)
+}
+
+/// Runs one round-trip case, the peer started with `placement` added to
+/// its arguments.
+fn run_placed(
+    plan: &RoundTripPlan<'_>,
+    placement: Vec<String>,
+    pb: &ProgressBar,
+) -> Result<RoundTripResult, BenchError> {
+    let mut args = vec![
         "roundtrip".to_owned(),
         "--transport".to_owned(),
         plan.transport.peer_arg().to_owned(),
         "--payload".to_owned(),
         plan.payload.label().to_owned(),
     ];
+    args.extend(placement);
     match (plan.transport, plan.payload) {
         (Transport::Eventfd, _) => run_eventfd(plan, args, pb),
         (Transport::Uds, _) => run_uds(plan, args, pb),
@@ -282,6 +327,64 @@ pub(super) const HANDOFF_GROUP: [(Transport, Payload); 3] = [
     (Transport::Eventfd, Payload::Empty),
 ];
 
+/// The CPUs of `placement` from the CPUs the bench may run on: the first
+/// allowed for both ends on one core; the first two for two cores (`None`
+/// with fewer than two: the case is skipped).
+pub(super) fn cpu_pair(placement: Placement, allowed: &[usize]) -> Option<CpuPair> {
+    match (placement, allowed) {
+        (Placement::SameCore, [cpu, ..]) => Some(CpuPair {
+            bench: *cpu,
+            peer: *cpu,
+        }),
+        (Placement::CrossCore, [bench, peer, ..]) => Some(CpuPair {
+            bench: *bench,
+            peer: *peer,
+        }),
+        _ => None,
+    }
+}
+
+/// The cases of `cases` run interleaved as one group, each with its CPUs:
+/// when every blocking hand-off of [`HANDOFF_GROUP`] is there, those
+/// unpinned, then the pinned ones of `cases` that `allowed` has the CPUs
+/// for; else none.
+pub(super) fn handoff_group(
+    cases: &[BenchCase],
+    allowed: &[usize],
+) -> Vec<(BenchCase, Option<CpuPair>)> {
+    let unpinned =
+        HANDOFF_GROUP.map(|(transport, payload)| BenchCase::RoundTrip { transport, payload });
+    if !unpinned.iter().all(|c| cases.contains(c)) {
+        return Vec::new();
+    }
+    let pinned = cases.iter().filter_map(|&c| match c {
+        BenchCase::PinnedRoundTrip {
+            transport,
+            payload,
+            placement,
+        } if HANDOFF_GROUP.contains(&(transport, payload)) => {
+            cpu_pair(placement, allowed).map(|pin| (c, Some(pin)))
+        }
+        _ => None,
+    });
+    unpinned
+        .into_iter()
+        .map(|c| (c, None))
+        .chain(pinned)
+        .collect()
+}
+
+/// The transport and payload of a hand-off group member.
+pub(super) fn handoff_of(case: &BenchCase) -> (Transport, Payload) {
+    match *case {
+        BenchCase::RoundTrip { transport, payload }
+        | BenchCase::PinnedRoundTrip {
+            transport, payload, ..
+        } => (transport, payload),
+        _ => unreachable!("the hand-off group holds round trips only"),
+    }
+}
+
 /// Runs `plans` in `slices` rounds, each round one slice of every plan in
 /// turn (a fresh peer per slice, each with the plan's warm-up), so that
 /// the cases see the same machine; merges each plan's slices and adds the
@@ -321,6 +424,8 @@ pub(super) fn run_interleaved(
                     m.cpu_bench_s += r.cpu_bench_s;
                     m.cpu_peer_s += r.cpu_peer_s;
                     m.wall_s += r.wall_s;
+                    m.bench_cpus = union(m.bench_cpus, r.bench_cpus);
+                    m.peer_cpus = union(m.peer_cpus, r.peer_cpus);
                     m
                 }
             });
@@ -331,12 +436,16 @@ pub(super) fn run_interleaved(
         .zip(figures)
         .map(|(m, (p50, p99))| {
             let mut m = m.expect("every plan ran at least one slice");
+            let (p50, p99) = (median(p50), median(p99));
             m.detail = format!(
-                "{}; {slices} slices interleaved with the other blocking hand-offs, slice medians p50 {:.2} µs, p99 {:.2} µs",
+                "{}; {slices} slices interleaved with the other blocking hand-offs, slice medians p50 {p50:.2} µs, p99 {p99:.2} µs",
                 m.detail,
-                median(p50),
-                median(p99)
             );
+            m.slices = Some(SliceMedians {
+                slices,
+                p50_ns: (p50 * 1e3).round() as u64,
+                p99_ns: (p99 * 1e3).round() as u64,
+            });
             m
         })
         .collect())
@@ -353,16 +462,31 @@ pub(super) fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+/// The CPUs of `a` and `b`, ascending, each once.
+fn union(mut a: Vec<usize>, b: Vec<usize>) -> Vec<usize> {
+    a.extend(b);
+    a.sort_unstable();
+    a.dedup();
+    a
+}
+
 fn result(
     (hist, cpu_bench_s, wall_s, out): (Histogram<u64>, f64, f64, PeerOutput),
     detail: String,
 ) -> RoundTripResult {
+    let peer_cpus = union(
+        Vec::new(),
+        out.values("cpu").filter_map(|v| v.parse().ok()).collect(),
+    );
     RoundTripResult {
         hist,
         cpu_bench_s,
         wall_s,
         cpu_peer_s: out.cpu_s,
         detail,
+        bench_cpus: Vec::new(),
+        peer_cpus,
+        slices: None,
     }
 }
 
@@ -707,5 +831,72 @@ impl Watchdog {
     fn stop(self) {
         self.done.store(true, Ordering::Relaxed);
         let _ = self.thread.join();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_core_takes_the_first_allowed_cpu_for_both_ends() {
+        assert_eq!(
+            cpu_pair(Placement::SameCore, &[3, 5]),
+            Some(CpuPair { bench: 3, peer: 3 })
+        );
+        assert_eq!(
+            cpu_pair(Placement::SameCore, &[7]),
+            Some(CpuPair { bench: 7, peer: 7 })
+        );
+        assert_eq!(cpu_pair(Placement::SameCore, &[]), None);
+    }
+
+    #[test]
+    fn cross_core_takes_the_first_two_and_needs_them() {
+        assert_eq!(
+            cpu_pair(Placement::CrossCore, &[3, 5, 6]),
+            Some(CpuPair { bench: 3, peer: 5 })
+        );
+        assert_eq!(cpu_pair(Placement::CrossCore, &[3]), None);
+    }
+
+    #[test]
+    fn the_group_holds_the_unpinned_hand_offs_then_the_pinned_ones_it_can_place() {
+        let all = BenchCase::all();
+        let ids = |g: &[(BenchCase, Option<CpuPair>)]| -> Vec<String> {
+            g.iter().map(|(c, _)| c.id()).collect()
+        };
+        let two = handoff_group(&all, &[0, 1]);
+        assert_eq!(
+            ids(&two),
+            [
+                "iceoryx2-block-state",
+                "iceoryx2-block-event-state",
+                "eventfd",
+                "iceoryx2-block-state-same-core",
+                "iceoryx2-block-event-state-same-core",
+                "eventfd-same-core",
+                "iceoryx2-block-state-cross-core",
+                "iceoryx2-block-event-state-cross-core",
+                "eventfd-cross-core",
+            ]
+        );
+        assert!(two[..3].iter().all(|(_, pin)| pin.is_none()));
+        assert_eq!(two[3].1, Some(CpuPair { bench: 0, peer: 0 }));
+        assert_eq!(two[8].1, Some(CpuPair { bench: 0, peer: 1 }));
+
+        let one = handoff_group(&all, &[1]);
+        assert_eq!(ids(&one).len(), 6);
+        assert!(one.iter().all(|(c, _)| !c.id().ends_with("cross-core")));
+
+        let without_floor: Vec<BenchCase> =
+            all.into_iter().filter(|c| c.id() != "eventfd").collect();
+        assert!(handoff_group(&without_floor, &[0, 1]).is_empty());
+    }
+
+    #[test]
+    fn union_sorts_and_keeps_each_cpu_once() {
+        assert_eq!(union(vec![3, 1], vec![1, 2, 3]), [1, 2, 3]);
+        assert!(union(Vec::new(), Vec::new()).is_empty());
     }
 }
