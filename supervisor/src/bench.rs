@@ -19,6 +19,11 @@
 //!    Unix domain socket (seqpacket, or stream for the frame where the
 //!    kernel's datagram limit forbids it); and the floor of a blocking
 //!    cross-process wake-up, an eventfd ping-pong with no payload.
+//!    The blocking hand-offs (`roundtrip::HANDOFF_GROUP`) run in
+//!    interleaved slices, unpinned and, as
+//!    [`BenchCase::PinnedRoundTrip`], with both ends pinned to one CPU
+//!    and to two ([`Placement`]): a wake-up without and with an
+//!    inter-processor interrupt.
 //!    The eventfds and socket ends are created here and inherited by the
 //!    peer (close-on-exec cleared in the child only, see `proc`), which is
 //!    simpler than passing them over a socket and needs no shared mapping.

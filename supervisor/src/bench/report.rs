@@ -458,37 +458,19 @@ impl Comparisons {
                     .map_or((r.p50_ns, r.p99_ns), |m| (m.p50_ns, m.p99_ns))
             };
             let rows = (
-                find(measured, block.name(), Payload::State.bytes()),
-                find(measured, floor.name(), 0),
+                find(measured, block.name(), Payload::State.bytes()).map(medians),
+                find(measured, floor.name(), 0).map(medians),
             );
-            let (suffix, placed) = match placement {
-                None => (String::new(), "unpinned".to_owned()),
-                Some(p) => (
-                    format!("_{}", snake(p.label())),
-                    format!(
-                        "both ends pinned {}",
-                        match p {
-                            Placement::SameCore =>
-                                "to one CPU (a wake-up without an inter-processor interrupt)",
-                            Placement::CrossCore =>
-                                "to two CPUs (every wake-up an inter-processor interrupt)",
-                        }
-                    ),
-                ),
-            };
+            let (suffix, placed) = placement_words(placement);
             for (pct, limit) in [("p50", 1.5), ("p99", 2.0)] {
                 let key = format!("iceoryx2_block_state_over_eventfd_{pct}{suffix}");
-                if let (Some(b), Some(f)) = rows {
-                    let ((b50, b99), (f50, f99)) = (medians(b), medians(f));
-                    if pct == "p50" {
-                        self.put(&key, b50, f50);
-                    } else {
-                        self.put(&key, b99, f99);
-                    }
+                if let (Some((b50, b99)), Some((f50, f99))) = rows {
+                    let (b, f) = if pct == "p50" { (b50, f50) } else { (b99, f99) };
+                    self.put(&key, b, f);
                 }
                 self.target(
                     format!(
-                        "{} {pct} / {} {pct}, {placed} (the futex hand-off over the blocking wake-up floor, slice medians)",
+                        "{} {pct} / {} {pct}, {placed} (the futex hand-off over the blocking wake-up floor; slice medians)",
                         block.id(),
                         floor.id()
                     ),
@@ -545,6 +527,25 @@ pub(super) fn assemble(
     }
 }
 
+/// The ratio key's suffix and the words for `placement` (`None`:
+/// unpinned).
+fn placement_words(placement: Option<Placement>) -> (String, &'static str) {
+    match placement {
+        None => (String::new(), "unpinned"),
+        Some(p) => (
+            format!("_{}", snake(p.label())),
+            match p {
+                Placement::SameCore => {
+                    "both ends on one CPU: a wake-up without an inter-processor interrupt"
+                }
+                Placement::CrossCore => {
+                    "both ends on two CPUs: an inter-processor interrupt per wake-up"
+                }
+            },
+        ),
+    }
+}
+
 /// Where the round trips ran, when some ran pinned: which ones, and why
 /// the spinning pairs are not among them.
 fn placement_note(measured: &[Measured], notes: &mut Vec<String>) {
@@ -555,8 +556,9 @@ fn placement_note(measured: &[Measured], notes: &mut Vec<String>) {
         "The `-same-core` and `-cross-core` rows are the blocking hand-offs with the bench's thread and its \
          peer pinned (sched_setaffinity) to one CPU, or to two (the first two the bench may use), in the same \
          interleaved slices as the unpinned ones; every other round trip runs where the kernel puts it. The \
-         spinning cases are not pinned (iceoryx2-plain-spin pins its two threads to CPUs 0 and 1, cross core): \
-         two spinners at SCHED_FIFO on one core never yield, so a spinning pair only ever runs pinned cross core."
+         spinning cases are never pinned to one core: two spinners at SCHED_FIFO on one core never yield. The \
+         hand_bus spinning cases run where the kernel puts them; iceoryx2-plain-spin pins its two threads \
+         cross core, to CPUs 0 and 1."
             .to_owned(),
     );
 }
