@@ -204,8 +204,56 @@ fn quick_bench_writes_a_consistent_report() {
 
     assert_ratios(&json, cyclictest_ran);
     assert_handoff_ratios(&json, &out, allowed.len() >= 2);
+    assert_spinning_interleaved_cross_core(&json, &allowed);
     assert_cycle_slices(cases, cyclictest_ran);
     assert_readable_report(&out);
+}
+
+/// The spinning state and frame round trips and their plain iceoryx2
+/// floor ran in the same interleaved slices, the spinning pairs pinned to
+/// two CPUs where there are two; `hand_bus`'s overhead is the ratio of the
+/// slice medians.
+fn assert_spinning_interleaved_cross_core(json: &Value, allowed: &[usize]) {
+    let cases = json["cases"].as_array().unwrap();
+    let case = |id: &str| cases.iter().find(|c| c["id"] == id).unwrap();
+    for id in [
+        "iceoryx2-spin-state",
+        "iceoryx2-spin-frame",
+        "iceoryx2-plain-spin-state",
+    ] {
+        let c = case(id);
+        assert_eq!(u(&c["slices"], "slices"), 5, "{id}: {c}");
+        let detail = c["detail"].as_str().unwrap();
+        assert!(
+            detail.contains("5 slices interleaved with the other spinning round trips"),
+            "{id}: {detail}"
+        );
+    }
+    for id in [
+        "iceoryx2-spin-state",
+        "iceoryx2-spin-frame",
+        "iceoryx2-spin-then-block-state",
+        "iceoryx2-spin-then-block-frame",
+    ] {
+        let detail = case(id)["detail"].as_str().unwrap().to_owned();
+        if let [bench, peer, ..] = allowed {
+            let pinned = format!(
+                "the bench's thread pinned to CPU {bench}, the peer to CPU {peer} (a spinning pair runs cross-core only)"
+            );
+            assert!(detail.contains(&pinned), "{id}: {detail}");
+        } else {
+            assert!(!detail.contains("pinned to CPU"), "{id}: {detail}");
+        }
+    }
+    let p50 = |id: &str| u(&case(id)["slices"], "p50_ns") as f64;
+    let ratio = json["ratios"]["iceoryx2_spin_over_plain_p50_state"]
+        .as_f64()
+        .unwrap();
+    let expected = p50("iceoryx2-spin-state") / p50("iceoryx2-plain-spin-state");
+    assert!(
+        (ratio - expected).abs() < 1e-12,
+        "{ratio} against {expected}"
+    );
 }
 
 /// Every ratio the run could compute is there and positive.

@@ -213,6 +213,14 @@ impl Transport {
         }
     }
 
+    /// Whether the receiver polls the buffer before it blocks (if at all).
+    pub fn spins(self) -> bool {
+        matches!(
+            self,
+            Transport::IoxSpin | Transport::IoxSpinThenBlock | Transport::IoxYieldThenBlock
+        )
+    }
+
     fn peer_arg(self) -> &'static str {
         match self {
             Transport::IoxSpin
@@ -840,6 +848,46 @@ pub fn run_bench_with(
     Ok(report)
 }
 
+/// `detail`, and where the round trip ran when it was pinned.
+fn pinned_detail(detail: String, pin: Option<roundtrip::CpuPair>) -> String {
+    match pin {
+        Some(p) => format!(
+            "{detail}; the bench's thread pinned to CPU {}, the peer to CPU {} (a spinning pair runs cross-core only)",
+            p.bench, p.peer
+        ),
+        None => detail,
+    }
+}
+
+/// `warmup + samples` round trips of the plain iceoryx2 floor (see
+/// `plain`), as a round-trip result.
+fn plain_result(
+    id: &str,
+    tag: &str,
+    samples: u64,
+    warmup: u64,
+    pb: &ProgressBar,
+) -> Result<roundtrip::RoundTripResult, BenchError> {
+    let r = plain::run(tag, samples, warmup).map_err(|detail| BenchError::Case {
+        case: id.to_owned(),
+        detail,
+    })?;
+    pb.inc(warmup + samples);
+    Ok(roundtrip::RoundTripResult {
+        hist: r.hist,
+        cpu_bench_s: r.cpu_bench_s,
+        cpu_peer_s: r.cpu_echo_s,
+        wall_s: r.wall_s,
+        detail: "iceoryx2 publish-subscribe as in its own example (service defaults, loan_uninit, \
+                 write_payload, send; receive polled), no hand_bus layer; both ends spin, in two \
+                 threads of the bench pinned to CPUs 0 and 1 (CPU s peer: the echo thread's)"
+            .into(),
+        bench_cpus: vec![0],
+        peer_cpus: vec![1],
+        slices: None,
+    })
+}
+
 /// The bench's progress bar, `stack_units` long for case 3 beside the
 /// units of `cases`.
 fn progress_bar(opts: &BenchOptions, cases: &[BenchCase], stack_units: u64) -> ProgressBar {
@@ -909,7 +957,27 @@ struct CaseRun<'a> {
     handoff_done: Vec<(String, roundtrip::RoundTripResult)>,
     /// The CPUs the bench may run on, where the pinned cases pick theirs.
     allowed_cpus: Vec<usize>,
+    /// Every case of [`SPIN_GROUP`] is in the list: they run interleaved
+    /// in slices, the later ones find their results in `spin_done`.
+    spin_group: bool,
+    spin_done: Vec<(String, roundtrip::RoundTripResult)>,
 }
+
+/// The spinning state and frame round trips and their floor, run
+/// interleaved in slices: their ratios compare the same moments of the
+/// machine (a 2-vCPU VM's spinning round trip moved between about 1.4 and
+/// 3 µs from one run to the next, whatever the sample).
+const SPIN_GROUP: [BenchCase; 3] = [
+    BenchCase::RoundTrip {
+        transport: Transport::IoxSpin,
+        payload: Payload::State,
+    },
+    BenchCase::RoundTrip {
+        transport: Transport::IoxSpin,
+        payload: Payload::Frame,
+    },
+    BenchCase::PlainSpin,
+];
 
 impl<'a> CaseRun<'a> {
     fn new(
@@ -936,6 +1004,8 @@ impl<'a> CaseRun<'a> {
             handoff_group: roundtrip::handoff_group(cases, &allowed_cpus),
             handoff_done: Vec::new(),
             allowed_cpus,
+            spin_group: SPIN_GROUP.iter().all(|c| cases.contains(c)),
+            spin_done: Vec::new(),
         }
     }
 
@@ -974,21 +1044,99 @@ impl<'a> CaseRun<'a> {
         } else {
             payload
         };
-        let opts = self.opts;
         let tag = format!("bench{}-{}-{index}", std::process::id(), self.run_no);
-        let plan = roundtrip::RoundTripPlan {
-            case: &id,
+        let r = if self.spin_group && SPIN_GROUP.contains(&case) {
+            self.spin_result(case, &tag)?
+        } else {
+            let pin = self.spin_pin(transport);
+            let plan = self.plan(&id, (transport, payload), &tag, pin);
+            let mut r = self.round_trip_result(&plan)?;
+            r.detail = pinned_detail(r.detail, pin);
+            r
+        };
+        self.push_round_trip(case, payload, r, None)
+    }
+
+    /// A spinning pair always runs cross-core, where there are two CPUs:
+    /// on one, the spinner holds the core its peer needs to answer (the
+    /// spin-then-block state case took 112 µs where the kernel had put
+    /// both ends on one core, 2.6 µs across two).
+    fn spin_pin(&self, transport: Transport) -> Option<roundtrip::CpuPair> {
+        transport
+            .spins()
+            .then(|| roundtrip::cpu_pair(Placement::CrossCore, &self.allowed_cpus))
+            .flatten()
+    }
+
+    /// The plan of round trip `id` with the run's samples and warm-up.
+    fn plan<'p>(
+        &self,
+        id: &'p str,
+        (transport, payload): (Transport, Payload),
+        tag: &'p str,
+        pin: Option<roundtrip::CpuPair>,
+    ) -> roundtrip::RoundTripPlan<'p>
+    where
+        'a: 'p,
+    {
+        roundtrip::RoundTripPlan {
+            case: id,
             transport,
             payload,
-            samples: opts.samples,
-            warmup: opts.warmup(),
-            spin_ns: opts.spin_ns,
+            samples: self.opts.samples,
+            warmup: self.opts.warmup(),
+            spin_ns: self.opts.spin_ns,
             peer_exe: self.peer_exe,
-            tag: &tag,
-            pin: None,
-        };
-        let r = self.round_trip_result(&plan)?;
-        self.push_round_trip(case, payload, r, None)
+            tag,
+            pin,
+        }
+    }
+
+    /// The result of `case` of [`SPIN_GROUP`]: kept from, or run now with,
+    /// the interleaved slices of the whole group.
+    fn spin_result(
+        &mut self,
+        case: BenchCase,
+        tag: &str,
+    ) -> Result<roundtrip::RoundTripResult, BenchError> {
+        let id = case.id();
+        if let Some(k) = self.spin_done.iter().position(|(i, _)| *i == id) {
+            return Ok(self.spin_done.swap_remove(k).1);
+        }
+        let ids = SPIN_GROUP.map(|c| c.id());
+        let members: Vec<(&str, u64)> = ids
+            .iter()
+            .map(|i| (i.as_str(), self.opts.samples))
+            .collect();
+        let pin = self.spin_pin(Transport::IoxSpin);
+        let warmup = self.opts.warmup();
+        let results = roundtrip::interleave(
+            &members,
+            self.segments(),
+            "the other spinning round trips",
+            |i, k, n| {
+                let slice_tag = format!("{tag}-{}-s{k}", ids[i]);
+                match SPIN_GROUP[i] {
+                    BenchCase::RoundTrip { transport, payload } => {
+                        let plan = roundtrip::RoundTripPlan {
+                            samples: n,
+                            ..self.plan(&ids[i], (transport, payload), &slice_tag, pin)
+                        };
+                        let mut r = roundtrip::run(&plan, self.pb)?;
+                        r.detail = pinned_detail(r.detail, pin);
+                        Ok(r)
+                    }
+                    _ => plain_result(&ids[i], &slice_tag, n, warmup, self.pb),
+                }
+            },
+        )?;
+        for (i, r) in ids.into_iter().zip(results) {
+            if i == id {
+                return Ok(r);
+            }
+            self.spin_done.push((i, r));
+        }
+        unreachable!("{id} is in the spin group")
     }
 
     /// Case 1, a blocking hand-off with both ends pinned to the CPUs of
@@ -1138,35 +1286,19 @@ impl<'a> CaseRun<'a> {
     /// case of the run (see `plain`).
     fn plain_spin(&mut self, index: usize) -> Result<(), BenchError> {
         let case = BenchCase::PlainSpin;
-        let opts = self.opts;
         let tag = format!("bench{}-{}-{index}", std::process::id(), self.run_no);
-        let r =
-            plain::run(&tag, opts.samples, opts.warmup()).map_err(|detail| BenchError::Case {
-                case: case.id(),
-                detail,
-            })?;
-        self.pb.inc(opts.progress_units(&case));
-        self.measured.push(Measured {
-            row: row(
-                case.name(),
-                case.id(),
-                STATE_BYTES,
-                CaseKind::Roundtrip,
-                &r.hist,
-                Costs {
-                    bench_s: Some(r.cpu_bench_s),
-                    peer_s: Some(r.cpu_echo_s),
-                    wall_s: r.wall_s,
-                },
-                "iceoryx2 publish-subscribe as in its own example (service defaults, loan_uninit, \
-                 write_payload, send; receive polled), no hand_bus layer; both ends spin, in two \
-                 threads of the bench pinned to CPUs 0 and 1 (CPU s peer: the echo thread's)"
-                    .into(),
-            ),
-            hist: r.hist,
-            stack_role: None,
-        });
-        Ok(())
+        let r = if self.spin_group {
+            self.spin_result(case, &tag)?
+        } else {
+            plain_result(
+                &case.id(),
+                &tag,
+                self.opts.samples,
+                self.opts.warmup(),
+                self.pb,
+            )?
+        };
+        self.push_round_trip(case, Payload::State, r, None)
     }
 
     /// Case 2: the cycle loop `kind`, with the other loop when both run.

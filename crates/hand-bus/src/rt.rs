@@ -76,7 +76,7 @@ pub fn apply_rt(config: &RtConfig) -> RtReport {
         }
     }
     if let Some(cpu) = config.cpu {
-        match pin_to_cpu(cpu) {
+        match pin_thread_to_cpu(cpu) {
             Ok(()) => report.affinity_set = true,
             Err(w) => report.warnings.push(w),
         }
@@ -204,7 +204,9 @@ fn prefault_stack() {
     std::hint::black_box(&mut buf);
 }
 
-fn pin_to_cpu(cpu: usize) -> Result<(), String> {
+/// Pins the calling thread to `cpu` (`sched_setaffinity`); the error says
+/// why not and what to pick instead. Threads it creates later inherit it.
+pub fn pin_thread_to_cpu(cpu: usize) -> Result<(), String> {
     let max = libc::CPU_SETSIZE as usize;
     if cpu >= max {
         return Err(format!(

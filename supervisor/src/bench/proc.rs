@@ -285,16 +285,7 @@ fn set_thread_affinity(set: &libc::cpu_set_t) -> std::io::Result<()> {
 /// Pins the calling thread to `cpu` for good (the peer, at its start;
 /// every thread it creates later inherits it).
 pub fn pin_thread(cpu: usize) -> std::io::Result<()> {
-    if cpu >= libc::CPU_SETSIZE as usize {
-        return Err(std::io::Error::other(format!(
-            "CPU {cpu} is beyond CPU_SETSIZE"
-        )));
-    }
-    // SAFETY: an all-zero cpu_set_t is the empty set.
-    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
-    // SAFETY: `cpu` is below CPU_SETSIZE, checked above.
-    unsafe { libc::CPU_SET(cpu, &mut set) };
-    set_thread_affinity(&set)
+    hand_bus::pin_thread_to_cpu(cpu).map_err(std::io::Error::other)
 }
 
 /// The calling thread pinned to one CPU until this is dropped, which

@@ -260,10 +260,12 @@ impl Comparisons {
             find(measured, Transport::IoxSpin.name(), Payload::State.bytes()),
             find(measured, "iceoryx2-plain-spin", Payload::State.bytes()),
         ) {
-            self.put(key, s.p50_ns, p.p50_ns);
+            // Run interleaved, the medians of their slices; else the whole.
+            let p50 = |r: &CaseRow| r.slices.map_or(r.p50_ns, |m| m.p50_ns);
+            self.put(key, p50(s), p50(p));
         }
         self.target(
-            "iceoryx2-spin p50 / iceoryx2 plain publish-subscribe p50, state sample (hand_bus's overhead)"
+            "iceoryx2-spin p50 / iceoryx2 plain publish-subscribe p50, state sample (hand_bus's overhead; slice medians, interleaved)"
                 .into(),
             key.into(),
             1.1,
@@ -557,8 +559,8 @@ fn placement_note(measured: &[Measured], notes: &mut Vec<String>) {
          peer pinned (sched_setaffinity) to one CPU, or to two (the first two the bench may use), in the same \
          interleaved slices as the unpinned ones; every other round trip runs where the kernel puts it. The \
          spinning cases are never pinned to one core: two spinners at SCHED_FIFO on one core never yield. The \
-         hand_bus spinning cases run where the kernel puts them; iceoryx2-plain-spin pins its two threads \
-         cross core, to CPUs 0 and 1."
+         spinning cases (spin, spin-then-block) run cross-core, the bench's thread and its peer pinned to the \
+         first two CPUs the bench may use; iceoryx2-plain-spin pins its two threads to CPUs 0 and 1."
             .to_owned(),
     );
 }

@@ -387,27 +387,50 @@ pub(super) fn handoff_of(case: &BenchCase) -> (Transport, Payload) {
 
 /// Runs `plans` in `slices` rounds, each round one slice of every plan in
 /// turn (a fresh peer per slice, each with the plan's warm-up), so that
-/// the cases see the same machine; merges each plan's slices and adds the
-/// medians of the slices' p50 and p99 to its detail. `plans[i].samples` is
-/// split over the slices; the merged histogram holds exactly that many.
+/// the cases see the same machine; see [`interleave`].
 pub(super) fn run_interleaved(
     plans: &[RoundTripPlan<'_>],
     slices: u64,
     pb: &ProgressBar,
 ) -> Result<Vec<RoundTripResult>, BenchError> {
+    let members: Vec<(&str, u64)> = plans.iter().map(|p| (p.case, p.samples)).collect();
+    interleave(
+        &members,
+        slices,
+        "the other blocking hand-offs",
+        |i, k, n| {
+            let tag = format!("{}-s{k}", plans[i].tag);
+            run(
+                &RoundTripPlan {
+                    samples: n,
+                    tag: &tag,
+                    ..plans[i]
+                },
+                pb,
+            )
+        },
+    )
+}
+
+/// Runs `members` (case id, samples) in `slices` rounds, each round one
+/// slice of every member in turn (`run_slice(member, slice, samples)`),
+/// so that the cases see the same machine; merges each member's slices
+/// and adds the medians of the slices' p50 and p99 to its detail and its
+/// `slices`. A member's samples are split over the slices; the merged
+/// histogram holds exactly that many.
+pub(super) fn interleave(
+    members: &[(&str, u64)],
+    slices: u64,
+    interleaved_with: &str,
+    mut run_slice: impl FnMut(usize, u64, u64) -> Result<RoundTripResult, BenchError>,
+) -> Result<Vec<RoundTripResult>, BenchError> {
     let slices = slices.max(1);
-    let mut merged: Vec<Option<RoundTripResult>> = plans.iter().map(|_| None).collect();
-    let mut figures: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); plans.len()];
+    let mut merged: Vec<Option<RoundTripResult>> = members.iter().map(|_| None).collect();
+    let mut figures: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); members.len()];
     for k in 0..slices {
-        for (i, plan) in plans.iter().enumerate() {
-            let n = plan.samples / slices + u64::from(k < plan.samples % slices);
-            let tag = format!("{}-s{k}", plan.tag);
-            let slice = RoundTripPlan {
-                samples: n,
-                tag: &tag,
-                ..*plan
-            };
-            let r = run(&slice, pb)?;
+        for (i, &(case, samples)) in members.iter().enumerate() {
+            let n = samples / slices + u64::from(k < samples % slices);
+            let r = run_slice(i, k, n)?;
             figures[i]
                 .0
                 .push(r.hist.value_at_quantile(0.5) as f64 / 1e3);
@@ -418,7 +441,7 @@ pub(super) fn run_interleaved(
                 None => r,
                 Some(mut m) => {
                     m.hist.add(&r.hist).map_err(|e| BenchError::Case {
-                        case: plan.case.to_owned(),
+                        case: case.to_owned(),
                         detail: format!("merging slice {k}: {e}"),
                     })?;
                     m.cpu_bench_s += r.cpu_bench_s;
@@ -435,10 +458,10 @@ pub(super) fn run_interleaved(
         .into_iter()
         .zip(figures)
         .map(|(m, (p50, p99))| {
-            let mut m = m.expect("every plan ran at least one slice");
+            let mut m = m.expect("every member ran at least one slice");
             let (p50, p99) = (median(p50), median(p99));
             m.detail = format!(
-                "{}; {slices} slices interleaved with the other blocking hand-offs, slice medians p50 {p50:.2} µs, p99 {p99:.2} µs",
+                "{}; {slices} slices interleaved with {interleaved_with}, slice medians p50 {p50:.2} µs, p99 {p99:.2} µs",
                 m.detail,
             );
             m.slices = Some(SliceMedians {
