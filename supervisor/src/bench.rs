@@ -314,8 +314,9 @@ pub enum BenchCase {
     /// publish-subscribe, no `hand_bus` layer, two threads on two cores.
     PlainSpin,
     /// A blocking hand-off of `roundtrip::HANDOFF_GROUP` with both ends
-    /// pinned (spinning pairs are not pinned: two spinners on one core at
-    /// SCHED_FIFO never yield).
+    /// pinned to one CPU or two (the spinning cases are never put on one
+    /// core, where two spinners at SCHED_FIFO never yield: they always run
+    /// cross-core).
     PinnedRoundTrip {
         /// How.
         transport: Transport,
@@ -545,7 +546,7 @@ impl BenchOptions {
         });
         if let Some(c) = pinned_spinner {
             return Err(BenchError::Options(format!(
-                "{} cannot be pinned: only the blocking hand-offs (iceoryx2-block and iceoryx2-block-event                  with the state sample, eventfd) run pinned; a spinning pair on one core at SCHED_FIFO never yields",
+                "{} cannot be pinned: only the blocking hand-offs (iceoryx2-block and iceoryx2-block-event with the state sample, eventfd) run pinned; a spinning pair on one core at SCHED_FIFO never yields",
                 c.id()
             )));
         }
@@ -965,8 +966,8 @@ struct CaseRun<'a> {
 
 /// The spinning state and frame round trips and their floor, run
 /// interleaved in slices: their ratios compare the same moments of the
-/// machine (a 2-vCPU VM's spinning round trip moved between about 1.4 and
-/// 3 µs from one run to the next, whatever the sample).
+/// machine (a 2-vCPU VM's spinning round trip moved between about 1.2 and
+/// 2.8 µs from one run to the next, whatever the sample).
 const SPIN_GROUP: [BenchCase; 3] = [
     BenchCase::RoundTrip {
         transport: Transport::IoxSpin,

@@ -444,15 +444,17 @@ pub fn child_main(
 /// of `[realtime]`; in lockstep [`WaitStrategy::YieldThenBlock`] for
 /// [`LOCKSTEP_YIELD_NS`]. The lockstep processes form a chain in which
 /// only one works at a time and each answers its peer within µs. Measured
-/// on a 2-core virtual machine, the 21 s lockstep run took 0.87–1.0 s
+/// on a 2-core virtual machine, the 21 s lockstep run took 0.84–1.05 s
 /// blocking on the futex word (the wake-up of an idle vCPU costs more than
 /// the work between two hops), 2.5 s with `spin-then-block` 50 µs (a
 /// spinner holds the core the next process of the chain needs), and
-/// 0.52–0.75 s polling with a yield between polls.
+/// 0.52–0.82 s polling with a yield between polls (at one moment, medians
+/// of five interleaved runs: 0.72 s against 1.00 s blocking).
 ///
 /// `HAND_STACK_LOCKSTEP_WAIT=block` in the supervisor's environment (the
 /// processes inherit it) makes lockstep block instead, to compare the two
-/// on a machine; the results are the same either way.
+/// on a machine (`yield`, or unset: the default; anything else warns); the results are the same
+/// either way.
 pub fn wait_strategy(mode: Mode, cfg: &StackConfig) -> WaitStrategy {
     if mode == Mode::Lockstep {
         return lockstep_wait(std::env::var(LOCKSTEP_WAIT_ENV).ok().as_deref());
@@ -473,11 +475,19 @@ pub const LOCKSTEP_WAIT_ENV: &str = "HAND_STACK_LOCKSTEP_WAIT";
 /// Lockstep's wait for the value of [`LOCKSTEP_WAIT_ENV`]: `block`, or
 /// (anything else, or unset) yield-then-block.
 fn lockstep_wait(choice: Option<&str>) -> WaitStrategy {
+    let yielding = WaitStrategy::YieldThenBlock {
+        yield_ns: LOCKSTEP_YIELD_NS,
+    };
     match choice {
         Some("block") => WaitStrategy::Block,
-        _ => WaitStrategy::YieldThenBlock {
-            yield_ns: LOCKSTEP_YIELD_NS,
-        },
+        None | Some("yield") => yielding,
+        Some(other) => {
+            eprintln!(
+                "warning: {LOCKSTEP_WAIT_ENV}={other:?} is neither \"block\" nor \"yield\"; lockstep waits \
+                 with yield-then-block (unset it, or set it to \"block\" to compare)"
+            );
+            yielding
+        }
     }
 }
 
@@ -611,5 +621,7 @@ mod tests {
         };
         assert_eq!(lockstep_wait(None), yielding);
         assert_eq!(lockstep_wait(Some("yield")), yielding);
+        // A typo is not a silent choice: it warns, and keeps the default.
+        assert_eq!(lockstep_wait(Some("Block")), yielding);
     }
 }
