@@ -453,8 +453,8 @@ pub fn child_main(
 ///
 /// `HAND_STACK_LOCKSTEP_WAIT=block` in the supervisor's environment (the
 /// processes inherit it) makes lockstep block instead, to compare the two
-/// on a machine (`yield`, or unset: the default; anything else warns); the results are the same
-/// either way.
+/// on a machine (`yield`, or unset: the default; the supervisor warns of
+/// anything else); the results are the same either way.
 pub fn wait_strategy(mode: Mode, cfg: &StackConfig) -> WaitStrategy {
     if mode == Mode::Lockstep {
         return lockstep_wait(std::env::var(LOCKSTEP_WAIT_ENV).ok().as_deref());
@@ -473,22 +473,32 @@ pub fn wait_strategy(mode: Mode, cfg: &StackConfig) -> WaitStrategy {
 pub const LOCKSTEP_WAIT_ENV: &str = "HAND_STACK_LOCKSTEP_WAIT";
 
 /// Lockstep's wait for the value of [`LOCKSTEP_WAIT_ENV`]: `block`, or
-/// (anything else, or unset) yield-then-block.
+/// (`yield`, unset, or anything else: see [`lockstep_wait_warning`])
+/// yield-then-block.
 fn lockstep_wait(choice: Option<&str>) -> WaitStrategy {
-    let yielding = WaitStrategy::YieldThenBlock {
-        yield_ns: LOCKSTEP_YIELD_NS,
-    };
     match choice {
         Some("block") => WaitStrategy::Block,
-        None | Some("yield") => yielding,
-        Some(other) => {
-            eprintln!(
-                "warning: {LOCKSTEP_WAIT_ENV}={other:?} is neither \"block\" nor \"yield\"; lockstep waits \
-                 with yield-then-block (unset it, or set it to \"block\" to compare)"
-            );
-            yielding
-        }
+        _ => WaitStrategy::YieldThenBlock {
+            yield_ns: LOCKSTEP_YIELD_NS,
+        },
     }
+}
+
+/// What to tell the user, once (the supervisor does, before it starts a
+/// lockstep run), when [`LOCKSTEP_WAIT_ENV`] holds neither `block` nor
+/// `yield`: a typo is not a silent choice.
+pub fn lockstep_wait_warning() -> Option<String> {
+    let value = std::env::var(LOCKSTEP_WAIT_ENV).ok()?;
+    unknown_lockstep_wait(&value)
+}
+
+fn unknown_lockstep_wait(value: &str) -> Option<String> {
+    (!matches!(value, "block" | "yield")).then(|| {
+        format!(
+            "{LOCKSTEP_WAIT_ENV}={value:?} is neither \"block\" nor \"yield\"; lockstep waits with \
+             yield-then-block (unset it, or set it to \"block\" to compare)"
+        )
+    })
 }
 
 /// Applies `[realtime]` for one process in real-time mode; lockstep asks
@@ -621,7 +631,10 @@ mod tests {
         };
         assert_eq!(lockstep_wait(None), yielding);
         assert_eq!(lockstep_wait(Some("yield")), yielding);
-        // A typo is not a silent choice: it warns, and keeps the default.
+        // A typo keeps the default, and is warned about.
         assert_eq!(lockstep_wait(Some("Block")), yielding);
+        assert!(unknown_lockstep_wait("Block").is_some_and(|w| w.contains("\"Block\"")));
+        assert_eq!(unknown_lockstep_wait("block"), None);
+        assert_eq!(unknown_lockstep_wait("yield"), None);
     }
 }

@@ -161,6 +161,12 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     dir.write_config(cfg)?;
     // The machine's readiness for real time, once, where it matters.
     let doctor = (mode == Mode::Realtime).then(crate::doctor::diagnose_this_machine);
+    if let Some(w) = (mode == Mode::Lockstep)
+        .then(hand_stack::child::lockstep_wait_warning)
+        .flatten()
+    {
+        eprintln!("supervisor: warning: {w}");
+    }
     if let Some(d) = &doctor {
         eprintln!("supervisor: doctor: {}", d.one_line());
     }
