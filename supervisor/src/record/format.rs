@@ -416,54 +416,38 @@ fn schema_of(value: &Value) -> Value {
     }
 }
 
-impl Recordable for PlantState {
-    fn publish_time_ns(&self) -> Option<u64> {
-        Some(self.t_sample_ns)
-    }
-    fn sequence(&self) -> u64 {
-        self.seq
-    }
-    fn example() -> Self {
-        Self::default()
-    }
+/// [`Recordable`] for a sample type whose [`example`](Recordable::example)
+/// is its `Default`: `recordable!(Type, |sample| publish time, sequence)`.
+macro_rules! recordable {
+    ($t:ty, |$s:ident| $time:expr, $seq:expr) => {
+        impl Recordable for $t {
+            fn publish_time_ns(&self) -> Option<u64> {
+                // Unused where the type carries no publication time.
+                #[allow(unused_variables)]
+                let $s = self;
+                $time
+            }
+            fn sequence(&self) -> u64 {
+                let $s = self;
+                $seq
+            }
+            fn example() -> Self {
+                Self::default()
+            }
+        }
+    };
 }
 
-impl Recordable for PlantRecord {
-    /// The time of the sample it records (it is published after the step).
-    fn publish_time_ns(&self) -> Option<u64> {
-        Some(self.state.t_sample_ns)
-    }
-    fn sequence(&self) -> u64 {
-        self.state.seq
-    }
-    fn example() -> Self {
-        Self::default()
-    }
-}
-
-impl Recordable for VisionEstimate {
-    fn publish_time_ns(&self) -> Option<u64> {
-        Some(self.delivery_time_ns)
-    }
-    fn sequence(&self) -> u64 {
-        self.seq
-    }
-    fn example() -> Self {
-        Self::default()
-    }
-}
-
-impl Recordable for TorqueCommand {
-    fn publish_time_ns(&self) -> Option<u64> {
-        Some(self.t_computed_ns)
-    }
-    fn sequence(&self) -> u64 {
-        self.seq
-    }
-    fn example() -> Self {
-        Self::default()
-    }
-}
+recordable!(PlantState, |s| Some(s.t_sample_ns), s.seq);
+// The time of the sample it records (it is published after the step).
+recordable!(PlantRecord, |r| Some(r.state.t_sample_ns), r.state.seq);
+recordable!(VisionEstimate, |e| Some(e.delivery_time_ns), e.seq);
+recordable!(TorqueCommand, |c| Some(c.t_computed_ns), c.seq);
+recordable!(ControlRequest, |r| None, r.seq);
+// Its number is the request it answers.
+recordable!(ControlReply, |r| None, r.answers_seq);
+recordable!(FaultEvent, |f| Some(f.sent_ns), f.seq);
+recordable!(RestartEvent, |r| Some(r.seen_ns), r.seq);
 
 impl Recordable for CycleTelemetry {
     /// The end of the cycle's work, after which it is published.
@@ -475,31 +459,6 @@ impl Recordable for CycleTelemetry {
     }
     fn example() -> Self {
         Self::new(ProcessKind::Plant, 0)
-    }
-}
-
-impl Recordable for ControlRequest {
-    fn publish_time_ns(&self) -> Option<u64> {
-        None
-    }
-    fn sequence(&self) -> u64 {
-        self.seq
-    }
-    fn example() -> Self {
-        Self::default()
-    }
-}
-
-impl Recordable for ControlReply {
-    fn publish_time_ns(&self) -> Option<u64> {
-        None
-    }
-    /// The request it answers.
-    fn sequence(&self) -> u64 {
-        self.answers_seq
-    }
-    fn example() -> Self {
-        Self::default()
     }
 }
 
@@ -526,30 +485,6 @@ impl Recordable for CameraFrame {
              stamped with the time the supervisor received it (ns) and its frame number, \
              with its own frame number `seq` and exposure time `capture_time_ns`."
         );
-    }
-}
-
-impl Recordable for FaultEvent {
-    fn publish_time_ns(&self) -> Option<u64> {
-        Some(self.sent_ns)
-    }
-    fn sequence(&self) -> u64 {
-        self.seq
-    }
-    fn example() -> Self {
-        Self::default()
-    }
-}
-
-impl Recordable for RestartEvent {
-    fn publish_time_ns(&self) -> Option<u64> {
-        Some(self.seen_ns)
-    }
-    fn sequence(&self) -> u64 {
-        self.seq
-    }
-    fn example() -> Self {
-        Self::default()
     }
 }
 
