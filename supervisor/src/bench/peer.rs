@@ -17,8 +17,8 @@ use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use hand_bus::{
-    apply_rt, monotonic_ns, Bus, MissedCycles, PeriodicCycle, RtConfig, ServiceNames, WaitStrategy,
-    NS_PER_SEC,
+    apply_rt, monotonic_ns, Bus, MissedCycles, PeriodicCycle, PlantState, Publisher, RtConfig,
+    ServiceNames, Subscriber, WaitStrategy, NS_PER_SEC,
 };
 
 use super::iox::{FrameIn, FrameLoan, FramePorts, StateEnd};
@@ -169,6 +169,24 @@ pub fn peer_main() -> ExitCode {
     }
 }
 
+/// The state ping-pong's ports: publishing on instance `tx`'s state
+/// topic, subscribed to `rx`'s; and their bus, which must outlive them.
+fn state_ports(
+    tx: Option<String>,
+    rx: Option<String>,
+) -> Result<(Publisher<PlantState>, Subscriber<PlantState>, Bus), String> {
+    let tx = ServiceNames::new(&need(tx, "tx")?).map_err(|e| e.to_string())?;
+    let rx = ServiceNames::new(&need(rx, "rx")?).map_err(|e| e.to_string())?;
+    let bus = Bus::open(tx.instance(), "peer").map_err(|e| e.to_string())?;
+    let publisher = bus
+        .publisher(&tx.plant_state())
+        .map_err(|e| e.to_string())?;
+    let subscriber = bus
+        .subscriber(&rx.plant_state())
+        .map_err(|e| e.to_string())?;
+    Ok((publisher, subscriber, bus))
+}
+
 fn fail(e: &str) -> ExitCode {
     eprintln!("bench-peer: {e}");
     ExitCode::FAILURE
@@ -230,16 +248,8 @@ fn roundtrip(
             })?
         }
         (TransportArg::Iceoryx2, PayloadArg::State) => {
-            let tx = ServiceNames::new(&need(tx, "tx")?).map_err(|e| e.to_string())?;
-            let rx = ServiceNames::new(&need(rx, "rx")?).map_err(|e| e.to_string())?;
-            let bus = Bus::open(tx.instance(), "peer").map_err(|e| e.to_string())?;
-            serve(&mut StateEnd::new(
-                bus.publisher(&tx.plant_state())
-                    .map_err(|e| e.to_string())?,
-                bus.subscriber(&rx.plant_state())
-                    .map_err(|e| e.to_string())?,
-                strategy,
-            ))?
+            let (publisher, subscriber, _bus) = state_ports(tx, rx)?;
+            serve(&mut StateEnd::new(publisher, subscriber, strategy))?
         }
         (TransportArg::Iceoryx2, PayloadArg::Frame) => {
             let tx = need(tx, "tx")?;
@@ -253,15 +263,8 @@ fn roundtrip(
             })?
         }
         (TransportArg::Iceoryx2Event, PayloadArg::State) => {
-            let tx = ServiceNames::new(&need(tx, "tx")?).map_err(|e| e.to_string())?;
-            let rx = ServiceNames::new(&need(rx, "rx")?).map_err(|e| e.to_string())?;
-            let bus = Bus::open(tx.instance(), "peer").map_err(|e| e.to_string())?;
-            serve(&mut StateEnd::on_iceoryx2_event(
-                bus.publisher(&tx.plant_state())
-                    .map_err(|e| e.to_string())?,
-                bus.subscriber(&rx.plant_state())
-                    .map_err(|e| e.to_string())?,
-            ))?
+            let (publisher, subscriber, _bus) = state_ports(tx, rx)?;
+            serve(&mut StateEnd::on_iceoryx2_event(publisher, subscriber))?
         }
         (TransportArg::Iceoryx2Event, _) => {
             return Err("iceoryx2-event runs with the state payload only".into())
