@@ -205,6 +205,13 @@ fn find<'a>(m: &'a [Measured], name: &str, payload: usize) -> Option<&'a CaseRow
         .find(|r| r.name == name && r.payload_bytes == payload && r.kind != CaseKind::Stack)
 }
 
+/// The row of case 3 named `name`.
+fn stack_row<'a>(m: &'a [Measured], name: &str) -> Option<&'a CaseRow> {
+    m.iter()
+        .map(|x| &x.row)
+        .find(|r| r.kind == CaseKind::Stack && r.name == name)
+}
+
 /// The ratios measured and the targets they are held to, collected case
 /// by case.
 #[derive(Default)]
@@ -368,12 +375,6 @@ impl Comparisons {
     /// recording on against off, with two viewers against none, merged
     /// per condition within the one run.
     fn stack_slices(&mut self, measured: &[Measured]) {
-        let stack_row = |name: &str| {
-            measured
-                .iter()
-                .map(|m| &m.row)
-                .find(|r| r.kind == CaseKind::Stack && r.name == name)
-        };
         for (what, key, a, b) in [
             (
                 "stack-s2a p50, slices recording run.mcap / slices with it paused (same run)",
@@ -388,7 +389,7 @@ impl Comparisons {
                 "stack-s2a-viewers-0",
             ),
         ] {
-            if let (Some(a), Some(b)) = (stack_row(a), stack_row(b)) {
+            if let (Some(a), Some(b)) = (stack_row(measured, a), stack_row(measured, b)) {
                 self.put(key, a.p50_ns, b.p50_ns);
             }
             self.target(what.into(), key.into(), 1.1);
@@ -399,15 +400,9 @@ impl Comparisons {
     /// simulation's, medians of the alternating runs.
     fn lockstep(&mut self, measured: &[Measured]) {
         let key = "stack_lockstep_wall_p50_over_simulate_p50";
-        let row = |name: &str| {
-            measured
-                .iter()
-                .map(|m| &m.row)
-                .find(|r| r.kind == CaseKind::Stack && r.name == name)
-        };
         if let (Some(l), Some(s)) = (
-            row(super::stack::lockstep::LOCKSTEP_ROW),
-            row(super::stack::lockstep::SIMULATE_ROW),
+            stack_row(measured, super::stack::lockstep::LOCKSTEP_ROW),
+            stack_row(measured, super::stack::lockstep::SIMULATE_ROW),
         ) {
             self.put(key, l.p50_ns, s.p50_ns);
         }
@@ -549,7 +544,7 @@ fn placement_words(placement: Option<Placement>) -> (String, &'static str) {
 }
 
 /// Where the round trips ran, when some ran pinned: which ones, and why
-/// the spinning pairs are not among them.
+/// the spinning pairs run cross-core only.
 fn placement_note(measured: &[Measured], notes: &mut Vec<String>) {
     if !measured.iter().any(|m| m.row.pinned.is_some()) {
         return;
@@ -557,10 +552,11 @@ fn placement_note(measured: &[Measured], notes: &mut Vec<String>) {
     notes.push(
         "The `-same-core` and `-cross-core` rows are the blocking hand-offs with the bench's thread and its \
          peer pinned (sched_setaffinity) to one CPU, or to two (the first two the bench may use), in the same \
-         interleaved slices as the unpinned ones; every other round trip runs where the kernel puts it. The \
-         spinning cases are never pinned to one core: two spinners at SCHED_FIFO on one core never yield. The \
-         spinning cases (spin, spin-then-block) run cross-core, the bench's thread and its peer pinned to the \
-         first two CPUs the bench may use; iceoryx2-plain-spin pins its two threads to CPUs 0 and 1."
+         interleaved slices as the unpinned ones. The spinning cases are never pinned to one core (two spinners \
+         at SCHED_FIFO on one core never yield): they (spin, spin-then-block) run cross-core, the bench's thread \
+         and its peer pinned to the first two CPUs the bench may use; iceoryx2-plain-spin pins its two threads \
+         to CPUs 0 and 1. The other round trips (the sockets, the frame's blocking case) run where the kernel \
+         puts them."
             .to_owned(),
     );
 }
