@@ -48,6 +48,7 @@ pub mod json_f64;
 pub mod samples;
 
 mod clock;
+mod contention;
 mod cycle;
 mod error;
 mod lock;

@@ -60,6 +60,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 use crate::clock::monotonic_ns;
+use crate::contention::ContentionBackoff;
 use crate::error::BusError;
 use crate::names::{Qos, ServiceNames, Topic};
 use crate::samples::{VisionFrame, FRAME_PAYLOAD_BYTES};
@@ -95,9 +96,10 @@ pub enum WaitStrategy {
     /// core its peer needs to answer when the machine has fewer cores than
     /// busy processes. A yield that kept the caller off its core for
     /// longer than a peer's answer takes (other work holds the core) makes
-    /// this subscriber block without polling for the next 50 ms: a yield to
-    /// a CPU-bound task costs a whole scheduler slice, a futex wake-up
-    /// does not.
+    /// this subscriber block without polling for 1 ms, doubling up to
+    /// 50 ms while the contention comes back as soon as polling resumes: a
+    /// yield to a CPU-bound task costs a whole scheduler slice, a futex
+    /// wake-up does not.
     YieldThenBlock {
         /// How long to poll (yielding) before blocking, in ns.
         yield_ns: u64,
@@ -219,7 +221,7 @@ impl Bus {
             subscriber,
             listener: std::cell::OnceCell::new(),
             wake: open_wake(topic.name())?,
-            polling_resumes_ns: core::cell::Cell::new(0),
+            contention: core::cell::Cell::new(ContentionBackoff::default()),
         })
     }
 
@@ -648,17 +650,6 @@ impl Publisher<VisionFrame> {
     }
 }
 
-/// [`WaitStrategy::YieldThenBlock`]: a yield that kept the caller off its
-/// core this long (ns) means other work holds the core for whole
-/// scheduler slices (a compiler, another stack, a host stealing the vCPU),
-/// not a peer of the stack answering within µs. Every further yield would
-/// cost a slice, where a futex wake-up gets the sleeper back at once.
-const YIELD_CONTENDED_NS: u64 = 500_000;
-
-/// How long a subscriber whose yield found its core contended blocks
-/// instead of polling, ns, before it tries polling again.
-const CONTENDED_BLOCK_NS: u64 = 50_000_000;
-
 /// `spin_loop` hints between two polls of a spinning wait.
 const SPIN_PAUSES: u32 = 4;
 
@@ -672,10 +663,9 @@ pub struct Subscriber<T: BusSample> {
     /// stack's subscribers cost their publishers no event notification.
     listener: std::cell::OnceCell<Listener<ipc::Service>>,
     wake: WakeWord,
-    /// [`WaitStrategy::YieldThenBlock`]: no polling before this time
-    /// (monotonic ns), set when a yield found the core contended
-    /// ([`YIELD_CONTENDED_NS`]).
-    polling_resumes_ns: core::cell::Cell<u64>,
+    /// [`WaitStrategy::YieldThenBlock`]: when a yield found the core
+    /// contended, no polling for a while.
+    contention: core::cell::Cell<ContentionBackoff>,
 }
 
 impl<T: BusSample> Debug for Subscriber<T> {
@@ -759,10 +749,10 @@ impl<T: BusSample> Subscriber<T> {
                 self.poll_then_block(spin_ns, Pause::Spin, deadline)
             }
             WaitStrategy::YieldThenBlock { yield_ns } => {
-                if monotonic_ns() < self.polling_resumes_ns.get() {
-                    self.block_until(deadline)
-                } else {
+                if self.contention.get().may_poll(monotonic_ns()) {
                     self.poll_then_block(yield_ns, Pause::Yield, deadline)
+                } else {
+                    self.block_until(deadline)
                 }
             }
         }
@@ -816,8 +806,9 @@ impl<T: BusSample> Subscriber<T> {
                     let before = monotonic_ns();
                     std::thread::yield_now();
                     let after = monotonic_ns();
-                    if after - before > YIELD_CONTENDED_NS {
-                        self.polling_resumes_ns.set(after + CONTENDED_BLOCK_NS);
+                    let mut contention = self.contention.get();
+                    if contention.after_yield(after, after - before) {
+                        self.contention.set(contention);
                         return Ok(WaitOutcome::TimedOut);
                     }
                 }
