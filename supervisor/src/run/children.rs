@@ -25,6 +25,13 @@ pub const CHILD_BINARIES: [&str; 3] = ["plant", "vision-sim", "controller"];
 /// Time a child has to exit after SIGTERM before it gets SIGKILL.
 pub const STOP_GRACE: Duration = Duration::from_secs(2);
 
+/// How often the stop looks whether a child has exited (and takes what it
+/// published meanwhile). A child exits within a few ms of its stop (its
+/// ports remove their files); a look is a `waitpid` and a drain of the
+/// ports, so looking often costs little and ends the run sooner: with
+/// 2 ms the three stops of a lockstep run took 7–11 ms.
+const STOP_POLL: Duration = Duration::from_micros(250);
+
 /// The children by index, in the order of [`CHILD_BINARIES`].
 pub(super) const PROCESSES: [ProcessKind; 3] = [
     ProcessKind::Plant,
@@ -681,7 +688,7 @@ impl Children {
         while Instant::now() < until && self.procs[i].alive() {
             record(self);
             self.handle_events();
-            std::thread::sleep(Duration::from_millis(2));
+            std::thread::sleep(STOP_POLL);
         }
         let c = &mut self.procs[i];
         if c.alive() {
@@ -710,7 +717,7 @@ impl Children {
                 .any(|c| c.done.is_none() && c.status().is_some_and(|s| s.success()))
         {
             self.handle_events();
-            std::thread::sleep(Duration::from_millis(2));
+            std::thread::sleep(STOP_POLL);
         }
         self.handle_events();
     }
