@@ -22,8 +22,9 @@
 //! # Lockstep
 //!
 //! No clock: state k (simulated time k·T) → wait for the command answering
-//! k → integrate → record k → state k + 1, for the run's `total_samples`,
-//! then a last state flagged `STOPPING`. The plant also waits for the
+//! k → integrate → state k + 1 → the record and telemetry of k (see
+//! [`Deferred`]), for the run's `total_samples`, then a last state flagged
+//! `STOPPING`. The plant also waits for the
 //! supervisor's acknowledgement (its telemetry, `cycle` = rows written) so
 //! that it never runs more than [`LOCKSTEP_WINDOW`] samples ahead of the
 //! recording: no sample can be overwritten in a subscriber buffer. The
@@ -143,6 +144,35 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
     Ok(done)
 }
 
+/// What [`Plant::step`] returns: the torques applied, the model's error if
+/// the grasp was lost, the sample's record.
+type Stepped = (
+    hand_stack::hold::Applied<TorqueCommand>,
+    Option<ModelError>,
+    PlantRecord,
+);
+
+/// Lockstep: the record and the telemetry of sample k, published just
+/// after state k + 1 rather than before it. Vision and the controller work
+/// on state k + 1 while the plant publishes them (the plant would only
+/// poll for the command meanwhile), so two publishes leave the chain's
+/// critical path: about 1 µs of the 16 µs a sample takes on the bench
+/// machine. Whatever ends the loop publishes what is held first, so the
+/// supervisor gets every record before the last state.
+#[derive(Default)]
+struct Deferred(Option<(PlantRecord, CycleTelemetry)>);
+
+impl Deferred {
+    /// Publishes the record and the telemetry held, if any.
+    fn publish(&mut self, ports: &Ports) -> Result<(), ChildError> {
+        if let Some((record, telemetry)) = self.0.take() {
+            ports.records.publish(record)?;
+            ports.telemetry.publish(telemetry)?;
+        }
+        Ok(())
+    }
+}
+
 /// The simulated hand behind its ports, with its command path.
 struct Plant<'a> {
     ports: &'a Ports,
@@ -170,19 +200,15 @@ impl Plant<'_> {
     }
 
     /// Sample `k`, from `state` (state k as published): the fresh command
-    /// or the hold, one integration, the record. Returns the step's torques
-    /// and the model's error if the grasp was lost.
-    fn step(
-        &mut self,
-        state: &PlantState,
-    ) -> Result<(hand_stack::hold::Applied<TorqueCommand>, Option<ModelError>), ChildError> {
+    /// or the hold, one integration. Returns the step's torques, the
+    /// model's error if the grasp was lost, and the sample's record (for
+    /// the caller to publish).
+    fn step(&mut self, state: &PlantState) -> Stepped {
         let joints = JointReading::of(&self.sim.observe());
         let applied = self.cmds.apply(state.seq, &joints);
         let stepped = self.sim.step(&applied.torques);
-        self.ports
-            .records
-            .publish(Commands::record(state, &applied))?;
-        Ok((applied, stepped.err()))
+        let record = Commands::record(state, &applied);
+        (applied, stepped.err(), record)
     }
 
     /// The state after a lost grasp, flagged `GRASP_LOST` and `STOPPING`.
@@ -291,14 +317,17 @@ fn lockstep(
         .expect("lockstep opens the acknowledgements");
     let mut acked = 0u64;
     let mut after = None;
+    let mut deferred = Deferred::default();
     for k in 0..samples {
         if !wait_for_recording(acks, &mut acked, k)? {
+            deferred.publish(ports)?;
             return plant.finish(k, after.as_ref());
         }
         if plan
             .exit_window(FaultProcess::Plant, 0)
             .is_some_and(|w| k >= w.start)
         {
+            deferred.publish(ports)?;
             die_as_scheduled("plant");
         }
         let begin = monotonic_ns();
@@ -306,11 +335,12 @@ fn lockstep(
         let state = plant.state(k, t_ns, after.as_ref());
         let published = monotonic_ns();
         ports.states.publish(state)?;
+        deferred.publish(ports)?;
         let Some(at) = wait_for_peers(plant, plan, k, strategy)? else {
             return plant.finish(k + 1, after.as_ref());
         };
         let answered = plan.runs(FaultProcess::Controller, k) && plan.runs(FaultProcess::Plant, k);
-        let (applied, lost) = plant.step(&state)?;
+        let (applied, lost, record) = plant.step(&state);
         let end = monotonic_ns();
         let mut rec = CycleTelemetry::new(ProcessKind::Plant, k);
         rec.deadline_ns = begin;
@@ -322,14 +352,16 @@ fn lockstep(
         } else {
             hand_bus::NOT_MEASURED
         };
-        ports.telemetry.publish(rec)?;
+        deferred.0 = Some((record, rec));
         done.cycles += 1;
         plant.allocs.cycle_done();
         if let Some(e) = lost {
+            deferred.publish(ports)?;
             return plant.publish_lost(k + 1, t_ns + period, &applied, &e, done);
         }
         after = Some(applied);
     }
+    deferred.publish(ports)?;
     plant.finish(samples, after.as_ref())
 }
 
@@ -351,7 +383,8 @@ fn realtime(
         // Commands that arrived after the previous cycle stopped waiting.
         plant.cmds.drain(&ports.commands)?;
         if let Some(prev) = previous {
-            let (applied, lost) = plant.step(&prev)?;
+            let (applied, lost, record) = plant.step(&prev);
+            ports.records.publish(record)?;
             if let Some(e) = lost {
                 return plant.publish_lost(k, monotonic_ns(), &applied, &e, done);
             }

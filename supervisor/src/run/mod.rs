@@ -170,6 +170,14 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     if let Some(d) = &doctor {
         eprintln!("supervisor: doctor: {}", d.one_line());
     }
+    // The children start once the supervisor's ports are open (a service
+    // of another layout is refused before anything starts), and create
+    // their own while the supervisor opens its files; an error from here on
+    // stops them (each is dropped with a signal and reaped).
+    let setup_began = monotonic_ns();
+    let (mut children, failed_start) =
+        Children::start(&binaries, &dir.config_toml(), instance, mode);
+    children.announce(instance, mode);
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     let mut rec = Recorder::new(cfg, mode, writer);
     if opts.record {
@@ -188,11 +196,6 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     }
     let histograms_dir = dir.dir.join("histograms");
     let live = live::Live::open(&bus, cfg, histograms_dir.clone())?;
-
-    let setup_began = monotonic_ns();
-    let (mut children, failed_start) =
-        Children::start(&binaries, &dir.config_toml(), instance, mode);
-    children.announce(instance, mode);
     let end = phases::run_phases(
         cfg,
         &ports,
