@@ -107,6 +107,27 @@ impl StateEnd {
         self.tx.publish(self.out).map_err(|e| e.to_string())
     }
 
+    /// After a [`send`](Self::send) that reached no subscriber: waits up to
+    /// `slices` ms for the echo, updating this end's connections every ms,
+    /// as long as the peer's subscriber is registered with the service.
+    /// Such a subscriber is one iceoryx2 had not connected to this
+    /// publisher yet (a bench run failed at its first message so); the
+    /// update connects it and hands it the topic's history, which holds the
+    /// sample (the state topics keep one). `Err` once the peer has no
+    /// subscriber left.
+    pub fn wait_receive_connecting(&mut self, slices: u32) -> Result<bool, String> {
+        for _ in 0..slices {
+            if self.tx.subscriber_count() == 0 {
+                return Err("the peer's subscriber is gone".into());
+            }
+            self.tx.update_connections().map_err(|e| e.to_string())?;
+            if self.wait_receive(Duration::from_millis(1), 1)? {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
     /// Waits up to `slices` times `slice` for a sample and keeps it in
     /// `got` (true), or none came (false).
     #[inline]

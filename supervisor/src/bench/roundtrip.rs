@@ -40,6 +40,9 @@ const REPLY_TIMEOUT: Duration = Duration::from_secs(10);
 /// The slice of [`REPLY_TIMEOUT`] after which a wait returns to check.
 const WAIT_SLICE: Duration = Duration::from_millis(100);
 const WAIT_SLICES: u32 = (REPLY_TIMEOUT.as_millis() / WAIT_SLICE.as_millis()) as u32;
+/// [`REPLY_TIMEOUT`] in the 1 ms steps of a wait for a peer whose
+/// subscriber is not connected yet (`StateEnd::wait_receive_connecting`).
+const CONNECTING_WAIT_MS: u32 = REPLY_TIMEOUT.as_millis() as u32;
 
 /// What one round-trip case measured.
 pub(super) struct RoundTripResult {
@@ -660,10 +663,12 @@ impl PingSide for StateEnd {
 
     #[inline]
     fn exchange(&mut self) -> Result<(), String> {
-        if self.send()? == 0 {
-            return Err("the peer's subscriber is gone".into());
-        }
-        if self.wait_receive(WAIT_SLICE, WAIT_SLICES)? {
+        let echoed = if self.send()? == 0 {
+            self.wait_receive_connecting(CONNECTING_WAIT_MS)?
+        } else {
+            self.wait_receive(WAIT_SLICE, WAIT_SLICES)?
+        };
+        if echoed {
             Ok(())
         } else {
             Err("no echo within 10 s".into())
