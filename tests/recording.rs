@@ -351,6 +351,11 @@ fn record_frames_records_every_rendered_frame_and_its_pixels_show_the_object() {
     args.push("--record-frames".into());
     let finished = run_supervisor(&strs(&args), &[]);
     assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    assert!(
+        !finished.stderr.contains("--record-frames with a camera"),
+        "30 frames/s is no reason to warn: {}",
+        finished.stderr
+    );
     let s = summary(&out);
     let (by_topic, cut) = messages_by_topic(&read(&out));
     assert!(!cut);
@@ -410,6 +415,44 @@ fn assert_frames_show_the_estimated_object(
         compared += 1;
     }
     assert!(compared >= 5, "only {compared} frames had their estimate");
+}
+
+#[test]
+fn record_frames_of_the_ideal_camera_warns_that_frames_will_be_lost() {
+    let _serial = serial();
+    let dir = TempDir::new("rec-frames-1k");
+    // The image estimator with the ideal camera's 1000 frames a second.
+    let config = write_config(&dir, "stack.toml", "[vision]\nestimator = \"image\"\n");
+    let out = dir.join("run");
+    let mut args = run_args(
+        &out,
+        "realtime",
+        "0.5",
+        Some(&config),
+        &unique_instance("rec-frames-1k"),
+    );
+    args.push("--record-frames".into());
+    let finished = run_supervisor(&strs(&args), &[]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    for needle in [
+        "warning: --record-frames with a camera at 1000 frames/s",
+        "frame_rate_hz = 250",
+    ] {
+        assert!(
+            finished.stderr.contains(needle),
+            "{needle:?} not in {}",
+            finished.stderr
+        );
+    }
+    // The frames it could not take are counted, not hidden.
+    let s = summary(&out);
+    let (messages, lost) = reported_counts(&s)[format::VISION_FRAME.topic];
+    let rendered = s["estimator"]["frames_rendered"].as_u64().unwrap();
+    assert!(
+        messages > 0 && messages <= rendered,
+        "{messages} of {rendered}"
+    );
+    assert!(lost.is_some(), "the lost frames are counted");
 }
 
 #[test]

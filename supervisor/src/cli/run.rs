@@ -193,6 +193,13 @@ pub fn handle(args: RunArgs) -> ExitCode {
         );
         return ExitCode::from(REFUSED);
     }
+    if let Some(w) = args
+        .record_frames
+        .then(|| supervisor::record::frame_rate_warning(cfg.vision.resolved().frame_rate_hz))
+        .flatten()
+    {
+        eprintln!("supervisor: warning: {w}");
+    }
     let linger = match linger_of(args.top, args.linger, cfg.instance(), &args.out) {
         Ok(l) => l,
         Err(e) => {
