@@ -195,7 +195,9 @@ pub fn handle(args: RunArgs) -> ExitCode {
     }
     if let Some(w) = args
         .record_frames
-        .then(|| supervisor::record::frame_rate_warning(cfg.vision.resolved().frame_rate_hz))
+        .then(|| {
+            supervisor::record::frame_rate_warning(cfg.vision.resolved().frame_rate_hz, args.mode)
+        })
         .flatten()
     {
         eprintln!("supervisor: warning: {w}");
