@@ -15,8 +15,8 @@ use hand_stack::config::Mode;
 /// subscription holds 2 frames (each more costs a frame of shared memory
 /// per subscriber) and the supervisor drains it every 2 ms (0.5 ms in
 /// lockstep), and nothing waits for it: a late drain loses frames. Release
-/// build, 2 vCPUs, 3 s runs. Real time: 250 Hz kept 753 of 753 frames,
-/// 500 Hz lost 2 of 1503, 1000 Hz (the ideal camera) lost 915 of 2013.
+/// build, 2 vCPUs, 2–3 s runs. Real time: 250 Hz kept 753 of 753 frames,
+/// 500 Hz 1503 of 1505, 1000 Hz (the ideal camera) 1098 of 2013.
 /// Lockstep, which runs the frames about ten times faster than real time:
 /// 30 Hz kept 90 of 90 twice, 60 Hz lost 15–16 of 180, 100 Hz 104–121 of
 /// 300.
