@@ -669,18 +669,6 @@ fn quick_bench_with_the_real_stack() {
     assert!(out.join("stack/summary.json").is_file());
 }
 
-/// Pins the calling thread to `cpu` (the bench reads its allowed CPUs from
-/// the thread that runs it).
-fn pin_this_thread(cpu: usize) {
-    // SAFETY: an all-zero cpu_set_t is the empty set.
-    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-    // SAFETY: `cpu` is below CPU_SETSIZE on any machine this runs on.
-    unsafe { libc::CPU_SET(cpu, &mut set) };
-    // SAFETY: a valid set of the size passed, for the calling thread.
-    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of_val(&set), &set) };
-    assert_eq!(rc, 0, "{}", std::io::Error::last_os_error());
-}
-
 /// With one CPU allowed the same-core hand-offs run, both ends on it, and
 /// the cross-core ones are skipped with a note, not a failure.
 #[test]
@@ -719,7 +707,8 @@ fn one_allowed_cpu_skips_the_cross_core_cases() {
     .join()
     .unwrap();
     let report = std::thread::spawn(move || {
-        pin_this_thread(cpu);
+        // The bench reads its allowed CPUs from the thread that runs it.
+        hand_bus::pin_thread_to_cpu(cpu).expect("pinning the test's thread");
         run_bench(&opts).unwrap_or_else(|e| panic!("{e}"))
     })
     .join()

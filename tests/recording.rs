@@ -332,6 +332,30 @@ fn a_killed_controllers_restart_is_recorded_and_its_successor_loses_nothing() {
     assert_eq!(s["recording"]["lost"], 0, "{:#}", s["recording"]);
 }
 
+/// A real-time run of `seconds` with `--record-frames` and the
+/// configuration `text`, which must succeed: its configuration file, its
+/// report directory and how it finished.
+fn run_recording_frames(
+    dir: &TempDir,
+    name: &str,
+    text: &str,
+    seconds: &str,
+) -> (std::path::PathBuf, std::path::PathBuf, Finished) {
+    let config = write_config(dir, "stack.toml", text);
+    let out = dir.join("run");
+    let mut args = run_args(
+        &out,
+        "realtime",
+        seconds,
+        Some(&config),
+        &unique_instance(name),
+    );
+    args.push("--record-frames".into());
+    let finished = run_supervisor(&strs(&args), &[]);
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    (config, out, finished)
+}
+
 /// The image estimator at 30 frames a second: the frames are rendered.
 const IMAGE_CONFIG: &str = "[vision]\nestimator = \"image\"\nframe_rate_hz = 30\n";
 
@@ -339,18 +363,7 @@ const IMAGE_CONFIG: &str = "[vision]\nestimator = \"image\"\nframe_rate_hz = 30\
 fn record_frames_records_every_rendered_frame_and_its_pixels_show_the_object() {
     let _serial = serial();
     let dir = TempDir::new("rec-frames");
-    let config = write_config(&dir, "stack.toml", IMAGE_CONFIG);
-    let out = dir.join("run");
-    let mut args = run_args(
-        &out,
-        "realtime",
-        "2",
-        Some(&config),
-        &unique_instance("rec-frames"),
-    );
-    args.push("--record-frames".into());
-    let finished = run_supervisor(&strs(&args), &[]);
-    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    let (config, out, finished) = run_recording_frames(&dir, "rec-frames", IMAGE_CONFIG, "2");
     assert!(
         !finished.stderr.contains("--record-frames with a camera"),
         "30 frames/s is no reason to warn: {}",
@@ -422,18 +435,8 @@ fn record_frames_of_the_ideal_camera_warns_that_frames_will_be_lost() {
     let _serial = serial();
     let dir = TempDir::new("rec-frames-1k");
     // The image estimator with the ideal camera's 1000 frames a second.
-    let config = write_config(&dir, "stack.toml", "[vision]\nestimator = \"image\"\n");
-    let out = dir.join("run");
-    let mut args = run_args(
-        &out,
-        "realtime",
-        "0.5",
-        Some(&config),
-        &unique_instance("rec-frames-1k"),
-    );
-    args.push("--record-frames".into());
-    let finished = run_supervisor(&strs(&args), &[]);
-    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    let ideal = "[vision]\nestimator = \"image\"\n";
+    let (_, out, finished) = run_recording_frames(&dir, "rec-frames-1k", ideal, "0.5");
     for needle in [
         "warning: --record-frames with a camera at 1000 frames/s",
         "frame_rate_hz = 250",
