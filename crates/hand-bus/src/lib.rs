@@ -70,7 +70,8 @@ pub use error::BusError;
 pub use lock::{lock_dir, RoleLock};
 pub use names::{Qos, ServiceNames, Topic, DEFAULT_INSTANCE, MAX_INSTANCE_LEN};
 pub use rt::{
-    apply_rt, cpu_dma_latency_in_force, pin_thread_to_cpu, timer_slack_ns, RtConfig, RtReport,
+    apply_rt, cpu_dma_latency_in_force, pin_thread_to_cpu, run_thread_on_idle_time, timer_slack_ns,
+    RtConfig, RtReport,
 };
 pub use samples::{
     ControlReply, ControlRequest, CycleTelemetry, HistogramAggregate, PlantRecord, PlantState,

@@ -233,6 +233,23 @@ pub fn pin_thread_to_cpu(cpu: usize) -> Result<(), String> {
     Ok(())
 }
 
+/// Puts the calling thread under `SCHED_IDLE`: it runs only on a CPU no
+/// other thread wants, and gives it up as soon as one does. For background
+/// work that must never delay the stack (the supervisor's file writing);
+/// no privilege is needed. The error says why not.
+pub fn run_thread_on_idle_time() -> Result<(), String> {
+    use thread_priority::unix::{
+        set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
+        ThreadSchedulePolicy,
+    };
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        thread_priority::ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    )
+    .map_err(|e| format!("SCHED_IDLE not set ({e:?}); the thread runs with normal scheduling"))
+}
+
 fn set_fifo(priority: u8) -> Result<(), String> {
     if !(1..=99).contains(&priority) {
         return Err(format!(

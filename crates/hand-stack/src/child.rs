@@ -615,7 +615,9 @@ pub fn wait_connected(expect: &[Expect<'_>]) -> Result<bool, ChildError> {
                 CONNECT_TIMEOUT.as_secs()
             )));
         }
-        std::thread::sleep(Duration::from_millis(1));
+        // Short: the process says `READY` this much after its peers connect
+        // at most, and set-up is part of every lockstep run's time.
+        std::thread::sleep(Duration::from_micros(250));
     }
 }
 

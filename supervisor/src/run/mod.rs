@@ -66,6 +66,7 @@ use hand_stack::signals;
 use crate::report::{RunDir, TimeseriesWriter};
 
 mod children;
+mod csv_thread;
 mod live;
 mod phases;
 mod ports;
@@ -150,11 +151,24 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     let _lock = RoleLock::acquire(cfg.instance(), ProcessKind::Supervisor.as_str())
         .map_err(|e| RunError::Refused(e.to_string()))?;
     signals::install_stop_handlers();
-    clean_up_after_dead_processes()?;
-    let start = StartPoint::new(cfg)?;
     let instance = cfg.instance();
-    let bus = Bus::open(instance, "supervisor")?;
-    let ports = Ports::open(&bus, cfg, opts.record, opts.record_frames)?;
+    // The start point (an equilibrium to solve, a few ms) is found on a
+    // second thread while the bus is opened: both come before anything
+    // starts, and its refusal first, as when they ran one after the other.
+    let (start, opened) = std::thread::scope(|scope| {
+        let start = scope.spawn(|| StartPoint::new(cfg));
+        let opened = clean_up_after_dead_processes().and_then(|()| {
+            let bus = Bus::open(instance, "supervisor")?;
+            let ports = Ports::open(&bus, cfg, opts.record, opts.record_frames)?;
+            Ok((bus, ports))
+        });
+        let start = start
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (start, opened)
+    });
+    let start = start?;
+    let (bus, ports) = opened?;
 
     // Refused before anything starts: the directory cannot hold a report.
     let dir = RunDir::create(&opts.out).map_err(|e| RunError::Refused(e.to_string()))?;
@@ -179,7 +193,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
         Children::start(&binaries, &dir.config_toml(), instance, mode);
     children.announce(instance, mode);
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
-    let mut rec = Recorder::new(cfg, mode, writer);
+    let mut rec = Recorder::new(cfg, mode, csv_thread::CsvThread::start(writer)?);
     if opts.record {
         let canopen = cfg.plant.backend == hand_stack::config::PlantBackend::Canopen;
         let path = dir.dir.join(crate::record::format::FILE_NAME);

@@ -157,7 +157,8 @@ fn wait_until_ready(ports: &Ports, children: &mut Children, began_ns: u64) -> Op
                 stderr_tail: Vec::new(),
             }));
         }
-        std::thread::sleep(Duration::from_millis(2));
+        // Short: the run starts this much after the last `READY` at most.
+        std::thread::sleep(Duration::from_micros(250));
     }
 }
 

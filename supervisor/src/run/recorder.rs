@@ -3,7 +3,6 @@
 //! histograms and counters, the plant's states into the watchdog record.
 
 use std::collections::VecDeque;
-use std::fs::File;
 
 use control_laws::Trajectory;
 use hand_bus::{CycleTelemetry, PlantRecord, PlantState, AGGREGATE_HISTOGRAMS, NOT_MEASURED};
@@ -13,10 +12,11 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
+use super::csv_thread::CsvThread;
 use super::recording::Recording;
 use super::rows::RowDigest;
 use crate::interval::WindowedRecorder;
-use crate::report::{timeseries_row, SummaryBuilder, TimeseriesWriter};
+use crate::report::{timeseries_row, SummaryBuilder};
 
 /// Counts the plant's hold episodes from its states: each run of states
 /// flagged [`PlantState::HOLDING`] is one.
@@ -172,7 +172,8 @@ pub(super) struct Recorder {
     /// Rows of samples the plant never recorded (it skipped their cycles).
     pub(super) rows_skipped: u64,
     records: VecDeque<PlantRecord>,
-    pub(super) writer: TimeseriesWriter<File>,
+    /// Writes `timeseries.csv`.
+    pub(super) csv: CsvThread,
     pub(super) summary: SummaryBuilder,
     /// What the report needs of the rows (they are in the files).
     pub(super) rows: RowDigest,
@@ -199,8 +200,8 @@ pub(super) struct Recorder {
 }
 
 impl Recorder {
-    /// A recorder for `cfg` in `mode`, writing its rows with `writer`.
-    pub(super) fn new(cfg: &StackConfig, mode: Mode, writer: TimeseriesWriter<File>) -> Self {
+    /// A recorder for `cfg` in `mode`, writing its rows with `csv`.
+    pub(super) fn new(cfg: &StackConfig, mode: Mode, csv: CsvThread) -> Self {
         let period_ns = cfg.control_period_ns();
         let samples = cfg.total_samples();
         Self {
@@ -212,7 +213,7 @@ impl Recorder {
             next_row: 0,
             rows_skipped: 0,
             records: VecDeque::new(),
-            writer,
+            csv,
             summary: SummaryBuilder::new(
                 cfg.controller_kind().as_str(),
                 &cfg.trajectory(),
@@ -312,16 +313,21 @@ impl Recorder {
         self.records.push_back(r);
     }
 
-    /// Writes the rows of the records taken: they come in sample order
-    /// from the one plant, each once, and reach the file before this
-    /// returns. Returns how many were written; the first failure is kept in
-    /// [`Recorder::write_failure`] and nothing more is written after it.
-    pub(super) fn write_rows(&mut self) -> std::io::Result<u64> {
-        if self.write_failure.is_some() {
+    /// Hands the rows of the records taken to the file's thread: they come
+    /// in sample order from the one plant, each once. Returns how many; the
+    /// first failure of the file's thread is kept in
+    /// [`Recorder::write_failure`] and no row is written after it.
+    pub(super) fn write_rows(&mut self) -> Result<u64, String> {
+        if let Some(why) = &self.write_failure {
             self.records.clear();
-            return Ok(0);
+            return Err(why.clone());
         }
-        let mut written = 0;
+        if let Some(why) = self.csv.failure() {
+            self.write_failure = Some(why.to_owned());
+            self.records.clear();
+            return Err(why.to_owned());
+        }
+        let mut batch = Vec::new();
         while let Some(r) = self.records.pop_front() {
             let k = r.state.seq;
             if k < self.next_row || k >= self.samples {
@@ -331,34 +337,14 @@ impl Recorder {
             let record = sample_record_of(&r);
             let t_s = record.t_ns as f64 * 1e-9;
             let row = timeseries_row(&record, self.trajectory.desired(t_s));
-            if let Err(e) = self.writer.write_row(k, &row) {
-                return Err(self.failed(e));
-            }
+            batch.push((k, row));
             self.summary.push(&row);
             self.rows.push(row);
             self.next_row = k + 1;
-            written += 1;
         }
-        if written > 0 {
-            self.writer.flush().map_err(|e| self.failed(e))?;
-        }
+        let written = batch.len() as u64;
+        self.csv.send(batch);
         Ok(written)
-    }
-
-    /// Keeps the first write failure, and says what it cost.
-    fn failed(&mut self, e: std::io::Error) -> std::io::Error {
-        self.records.clear();
-        let cut = match self.writer.cut_to_whole_rows() {
-            Ok(()) => String::new(),
-            Err(c) => format!(" (and its last row may be cut: {c})"),
-        };
-        let why = format!(
-            "writing timeseries.csv failed after {} rows ({e}){cut}; the run was stopped \
-             (the children in order, the plant last); free space on that file system, or give --out another, and run again",
-            self.writer.rows_written()
-        );
-        self.write_failure = Some(why.clone());
-        std::io::Error::new(e.kind(), why)
     }
 
     /// Takes child `index`'s record of one cycle, if the cycle belongs to

@@ -106,7 +106,7 @@ pub(super) fn write_report(
     let lost_at_s = rec.grasp_lost_seq.map(|seq| rec.seconds_at(seq));
     let drives_stopped_at_s = rec.drives_stopped_seq.map(|seq| rec.seconds_at(seq));
     let Recorder {
-        writer,
+        csv,
         mut summary,
         rows,
         hist,
@@ -119,90 +119,111 @@ pub(super) fn write_report(
         write_failure,
         ..
     } = rec;
-    // After a write failure the file's end is lost anyway; the rest of the
-    // report is still worth writing.
-    let finished = writer.finish();
-    if write_failure.is_none() {
-        finished?;
-    }
-    watchdog.close();
-    let plant_done = children.done(PLANT);
-    let stopped = stop_reason(plant_done, drives_stopped_at_s);
-    if let Some(t) = lost_at_s {
-        summary.grasp_lost(t);
-    }
-    let mut summary = summary.finish(end.wall_s);
+    // fig3 is drawn beside the rest of the report (both CPUs are free once
+    // the children are gone); the scope waits for it.
+    std::thread::scope(|scope| {
+        scope.spawn(|| draw_fig3(rows.plotted(), dir));
+        watchdog.close();
+        let plant_done = children.done(PLANT);
+        let stopped = stop_reason(plant_done, drives_stopped_at_s);
+        if let Some(t) = lost_at_s {
+            summary.grasp_lost(t);
+        }
+        let mut summary = summary.finish(end.wall_s);
+        let plant = (stopped.as_ref(), drives_stopped_at_s);
+        insert_process_sections(&mut summary, (cfg, start), children, &rows, plant)?;
+        let named = hist.named();
+        write_histograms(&dir.dir.join("histograms"), mode, &named)?;
+        insert(&mut summary, "latency", latency_section(&named)?)?;
+        insert(
+            &mut summary,
+            "latency_notes",
+            latency_notes(mode, hist.commands_late),
+        )?;
+        insert(
+            &mut summary,
+            "processes",
+            processes_section(children, &procs),
+        )?;
+        insert(&mut summary, "watchdog", &watchdog)?;
+        if let Some(d) = doctor {
+            insert(&mut summary, "doctor", doctor_section(d))?;
+        }
+        // Waited for only here, where the summary says how many rows made it:
+        // the file's thread writes the last ones while the rest is put together.
+        let finished = csv.finish();
+        // After a failure seen during the run the file's end is lost anyway,
+        // and the rest of the report is still worth writing.
+        if let (Err(why), None) = (finished, &write_failure) {
+            return Err(io::Error::other(why));
+        }
+        let counts = RowCounts {
+            expected: grasp_lost_seq.map_or(samples, |s| s.min(samples)),
+            written: summary.samples,
+            next_row,
+            plant_state_gaps: state_gaps,
+            write_failure,
+        };
+        insert(
+            &mut summary,
+            "run",
+            run_section(cfg, mode, &counts, children, &end, drives_stopped_at_s),
+        )?;
+        if let Some(r) = &recording {
+            insert(&mut summary, "recording", r)?;
+        }
+        summary.write_json(&dir.summary_json())?;
+        Ok(RunOutcome {
+            summary,
+            dir: dir.dir.clone(),
+            failure: end.failure,
+            stopped,
+            interrupted: end.interrupted,
+            histograms: named
+                .iter()
+                .map(|(n, h)| ((*n).to_owned(), (*h).clone()))
+                .collect(),
+            process_cpu_s: children
+                .iter()
+                .map(|c| (c.name().to_owned(), c.done.as_ref().and_then(|d| d.cpu_s)))
+                .collect(),
+        })
+    })
+}
+
+/// The sections the children's `DONE` lines and the rows give: vision's
+/// counters, the initial grasp, the camera, the safety sections, and the
+/// plant's `(stop, time of the drives' safety stop)`.
+fn insert_process_sections(
+    summary: &mut Summary,
+    (cfg, start): (&StackConfig, &StartPoint),
+    children: &Children,
+    rows: &RowDigest,
+    (stopped, drives_stopped_at_s): (Option<&String>, Option<f64>),
+) -> io::Result<()> {
     if let Some(v) = children.done(VISION).and_then(|d| d.vision) {
-        insert(&mut summary, "vision", v)?;
+        insert(summary, "vision", v)?;
     }
     insert(
-        &mut summary,
+        summary,
         "initial_grasp",
         initial_grasp_section(&start.grasp, rows.first()),
     )?;
     for (name, value) in camera_sections(children) {
-        insert(&mut summary, name, value)?;
+        insert(summary, name, value)?;
     }
-    for (name, value) in safety_sections(cfg, children, &rows) {
-        insert(&mut summary, name, value)?;
+    for (name, value) in safety_sections(cfg, children, rows) {
+        insert(summary, name, value)?;
     }
-    if let Some(e) = &stopped {
-        insert(&mut summary, "stopped", json!(e))?;
+    if let Some(e) = stopped {
+        insert(summary, "stopped", json!(e))?;
     }
-    if let Some(c) = plant_done.and_then(|d| d.canopen.as_ref()) {
+    if let Some(c) = children.done(PLANT).and_then(|d| d.canopen.as_ref()) {
         let mut v = serde_json::to_value(c).map_err(io::Error::other)?;
         v["drives_stopped_at_s"] = json!(drives_stopped_at_s);
-        insert(&mut summary, "canopen", v)?;
+        insert(summary, "canopen", v)?;
     }
-    let named = hist.named();
-    write_histograms(&dir.dir.join("histograms"), mode, &named)?;
-    insert(&mut summary, "latency", latency_section(&named)?)?;
-    insert(
-        &mut summary,
-        "latency_notes",
-        latency_notes(mode, hist.commands_late),
-    )?;
-    insert(
-        &mut summary,
-        "processes",
-        processes_section(children, &procs),
-    )?;
-    insert(&mut summary, "watchdog", &watchdog)?;
-    if let Some(d) = doctor {
-        insert(&mut summary, "doctor", doctor_section(d))?;
-    }
-    let counts = RowCounts {
-        expected: grasp_lost_seq.map_or(samples, |s| s.min(samples)),
-        written: summary.samples,
-        next_row,
-        plant_state_gaps: state_gaps,
-        write_failure,
-    };
-    insert(
-        &mut summary,
-        "run",
-        run_section(cfg, mode, &counts, children, &end, drives_stopped_at_s),
-    )?;
-    if let Some(r) = &recording {
-        insert(&mut summary, "recording", r)?;
-    }
-    summary.write_json(&dir.summary_json())?;
-    draw_fig3(rows.plotted(), dir);
-    Ok(RunOutcome {
-        summary,
-        dir: dir.dir.clone(),
-        failure: end.failure,
-        stopped,
-        interrupted: end.interrupted,
-        histograms: named
-            .iter()
-            .map(|(n, h)| ((*n).to_owned(), (*h).clone()))
-            .collect(),
-        process_cpu_s: children
-            .iter()
-            .map(|c| (c.name().to_owned(), c.done.as_ref().and_then(|d| d.cpu_s)))
-            .collect(),
-    })
+    Ok(())
 }
 
 /// The `doctor` section: `supervisor doctor`'s one-line verdict of the
