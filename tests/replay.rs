@@ -143,6 +143,71 @@ fn a_lockstep_run_with_record_replays_identically() {
     assert_identical(&recording, &dir.join("replayed"), &dir.join("run"), 1);
 }
 
+/// A recording of the camera's frames is far larger than what replay needs
+/// (its small topics): replay maps the file instead of reading it, so a
+/// recording larger than the memory the process may allocate still
+/// replays. Here: ~35 MB of noisy frames against a 24 MiB limit on the
+/// replaying processes' data (`RLIMIT_DATA`, which counts the heap, not a
+/// file's mapped pages); reading the file into memory fails with "out of
+/// memory" under it.
+#[test]
+fn a_recording_larger_than_the_memory_allowed_still_replays() {
+    let _serial = serial();
+    let dir = TempDir::new("replay-big");
+    let config = write_config(
+        &dir,
+        "frames.toml",
+        &format!(
+            "[controller]\nmax_estimate_age_ms = {MAX_AGE_MS}\n\
+             [vision]\nestimator = \"image\"\nframe_rate_hz = 30.0\n\
+             [vision.image]\nnoise_std_grey = 8.0\n"
+        ),
+    );
+    let recording = recorded_run(&dir, "lockstep", "4", &config, &["--record-frames"]);
+    let limit: u64 = 24 << 20;
+    let size = std::fs::metadata(&recording).unwrap().len();
+    assert!(
+        size > limit + (8 << 20),
+        "the recording is only {size} bytes"
+    );
+    let out = dir.join("replayed");
+    let mut cmd = Command::new(supervisor_bin());
+    cmd.arg("replay").arg(&recording).arg("--out").arg(&out);
+    // SAFETY: setrlimit is async-signal-safe; it lowers the limit of the
+    // child about to exec (and of the controller it starts) only.
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
+            let lim = libc::rlimit {
+                rlim_cur: limit,
+                rlim_max: libc::RLIM_INFINITY,
+            };
+            if libc::setrlimit(libc::RLIMIT_DATA, &lim) == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    }
+    let done = cmd
+        .stdin(Stdio::null())
+        .output()
+        .expect("starting supervisor replay");
+    let stdout = String::from_utf8_lossy(&done.stdout);
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(0), "{stdout}{stderr}");
+    assert!(stdout.contains("identical"), "{stdout}{stderr}");
+    let rep = report(&out);
+    assert_eq!(rep["verdict"], "identical");
+    let s = summary(&dir.join("run"));
+    let frames = s["recording"]["topics"]
+        .as_array()
+        .expect("recording.topics")
+        .iter()
+        .find(|t| t["topic"] == "/vision/frame")
+        .expect("the frame channel");
+    assert!(frames["messages"].as_u64().unwrap() >= 100, "{frames}");
+}
+
 /// A run of `mode` whose controller is killed at 1.2 s (the supervisor's
 /// SIGKILL in real time, the schedule in lockstep) and restarted: the
 /// restarted controller resumed from what the plant held, and replays as

@@ -27,7 +27,29 @@ pub struct SourceError(String);
 /// file's order where it is the same).
 pub fn read(path: &Path) -> Result<Recorded, SourceError> {
     let bad = |what: String| SourceError(format!("{}: {what}", path.display()));
-    let bytes = std::fs::read(path).map_err(|e| bad(format!("cannot be read ({e})")))?;
+    let file = std::fs::File::open(path).map_err(|e| bad(format!("cannot be read ({e})")))?;
+    let meta = file
+        .metadata()
+        .map_err(|e| bad(format!("cannot be read ({e})")))?;
+    if meta.is_dir() {
+        return Err(bad(
+            "is a directory; give the recording in it, DIR/run.mcap".into(),
+        ));
+    }
+    if !meta.is_file() {
+        return Err(bad("is not a file; give a run's run.mcap".into()));
+    }
+    // Mapped, not read into memory: a recording with the camera's frames
+    // holds about 400 KB per frame, gigabytes for a long run, and replay
+    // needs only the small topics; the kernel pages the file in as the
+    // stream passes and can drop what it has passed.
+    // SAFETY: the map is only read, and lives only in this function. A
+    // recording is complete (mcap's footer) only once its run has ended, so
+    // nothing writes to it while it is replayed; were it cut meanwhile, the
+    // read of a vanished page would end the process (SIGBUS), never give
+    // wrong data.
+    let bytes = unsafe { memmap2::Mmap::map(&file) }
+        .map_err(|e| bad(format!("cannot be mapped into memory ({e})")))?;
     let stream = mcap::MessageStream::new(&bytes)
         .map_err(|e| bad(format!("is not an MCAP recording ({e})")))?;
     let mut topics = Recording::default();
@@ -126,6 +148,18 @@ mod tests {
             r.topics.commands[0].estimate_theta_o.to_bits(),
             f64::NAN.to_bits()
         );
+    }
+
+    #[test]
+    fn a_directory_or_a_device_is_refused_saying_what_to_give() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = read(dir.path()).err().unwrap().to_string();
+        assert!(
+            err.contains("is a directory; give the recording in it"),
+            "{err}"
+        );
+        let err = read(Path::new("/dev/null")).err().unwrap().to_string();
+        assert!(err.contains("is not a file"), "{err}");
     }
 
     #[test]
