@@ -193,7 +193,9 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
         Children::start(&binaries, &dir.config_toml(), instance, mode);
     children.announce(instance, mode);
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
-    let mut rec = Recorder::new(cfg, mode, csv_thread::CsvThread::start(writer)?);
+    // In lockstep its thread runs on idle CPU time only (csv_thread).
+    let csv = csv_thread::TimeseriesOutput::start(writer, mode == Mode::Lockstep)?;
+    let mut rec = Recorder::new(cfg, mode, csv);
     if opts.record {
         let canopen = cfg.plant.backend == hand_stack::config::PlantBackend::Canopen;
         let path = dir.dir.join(crate::record::format::FILE_NAME);

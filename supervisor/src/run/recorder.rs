@@ -12,7 +12,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::children::{CONTROLLER, PLANT, VISION};
-use super::csv_thread::CsvThread;
+use super::csv_thread::TimeseriesOutput;
 use super::recording::Recording;
 use super::rows::RowDigest;
 use crate::interval::WindowedRecorder;
@@ -173,7 +173,7 @@ pub(super) struct Recorder {
     pub(super) rows_skipped: u64,
     records: VecDeque<PlantRecord>,
     /// Writes `timeseries.csv`.
-    pub(super) csv: CsvThread,
+    pub(super) csv: TimeseriesOutput,
     pub(super) summary: SummaryBuilder,
     /// What the report needs of the rows (they are in the files).
     pub(super) rows: RowDigest,
@@ -201,7 +201,7 @@ pub(super) struct Recorder {
 
 impl Recorder {
     /// A recorder for `cfg` in `mode`, writing its rows with `csv`.
-    pub(super) fn new(cfg: &StackConfig, mode: Mode, csv: CsvThread) -> Self {
+    pub(super) fn new(cfg: &StackConfig, mode: Mode, csv: TimeseriesOutput) -> Self {
         let period_ns = cfg.control_period_ns();
         let samples = cfg.total_samples();
         Self {
@@ -313,10 +313,11 @@ impl Recorder {
         self.records.push_back(r);
     }
 
-    /// Hands the rows of the records taken to the file's thread: they come
-    /// in sample order from the one plant, each once. Returns how many; the
-    /// first failure of the file's thread is kept in
-    /// [`Recorder::write_failure`] and no row is written after it.
+    /// Hands the rows of the records taken to `timeseries.csv`'s output
+    /// (its thread, or the writer in place once taken back): they come in
+    /// sample order from the one plant, each once. Returns how many; the
+    /// first write failure is kept in [`Recorder::write_failure`] and no
+    /// row is written after it.
     pub(super) fn write_rows(&mut self) -> Result<u64, String> {
         if let Some(why) = &self.write_failure {
             self.records.clear();

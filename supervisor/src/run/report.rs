@@ -149,8 +149,8 @@ pub(super) fn write_report(
         if let Some(d) = doctor {
             insert(&mut summary, "doctor", doctor_section(d))?;
         }
-        // Waited for only here, where the summary says how many rows made it:
-        // the file's thread writes the last ones while the rest is put together.
+        // Taken back only here, where the summary says how many rows made
+        // it: the file's thread writes on while the rest is put together.
         let finished = csv.finish();
         // After a failure seen during the run the file's end is lost anyway,
         // and the rest of the report is still worth writing.
