@@ -20,10 +20,38 @@ struct Replayed {
 }
 
 fn replay(recording: &Path, out: &Path, config: Option<&Path>) -> Replayed {
+    replay_within(recording, out, config, None)
+}
+
+/// [`replay`], with the replaying processes' data (`RLIMIT_DATA`: the heap,
+/// not a file's mapped pages) limited to `data_limit` bytes if given.
+fn replay_within(
+    recording: &Path,
+    out: &Path,
+    config: Option<&Path>,
+    data_limit: Option<u64>,
+) -> Replayed {
     let mut cmd = Command::new(supervisor_bin());
     cmd.arg("replay").arg(recording).arg("--out").arg(out);
     if let Some(c) = config {
         cmd.arg("--config").arg(c);
+    }
+    if let Some(limit) = data_limit {
+        // SAFETY: setrlimit is async-signal-safe; it lowers the limit of
+        // the child about to exec (and of the controller it starts) only.
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
+                let lim = libc::rlimit {
+                    rlim_cur: limit,
+                    rlim_max: libc::RLIM_INFINITY,
+                };
+                if libc::setrlimit(libc::RLIMIT_DATA, &lim) == 0 {
+                    Ok(())
+                } else {
+                    Err(std::io::Error::last_os_error())
+                }
+            });
+        }
     }
     let done = cmd
         .stdin(Stdio::null())
@@ -96,6 +124,16 @@ fn base_config(dir: &TempDir) -> PathBuf {
     )
 }
 
+/// The count of `topic` in the `recording` section of summary `s`.
+fn recorded_topic<'a>(s: &'a serde_json::Value, topic: &str) -> &'a serde_json::Value {
+    s["recording"]["topics"]
+        .as_array()
+        .expect("recording.topics")
+        .iter()
+        .find(|t| t["topic"] == topic)
+        .unwrap_or_else(|| panic!("no {topic} in the recording"))
+}
+
 /// Replays `recording` of the run in `run_dir` and checks that it is
 /// identical, over every command the recording holds, made by `lifetimes`
 /// controller processes.
@@ -109,13 +147,7 @@ fn assert_identical(recording: &Path, out: &Path, run_dir: &Path, lifetimes: u64
     assert_eq!(rep["lifetimes"].as_u64(), Some(lifetimes));
     // Every command the run recorded was replayed, none lost on the way.
     let s = summary(run_dir);
-    let topics = s["recording"]["topics"]
-        .as_array()
-        .expect("recording.topics");
-    let commands = topics
-        .iter()
-        .find(|t| t["topic"] == "/controller/command")
-        .expect("the command channel");
+    let commands = recorded_topic(&s, "/controller/command");
     assert_eq!(commands["lost"].as_u64(), Some(0));
     let recorded = commands["messages"].as_u64().unwrap();
     assert_eq!(rep["commands"].as_u64(), Some(recorded));
@@ -171,40 +203,13 @@ fn a_recording_larger_than_the_memory_allowed_still_replays() {
         "the recording is only {size} bytes"
     );
     let out = dir.join("replayed");
-    let mut cmd = Command::new(supervisor_bin());
-    cmd.arg("replay").arg(&recording).arg("--out").arg(&out);
-    // SAFETY: setrlimit is async-signal-safe; it lowers the limit of the
-    // child about to exec (and of the controller it starts) only.
-    unsafe {
-        std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
-            let lim = libc::rlimit {
-                rlim_cur: limit,
-                rlim_max: libc::RLIM_INFINITY,
-            };
-            if libc::setrlimit(libc::RLIMIT_DATA, &lim) == 0 {
-                Ok(())
-            } else {
-                Err(std::io::Error::last_os_error())
-            }
-        });
-    }
-    let done = cmd
-        .stdin(Stdio::null())
-        .output()
-        .expect("starting supervisor replay");
-    let stdout = String::from_utf8_lossy(&done.stdout);
-    let stderr = String::from_utf8_lossy(&done.stderr);
-    assert_eq!(done.status.code(), Some(0), "{stdout}{stderr}");
-    assert!(stdout.contains("identical"), "{stdout}{stderr}");
+    let r = replay_within(&recording, &out, None, Some(limit));
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert!(r.stdout.contains("identical"), "{}", r.stdout);
     let rep = report(&out);
     assert_eq!(rep["verdict"], "identical");
     let s = summary(&dir.join("run"));
-    let frames = s["recording"]["topics"]
-        .as_array()
-        .expect("recording.topics")
-        .iter()
-        .find(|t| t["topic"] == "/vision/frame")
-        .expect("the frame channel");
+    let frames = recorded_topic(&s, "/vision/frame");
     assert!(frames["messages"].as_u64().unwrap() >= 100, "{frames}");
 }
 
