@@ -38,14 +38,8 @@ fn stp_reproduces_fig3() {
     assert!(s.min_abs_joint_error_21_deg.unwrap() > 0.01, "{s:?}");
     assert!(s.min_d_n_mm.unwrap() > 0.5, "{s:?}");
     // First-order response: no overshoot beyond the new level at any step.
-    let csv = std::fs::read_to_string(dir.path().join("timeseries.csv")).unwrap();
     let mut overshoot: f64 = 0.0;
-    for line in csv.lines().skip(1) {
-        let c: Vec<f64> = line
-            .split(',')
-            .take(3)
-            .map(|v| v.parse().unwrap())
-            .collect();
+    for c in timeseries(dir.path()) {
         let (t, theta, desired) = (c[0], c[1], c[2]);
         // After the step to 6° (up) the response must stay below it, after
         // the step to −3° (down) above it.
@@ -142,10 +136,8 @@ fn runs_are_reproducible_and_see_the_camera() {
     simulate(&config(ControllerKind::Stp, 3.0), ideal.path()).unwrap();
     assert_ne!(read(&a), read(&ideal));
     // The recorded age of the estimate is the latency (a frame per ms).
-    let csv = String::from_utf8(read(&a)).unwrap();
-    let last = csv.lines().last().unwrap();
-    let age: f64 = last.split(',').nth(17).unwrap().parse().unwrap();
-    assert_eq!(age, 50.0);
+    let last = timeseries(a.path()).pop().unwrap();
+    assert_eq!(last[column("estimate_age_ms")], 50.0);
 }
 
 #[test]

@@ -73,22 +73,10 @@ fn report(out: &Path) -> serde_json::Value {
 
 /// `commands.csv` as rows of named text fields.
 fn commands_csv(out: &Path) -> Vec<std::collections::HashMap<String, String>> {
-    let text = std::fs::read_to_string(out.join("commands.csv")).expect("commands.csv");
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("a header")
-        .split(',')
-        .map(str::to_string)
-        .collect();
-    lines
-        .map(|l| {
-            header
-                .iter()
-                .cloned()
-                .zip(l.split(',').map(str::to_string))
-                .collect()
-        })
+    let mut table = csv::Reader::from_path(out.join("commands.csv")).expect("commands.csv");
+    table
+        .deserialize()
+        .map(|row| row.expect("a row of commands.csv"))
         .collect()
 }
 

@@ -30,11 +30,16 @@ fn quick(out: &Path, controllers: Vec<ControllerKind>, delays_ms: Vec<f64>) -> S
 }
 
 fn csv_rows(dir: &Path) -> (String, Vec<Vec<String>>) {
-    let text = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
-    let mut lines = text.lines();
-    let header = lines.next().unwrap().to_string();
-    let rows = lines
-        .map(|l| l.split(',').map(str::to_string).collect())
+    let mut table = csv::Reader::from_path(dir.join("sweep.csv")).unwrap();
+    let header = table
+        .headers()
+        .unwrap()
+        .iter()
+        .collect::<Vec<_>>()
+        .join(",");
+    let rows = table
+        .records()
+        .map(|r| r.unwrap().iter().map(str::to_string).collect())
         .collect();
     (header, rows)
 }
@@ -60,8 +65,8 @@ fn quick_sweep_writes_the_csv_and_every_points_report() {
     );
     assert_eq!(header, SWEEP_CSV_HEADER);
     assert_eq!(rows.len(), 2, "{rows:?}");
-    assert_eq!(rows[0][..3], ["stp", "0", "0"]);
-    assert_eq!(rows[1][..3], ["stp", "1000", "0"]);
+    assert_eq!(rows[0][..3], ["stp", "0.0", "0.0"]);
+    assert_eq!(rows[1][..3], ["stp", "1000.0", "0.0"]);
     for r in &rows {
         assert_eq!(r.len(), 8, "{r:?}");
         assert_eq!(
@@ -372,13 +377,33 @@ fn jitter_margin_measures_one_point_per_curve_within_theory() {
         p.small_gain_bound_ms > 0.0 && p.small_gain_bound_ms < p.predicted_worst_case_jitter_ms
     );
 
-    let csv = std::fs::read_to_string(dir.path().join("jitter.csv")).unwrap();
-    assert_eq!(csv.lines().next().unwrap(), JITTER_CSV_HEADER);
-    assert!(csv
-        .lines()
-        .nth(1)
+    let mut csv = csv::Reader::from_path(dir.path().join("jitter.csv")).unwrap();
+    let header: Vec<&str> = JITTER_CSV_HEADER.split(',').collect();
+    assert_eq!(csv.headers().unwrap(), header);
+    let (controller, latency, iid, capped, row_worst): (String, f64, f64, bool, f64) = csv
+        .records()
+        .next()
         .unwrap()
-        .starts_with(&format!("stp,1000,5000,true,{worst},")));
+        .unwrap()
+        .deserialize(None)
+        .map(
+            |(c, l, i, capped, w, ..): (
+                String,
+                f64,
+                f64,
+                bool,
+                f64,
+                Option<f64>,
+                f64,
+                f64,
+                f64,
+            )| { (c, l, i, capped, w) },
+        )
+        .unwrap();
+    assert_eq!(
+        (controller.as_str(), latency, iid, capped, row_worst),
+        ("stp", 1000.0, 5000.0, true, worst)
+    );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("jitter.json")).unwrap())
             .unwrap();

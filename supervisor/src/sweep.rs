@@ -998,30 +998,179 @@ fn write_text(path: &Path, text: &str) -> std::io::Result<()> {
     crate::files::write_new(path, text.as_bytes())
 }
 
-/// A CSV field of the studies' files: the number with `{}` (shortest
-/// round-trip text), empty where there is no value.
-pub(crate) fn csv_field(v: Option<f64>) -> String {
-    v.map_or(String::new(), |v| v.to_string())
+/// A study's table: `header`, then one line per row, written by the `csv`
+/// crate from each row's serde fields: numbers as their shortest
+/// round-trip decimal (`ryu`: `250.0`, `1e-7`), `true`/`false`, an empty
+/// field for `None`, and quotes where a field needs them. The header is
+/// given rather than taken from the first row so that a table without
+/// rows still has it; [`table_header_of`] checks the two agree.
+pub(crate) fn csv_table<R: Serialize>(header: &str, rows: impl IntoIterator<Item = R>) -> String {
+    let mut table = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_writer(Vec::new());
+    let written = table
+        .write_record(header.split(','))
+        .and_then(|()| rows.into_iter().try_for_each(|row| table.serialize(row)));
+    // Into memory, of rows of plain fields (the unit tests serialize every
+    // row type): nothing here can fail but a programming error.
+    written.expect("a study table row is a flat record of numbers, text and flags");
+    let bytes = table
+        .into_inner()
+        .expect("flushing a table held in memory cannot fail");
+    String::from_utf8(bytes).expect("a table of UTF-8 fields is UTF-8")
 }
 
-/// `sweep.csv`: [`SWEEP_CSV_HEADER`] and one row per point, numbers with
-/// `{}` (shortest round-trip text), an empty field where a measure has no
-/// value (a run that never settled, or stopped before its last second).
-pub fn sweep_csv(points: &[PointMetrics]) -> String {
-    let mut s = String::from(SWEEP_CSV_HEADER);
-    s.push('\n');
-    for p in points {
-        s.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
-            p.controller,
-            p.delay_ms,
-            p.jitter_ms,
-            csv_field(p.rms_error_deg),
-            csv_field(p.max_steady_error_deg),
-            csv_field(p.settling_time_s),
-            csv_field(p.overshoot_deg),
-            p.stable
-        ));
+/// The header the `csv` crate derives from a row's field names: the
+/// tables' header constants are checked against it.
+#[cfg(test)]
+pub(crate) fn table_header_of<R: Serialize>(row: R) -> String {
+    let mut table = csv::Writer::from_writer(Vec::new());
+    table.serialize(row).unwrap();
+    let text = String::from_utf8(table.into_inner().unwrap()).unwrap();
+    text.lines().next().unwrap().to_string()
+}
+
+/// A row of `sweep.csv`: [`PointMetrics`] without the verdict's grounds
+/// and the point's directory.
+#[derive(Serialize)]
+struct SweepCsvRow<'a> {
+    controller: &'a str,
+    delay_ms: f64,
+    jitter_ms: f64,
+    rms_error_deg: Option<f64>,
+    max_steady_error_deg: Option<f64>,
+    settling_time_s: Option<f64>,
+    overshoot_deg: Option<f64>,
+    stable: bool,
+}
+
+impl<'a> From<&'a PointMetrics> for SweepCsvRow<'a> {
+    fn from(p: &'a PointMetrics) -> Self {
+        SweepCsvRow {
+            controller: &p.controller,
+            delay_ms: p.delay_ms,
+            jitter_ms: p.jitter_ms,
+            rms_error_deg: p.rms_error_deg,
+            max_steady_error_deg: p.max_steady_error_deg,
+            settling_time_s: p.settling_time_s,
+            overshoot_deg: p.overshoot_deg,
+            stable: p.stable,
+        }
     }
-    s
+}
+
+/// `sweep.csv`: [`SWEEP_CSV_HEADER`] and one row per point ([`csv_table`]:
+/// an empty field where a measure has no value, a run that never settled
+/// or stopped before its last second).
+pub fn sweep_csv(points: &[PointMetrics]) -> String {
+    csv_table(SWEEP_CSV_HEADER, points.iter().map(SweepCsvRow::from))
+}
+
+#[cfg(test)]
+mod table_tests {
+    use super::jitter::{JitterController, JitterPoint, JITTER_CSV_HEADER};
+    use super::*;
+
+    fn point(controller: &str, delay_ms: f64, settling_time_s: Option<f64>) -> PointMetrics {
+        PointMetrics {
+            controller: controller.into(),
+            delay_ms,
+            jitter_ms: 0.0,
+            rms_error_deg: Some(0.125),
+            max_steady_error_deg: Some(1e-7),
+            settling_time_s,
+            overshoot_deg: None,
+            stable: settling_time_s.is_some(),
+            stability: Stability {
+                stable: settling_time_s.is_some(),
+                grasp_held: true,
+                bounded: true,
+                decays: settling_time_s.is_some(),
+                max_abs_error_deg: Some(3.0),
+                window_peaks_deg: vec![3.0, 1.0],
+                decay_rate_per_s: None,
+                reason: "made up for the table".into(),
+            },
+            dir: PathBuf::from("points/x"),
+        }
+    }
+
+    /// Reads a table back with the `csv` crate: the header and every
+    /// row's fields.
+    fn read_back(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
+        let mut table = csv::Reader::from_reader(text.as_bytes());
+        let header = table.headers().unwrap().iter().map(String::from).collect();
+        let rows = table
+            .records()
+            .map(|r| r.unwrap().iter().map(String::from).collect())
+            .collect();
+        (header, rows)
+    }
+
+    #[test]
+    fn every_header_constant_is_its_row_types_field_names() {
+        let p = point("stp", 250.0, Some(4.5));
+        assert_eq!(table_header_of(SweepCsvRow::from(&p)), SWEEP_CSV_HEADER);
+        let cost = super::cost::CostPoint {
+            controller: "stp".into(),
+            frame_rate_hz: 1000.0,
+            latency_ms: 0.0,
+            jitter_ms: 0.0,
+            measured_mse_deg2: None,
+            linear_mse_deg2: None,
+            linear_to_measured: None,
+            stable: true,
+        };
+        assert_eq!(table_header_of(&cost), super::cost::COST_CSV_HEADER);
+        let jitter = JitterController {
+            controller: "integral".into(),
+            loop_gain_per_s: 1.0,
+            constant_critical_delay_ms: None,
+            predicted_critical_delay_ms: 1500.0,
+            points: vec![JitterPoint {
+                latency_ms: 1000.0,
+                iid_uniform_jitter_ms: 5000.0,
+                iid_capped: true,
+                worst_case_jitter_ms: Some(312.5),
+                small_gain_bound_ms: 100.0,
+                predicted_worst_case_jitter_ms: 500.0,
+                constant_margin_jitter_ms: 570.0,
+                linear_adversary_jitter_ms: None,
+                iid_brackets_ms: vec![[Some(5000.0), None]],
+                worst_case_bracket_ms: [Some(300.0), Some(312.5)],
+            }],
+        };
+        let text = jitter::jitter_csv(&[jitter]);
+        assert_eq!(
+            text,
+            format!("{JITTER_CSV_HEADER}\nintegral,1000.0,5000.0,true,312.5,,100.0,500.0,570.0\n")
+        );
+    }
+
+    #[test]
+    fn a_sweep_table_reads_back_to_its_points() {
+        // A name with a comma is quoted, not split; a measure without a
+        // value is an empty field; numbers read back to the same f64.
+        let points = [point("stp", 250.0, Some(4.5)), point("a,b", 1e4, None)];
+        let (header, rows) = read_back(&sweep_csv(&points));
+        assert_eq!(header.join(","), SWEEP_CSV_HEADER);
+        assert_eq!(rows.len(), 2);
+        assert_eq!(
+            rows[0],
+            ["stp", "250.0", "0.0", "0.125", "1e-7", "4.5", "", "true"]
+        );
+        assert_eq!(rows[1][0], "a,b");
+        assert_eq!(rows[1][1].parse::<f64>().unwrap(), 1e4);
+        assert_eq!(rows[1][5], "");
+        assert_eq!(rows[1][7], "false");
+    }
+
+    #[test]
+    fn a_table_without_rows_still_has_its_header() {
+        assert_eq!(sweep_csv(&[]), format!("{SWEEP_CSV_HEADER}\n"));
+        assert_eq!(
+            super::cost::cost_csv(&[]),
+            format!("{}\n", super::cost::COST_CSV_HEADER)
+        );
+    }
 }

@@ -360,24 +360,17 @@ pub fn hgrm_total_count(path: &Path) -> u64 {
         .unwrap_or_else(|| panic!("unreadable footer {footer:?}"))
 }
 
-/// The timeseries as rows of numbers (header checked against the lib's).
+/// The timeseries as rows of numbers, read with the `csv` crate (header
+/// checked against the lib's).
 pub fn timeseries(dir: &Path) -> Vec<Vec<f64>> {
-    let text = std::fs::read_to_string(dir.join("timeseries.csv")).expect("timeseries.csv");
-    let mut lines = text.lines();
-    assert_eq!(
-        lines.next(),
-        Some(supervisor::report::TIMESERIES_HEADER),
-        "header"
-    );
-    lines
-        .map(|l| {
-            l.split(',')
-                .map(|c| {
-                    c.parse::<f64>()
-                        .unwrap_or_else(|e| panic!("{c:?} in {l:?}: {e}"))
-                })
-                .collect()
-        })
+    let path = dir.join("timeseries.csv");
+    let mut table =
+        csv::Reader::from_path(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let header: Vec<&str> = supervisor::report::TIMESERIES_HEADER.split(',').collect();
+    assert_eq!(table.headers().expect("a header"), header, "header");
+    table
+        .deserialize()
+        .map(|row| row.unwrap_or_else(|e| panic!("{}: {e}", path.display())))
         .collect()
 }
 

@@ -3,7 +3,7 @@
 //! order) and `config.toml` (the configuration the replayed controller
 //! ran), each created anew (`crate::files`).
 
-use std::io::{self, BufWriter, Write};
+use std::io;
 use std::path::{Path, PathBuf};
 
 use hand_bus::TorqueCommand;
@@ -46,22 +46,21 @@ impl OutDir {
         Ok(path)
     }
 
-    /// Writes `commands.csv`: a header of the command's field names, then
-    /// one row per command, floats shortest-round-trip (they read back to
-    /// the same bits).
+    /// Writes `commands.csv` with the `csv` crate: a header of the
+    /// command's field names, then one row per command, floats
+    /// shortest-round-trip (they read back to the same bits).
     pub fn write_commands(&self, commands: &[TorqueCommand]) -> io::Result<()> {
         let path = self.dir.join("commands.csv");
-        let mut w = BufWriter::new(create_new(&path)?);
-        let header: Vec<&str> = fields(&TorqueCommand::default())
-            .iter()
-            .map(|(name, _)| *name)
-            .collect();
-        writeln!(w, "{}", header.join(","))?;
+        let mut table = csv::Writer::from_writer(create_new(&path)?);
+        table.write_record(
+            fields(&TorqueCommand::default())
+                .iter()
+                .map(|(name, _)| name),
+        )?;
         for c in commands {
-            let row: Vec<String> = fields(c).iter().map(|(_, v)| v.text()).collect();
-            writeln!(w, "{}", row.join(","))?;
+            table.write_record(fields(c).iter().map(|(_, v)| v.text()))?;
         }
-        w.flush()
+        table.flush()
     }
 
     /// Writes `replay.json`.

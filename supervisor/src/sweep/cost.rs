@@ -173,24 +173,10 @@ fn cost_point(
     })
 }
 
-/// `cost.csv`: [`COST_CSV_HEADER`] and one row per run.
+/// `cost.csv`: [`COST_CSV_HEADER`] and one row per run
+/// ([`super::csv_table`]).
 pub fn cost_csv(points: &[CostPoint]) -> String {
-    let mut s = String::from(COST_CSV_HEADER);
-    s.push('\n');
-    for p in points {
-        s.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
-            p.controller,
-            p.frame_rate_hz,
-            p.latency_ms,
-            p.jitter_ms,
-            super::csv_field(p.measured_mse_deg2),
-            super::csv_field(p.linear_mse_deg2),
-            super::csv_field(p.linear_to_measured),
-            p.stable
-        ));
-    }
-    s
+    super::csv_table(COST_CSV_HEADER, points)
 }
 
 #[cfg(test)]

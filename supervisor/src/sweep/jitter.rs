@@ -35,6 +35,7 @@ use hand_stack::delay_margins::{
     constant_delay_margin_s, linear_worst_case_jitter_s, small_gain_jitter_bound_s,
     worst_case_jitter_bound_s,
 };
+use serde::Serialize;
 
 /// The largest jitter searched, ms: stable there is reported as the cap.
 pub const JITTER_CAP_MS: f64 = 5000.0;
@@ -361,28 +362,45 @@ fn controller_entry(
     }
 }
 
-/// `jitter.csv`: [`JITTER_CSV_HEADER`] and one row per (controller,
-/// latency); an empty field where an adversary found nothing unstable.
-pub fn jitter_csv(controllers: &[JitterController]) -> String {
-    let mut s = String::from(JITTER_CSV_HEADER);
-    s.push('\n');
-    for c in controllers {
-        for p in &c.points {
-            s.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{}\n",
-                c.controller,
-                p.latency_ms,
-                p.iid_uniform_jitter_ms,
-                p.iid_capped,
-                super::csv_field(p.worst_case_jitter_ms),
-                super::csv_field(p.linear_adversary_jitter_ms),
-                p.small_gain_bound_ms,
-                p.predicted_worst_case_jitter_ms,
-                p.constant_margin_jitter_ms,
-            ));
+/// A row of `jitter.csv`: the controller and its [`JitterPoint`] at one
+/// latency, without the searches' brackets.
+#[derive(Serialize)]
+struct JitterCsvRow<'a> {
+    controller: &'a str,
+    latency_ms: f64,
+    iid_uniform_jitter_ms: f64,
+    iid_capped: bool,
+    worst_case_jitter_ms: Option<f64>,
+    linear_adversary_jitter_ms: Option<f64>,
+    small_gain_bound_ms: f64,
+    predicted_worst_case_jitter_ms: f64,
+    constant_margin_jitter_ms: f64,
+}
+
+impl<'a> JitterCsvRow<'a> {
+    fn new(controller: &'a str, p: &JitterPoint) -> Self {
+        JitterCsvRow {
+            controller,
+            latency_ms: p.latency_ms,
+            iid_uniform_jitter_ms: p.iid_uniform_jitter_ms,
+            iid_capped: p.iid_capped,
+            worst_case_jitter_ms: p.worst_case_jitter_ms,
+            linear_adversary_jitter_ms: p.linear_adversary_jitter_ms,
+            small_gain_bound_ms: p.small_gain_bound_ms,
+            predicted_worst_case_jitter_ms: p.predicted_worst_case_jitter_ms,
+            constant_margin_jitter_ms: p.constant_margin_jitter_ms,
         }
     }
-    s
+}
+
+/// `jitter.csv`: [`JITTER_CSV_HEADER`] and one row per (controller,
+/// latency) ([`super::csv_table`]); an empty field where an adversary
+/// found nothing unstable.
+pub fn jitter_csv(controllers: &[JitterController]) -> String {
+    let rows = controllers
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| JitterCsvRow::new(&c.controller, p)));
+    super::csv_table(JITTER_CSV_HEADER, rows)
 }
 
 #[cfg(test)]

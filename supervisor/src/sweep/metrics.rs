@@ -8,7 +8,7 @@
 use std::io;
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// One control sample as the study sees it. Degrees and millimetres, as in
 /// `timeseries.csv`.
@@ -45,49 +45,52 @@ pub fn read_trace(path: &Path) -> io::Result<Vec<TraceSample>> {
     })
 }
 
-/// [`read_trace`] on text.
+/// The columns [`read_trace`] takes, by name; the others are skipped.
+#[derive(Deserialize)]
+struct TraceRow {
+    t_s: f64,
+    theta_o_deg: f64,
+    theta_o_desired_deg: f64,
+    d_n1_mm: f64,
+    d_n2_mm: f64,
+}
+
+/// [`read_trace`] on text, with the `csv` crate.
 pub fn parse_trace(text: &str) -> Result<Vec<TraceSample>, String> {
-    let mut lines = text.lines();
-    let header = lines.next().ok_or("the timeseries is empty (no header)")?;
-    let names: Vec<&str> = header.split(',').map(str::trim).collect();
-    let col = |name: &str| {
-        names.iter().position(|n| *n == name).ok_or_else(|| {
-            format!("not a timeseries of this stack: column `{name}` is missing from the header")
-        })
-    };
-    let (t, th, thd, d1, d2) = (
-        col("t_s")?,
-        col("theta_o_deg")?,
-        col("theta_o_desired_deg")?,
-        col("d_n1_mm")?,
-        col("d_n2_mm")?,
-    );
-    let mut out = Vec::new();
-    for (i, line) in lines.enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let fields: Vec<&str> = line.split(',').collect();
-        let get = |c: usize| -> Result<f64, String> {
-            let f = fields
-                .get(c)
-                .ok_or_else(|| format!("line {}: only {} fields", i + 2, fields.len()))?;
-            f.trim().parse::<f64>().map_err(|e| {
-                format!(
-                    "line {}: field {} = {f:?} is not a number: {e}",
-                    i + 2,
-                    names[c]
-                )
-            })
-        };
-        out.push(TraceSample {
-            t_s: get(t)?,
-            theta_o_deg: get(th)?,
-            error_deg: get(th)? - get(thd)?,
-            min_d_n_mm: get(d1)?.min(get(d2)?),
-        });
+    let mut table = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let header = table
+        .headers()
+        .map_err(|e| format!("the timeseries' header cannot be read: {e}"))?;
+    if header.is_empty() {
+        return Err("the timeseries is empty (no header)".into());
     }
-    Ok(out)
+    for name in [
+        "t_s",
+        "theta_o_deg",
+        "theta_o_desired_deg",
+        "d_n1_mm",
+        "d_n2_mm",
+    ] {
+        if !header.iter().any(|n| n == name) {
+            return Err(format!(
+                "not a timeseries of this stack: column `{name}` is missing from the header"
+            ));
+        }
+    }
+    table
+        .deserialize()
+        .map(|row| {
+            let r: TraceRow = row.map_err(|e| format!("not a number where one belongs: {e}"))?;
+            Ok(TraceSample {
+                t_s: r.t_s,
+                theta_o_deg: r.theta_o_deg,
+                error_deg: r.theta_o_deg - r.theta_o_desired_deg,
+                min_d_n_mm: r.d_n1_mm.min(r.d_n2_mm),
+            })
+        })
+        .collect()
 }
 
 /// The one step of the study's trajectory: θ_o^d = 0 until `at_s`, then
@@ -511,6 +514,17 @@ mod tests {
         assert!(parse_trace("t_s,theta_o_deg\n")
             .unwrap_err()
             .contains("theta_o_desired_deg"));
+        assert!(parse_trace("").unwrap_err().contains("empty"));
+        // A field that is not a number is named with its line.
+        let bad = parse_trace(
+            "t_s,theta_o_desired_deg,theta_o_deg,d_n2_mm,d_n1_mm\n0,3,1,0.5,0.7\n0.001,3,x,0.4,1\n",
+        )
+        .unwrap_err();
+        assert!(bad.contains("line: 3") || bad.contains("line 3"), "{bad}");
+        // A short row is refused, not read as zeros.
+        assert!(
+            parse_trace("t_s,theta_o_desired_deg,theta_o_deg,d_n2_mm,d_n1_mm\n0,3,1\n").is_err()
+        );
     }
 
     // ---- the classifier on synthetic series ----
