@@ -160,6 +160,31 @@ def test_segmented_sdo_download_and_upload(emu_with_boot):
     assert len(name) > 4 and name.decode("ascii").isprintable(), name
 
 
+def test_an_abandoned_segmented_upload_is_aborted_by_the_drive(emu_with_boot):
+    """A client that stops in the middle of a segmented transfer: the drive
+    aborts it with 0x05040000 (SDO protocol timed out, CiA 301) once its
+    server has waited its timeout, and the channel then serves
+    python-canopen's SDO client from the start."""
+    emu, _ = emu_with_boot()
+    responses = Recorder().subscribe(emu.network, 0x583)
+    # By hand on the bus: initiate the upload of the device name (0x1008),
+    # take its first segment, then go silent.
+    emu.network.send_message(0x603, bytes([0x40, 0x08, 0x10, 0, 0, 0, 0, 0]))
+    responses.wait_for(lambda fs: len(fs) >= 1, "the initiate response")
+    emu.network.send_message(0x603, bytes([0x60, 0, 0, 0, 0, 0, 0, 0]))
+    responses.wait_for(lambda fs: len(fs) >= 3, "the first segment, then the drive's abort")
+    (_, initiate), (_, segment), (_, abort) = responses.frames()[:3]
+    assert initiate[0] == 0x41 and initiate[1:4] == b"\x08\x10\x00", initiate.hex()
+    assert segment[0] & 0x10 == 0 and segment[0] & 0x01 == 0, segment.hex()
+    assert abort[:4] == b"\x80\x08\x10\x00", abort.hex()
+    assert struct.unpack("<I", abort[4:8])[0] == 0x0504_0000
+    # Exactly one abort, and the next transfer starts afresh.
+    node = remote(emu.network, 3)
+    name = node.sdo.upload(0x1008, 0)
+    assert name.startswith(segment[1:8]), (name, segment.hex())
+    assert [d[0] for _, d in responses.frames()].count(0x80) == 1, responses.frames()
+
+
 def map_pdos(node, tpdo_objects, rpdo_objects, trans_type=1):
     node.tpdo.read()
     node.rpdo.read()

@@ -33,7 +33,8 @@ What each drive serves (CiA 301 / CiA 402):
     0x100D both set, a missing guard request is a lost master;
   SDO: expedited and segmented download and upload (0x1008, the device
     name, is long enough to need a segmented upload); block transfers are
-    refused with 0x05040001;
+    refused with 0x05040001; a segmented transfer whose client sends no
+    request for 1 s is aborted with 0x05040000;
   RPDO1 / TPDO1 with their mapping; TPDO transmission types 0 (at a SYNC
     when the data changed), 1..=240 (every n-th SYNC), 254 and 255 (on a
     change of the mapped data, no sooner than the inhibit time 0x1800:3,

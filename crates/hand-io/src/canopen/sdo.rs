@@ -18,11 +18,16 @@
 //! answered 0x41 with the size; the client then asks each segment with
 //! `0 1 1 t 0 0 0 0` and gets `0 0 0 t n n n c`. A toggle bit that did not
 //! alternate aborts with 0x05030000. Block transfers (ccs 5 and 6) are
-//! refused with 0x05040001.
+//! refused with 0x05040001. A segmented transfer the client leaves
+//! without a request for longer than the server's timeout
+//! ([`DEFAULT_SERVER_TIMEOUT`]) is aborted with 0x05040000 ("SDO protocol
+//! timed out", CiA 301 §7.2.4.3.17), so a client that died mid-transfer
+//! does not hold the channel.
 
 use super::cob;
 use crate::can::CanFrame;
 use std::fmt;
+use std::time::{Duration, Instant};
 
 /// An SDO abort code with its meaning.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -306,18 +311,49 @@ enum Transfer {
     },
 }
 
+/// How long a server waits for the client's next request of a segmented
+/// transfer before aborting it: CiA 301 leaves the value to the device;
+/// one second is what common stacks use (CANopenNode's server default),
+/// far beyond a segment's round trip on a healthy bus.
+pub const DEFAULT_SERVER_TIMEOUT: Duration = Duration::from_secs(1);
+
 /// The server side of one SDO channel: expedited and segmented download
 /// and upload, block transfers refused. One transfer at a time; a new
-/// initiate ends the one under way, as CiA 301 lets a client restart.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+/// initiate ends the one under way, as CiA 301 lets a client restart. A
+/// segmented transfer left idle for the timeout is aborted by
+/// [`SdoServer::poll`].
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SdoServer {
     transfer: Option<Transfer>,
+    /// When the transfer under way last heard from its client.
+    last_request: Option<Instant>,
+    timeout: Duration,
+}
+
+impl Default for SdoServer {
+    fn default() -> Self {
+        Self::with_timeout(DEFAULT_SERVER_TIMEOUT)
+    }
 }
 
 impl SdoServer {
-    /// A server with no transfer under way.
+    /// A server with no transfer under way and the default timeout.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A server that aborts a segmented transfer idle for `timeout`.
+    pub fn with_timeout(timeout: Duration) -> Self {
+        Self {
+            transfer: None,
+            last_request: None,
+            timeout,
+        }
+    }
+
+    /// How long a segmented transfer may wait for its client.
+    pub fn timeout(&self) -> Duration {
+        self.timeout
     }
 
     /// Whether a segmented transfer is under way.
@@ -328,23 +364,54 @@ impl SdoServer {
     /// Forgets the transfer under way (NMT reset of the node).
     pub fn reset(&mut self) {
         self.transfer = None;
+        self.last_request = None;
     }
 
-    /// Serves frame `f` if it is an SDO request to `node`; the response
-    /// (or abort) to send, if any. `None` for frames not addressed to this
-    /// server and for the client's abort, which has no answer.
+    /// When [`SdoServer::poll`] will abort the transfer under way if no
+    /// request comes first; `None` without one.
+    pub fn deadline(&self) -> Option<Instant> {
+        self.transfer.as_ref()?;
+        Some(self.last_request? + self.timeout)
+    }
+
+    /// At `now`: the abort (0x05040000, with the transfer's index and
+    /// sub-index) of a segmented transfer whose client has been silent for
+    /// the timeout, which ends it; `None` otherwise.
+    pub fn poll(&mut self, node: u8, now: Instant) -> Option<CanFrame> {
+        if now < self.deadline()? {
+            return None;
+        }
+        let (index, sub) = match self.transfer.take()? {
+            Transfer::Download { index, sub, .. } | Transfer::Upload { index, sub, .. } => {
+                (index, sub)
+            }
+        };
+        self.last_request = None;
+        Some(abort(
+            cob::SDO_TX + u16::from(node),
+            index,
+            sub,
+            ABORT_TIMEOUT,
+        ))
+    }
+
+    /// Serves frame `f`, received at `now`, if it is an SDO request to
+    /// `node`; the response (or abort) to send, if any. `None` for frames
+    /// not addressed to this server and for the client's abort, which has
+    /// no answer.
     pub fn handle(
         &mut self,
         node: u8,
         f: &CanFrame,
         od: &mut impl ObjectDictionary,
+        now: Instant,
     ) -> Option<CanFrame> {
         if f.cob_id()? != cob::SDO_RX + u16::from(node) {
             return None;
         }
         let d: &[u8; 8] = f.payload().try_into().ok()?;
         let tx = cob::SDO_TX + u16::from(node);
-        match d[0] >> 5 {
+        let reply = match d[0] >> 5 {
             1 => Some(self.initiate_download(tx, d, od)),
             0 => Some(self.download_segment(tx, d, od)),
             2 => Some(self.initiate_upload(tx, d, od)),
@@ -360,7 +427,9 @@ impl SdoServer {
                 let (index, sub) = (u16::from_le_bytes([d[1], d[2]]), d[3]);
                 Some(abort(tx, index, sub, ABORT_COMMAND))
             }
-        }
+        };
+        self.last_request = self.transfer.is_some().then_some(now);
+        reply
     }
 
     fn initiate_download(
@@ -622,8 +691,18 @@ mod tests {
         CanFrame::data(0x603, &bytes).unwrap()
     }
 
+    /// The time the tests' requests arrive at, unless one says otherwise.
+    fn t0() -> Instant {
+        static T0: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+        *T0.get_or_init(Instant::now)
+    }
+
     fn answer(s: &mut SdoServer, od: &mut Od, bytes: [u8; 8]) -> [u8; 8] {
-        let f = s.handle(3, &req(bytes), od).expect("an answer");
+        answer_at(s, od, bytes, t0())
+    }
+
+    fn answer_at(s: &mut SdoServer, od: &mut Od, bytes: [u8; 8], now: Instant) -> [u8; 8] {
+        let f = s.handle(3, &req(bytes), od, now).expect("an answer");
         assert_eq!(f.cob_id(), Some(0x583));
         f.payload().try_into().unwrap()
     }
@@ -733,7 +812,7 @@ mod tests {
         answer(&mut s, &mut od, [0x21, 0x00, 0x20, 0, 9, 0, 0, 0]);
         assert!(s.busy());
         let ab = abort_frame(3, 0x2000, 0, ABORT_TIMEOUT, true);
-        assert_eq!(s.handle(3, &ab, &mut od), None);
+        assert_eq!(s.handle(3, &ab, &mut od, t0()), None);
         assert!(!s.busy());
         // Expedited write through the same server, and another node's request.
         assert_eq!(
@@ -742,8 +821,65 @@ mod tests {
         );
         assert_eq!(od.0[&(0x2001, 0)], [7, 8]);
         assert_eq!(
-            s.handle(4, &req([0x40, 0, 0x20, 0, 0, 0, 0, 0]), &mut od),
+            s.handle(4, &req([0x40, 0, 0x20, 0, 0, 0, 0, 0]), &mut od, t0()),
             None
         );
+    }
+
+    #[test]
+    fn a_transfer_left_idle_for_the_timeout_is_aborted() {
+        let ms = Duration::from_millis;
+        let (mut s, mut od) = (SdoServer::with_timeout(ms(500)), od());
+        let t0 = t0();
+        // Nothing under way: nothing to abort, ever.
+        assert_eq!(s.deadline(), None);
+        assert_eq!(s.poll(3, t0 + ms(3_600_000)), None);
+        // A segmented upload of 0x1008 (14 bytes); every request re-arms.
+        assert_eq!(
+            answer_at(&mut s, &mut od, [0x40, 0x08, 0x10, 0, 0, 0, 0, 0], t0)[0],
+            0x41
+        );
+        assert_eq!(s.deadline(), Some(t0 + ms(500)));
+        answer_at(&mut s, &mut od, [0x60, 0, 0, 0, 0, 0, 0, 0], t0 + ms(400));
+        assert_eq!(s.deadline(), Some(t0 + ms(900)));
+        assert_eq!(s.poll(3, t0 + ms(899)), None);
+        assert!(s.busy());
+        // The client went silent: 0x05040000 with the transfer's object.
+        let a = s.poll(3, t0 + ms(900)).expect("the timeout's abort");
+        assert_eq!(a.cob_id(), Some(0x583));
+        let b: [u8; 8] = a.payload().try_into().unwrap();
+        assert_eq!(abort_code(b), ABORT_TIMEOUT);
+        assert_eq!(&b[1..4], &[0x08, 0x10, 0]);
+        assert!(!s.busy());
+        assert_eq!((s.deadline(), s.poll(3, t0 + ms(5000))), (None, None));
+        // A late segment request finds no transfer.
+        let late = answer_at(&mut s, &mut od, [0x70, 0, 0, 0, 0, 0, 0, 0], t0 + ms(950));
+        assert_eq!(abort_code(late), ABORT_COMMAND);
+        // The channel serves the next transfer from its start.
+        answer_at(
+            &mut s,
+            &mut od,
+            [0x40, 0x08, 0x10, 0, 0, 0, 0, 0],
+            t0 + ms(1000),
+        );
+        let first = answer_at(&mut s, &mut od, [0x60, 0, 0, 0, 0, 0, 0, 0], t0 + ms(1001));
+        assert_eq!(&first[1..8], b"hand dr");
+        // A segmented download that ends, and an expedited one, arm nothing.
+        answer_at(
+            &mut s,
+            &mut od,
+            [0x21, 0x01, 0x20, 0, 2, 0, 0, 0],
+            t0 + ms(1100),
+        );
+        assert_eq!(s.deadline(), Some(t0 + ms(1600)));
+        answer_at(&mut s, &mut od, [0x0B, 5, 6, 0, 0, 0, 0, 0], t0 + ms(1200));
+        answer_at(
+            &mut s,
+            &mut od,
+            [0x2B, 0x01, 0x20, 0, 7, 8, 0, 0],
+            t0 + ms(1300),
+        );
+        assert_eq!((s.deadline(), s.poll(3, t0 + ms(9000))), (None, None));
+        assert_eq!(od.0[&(0x2001, 0)], [7, 8]);
     }
 }

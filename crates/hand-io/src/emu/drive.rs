@@ -607,7 +607,7 @@ impl Drive {
             ev,
             out: Vec::new(),
         };
-        let reply = server.handle(od.drive.node, f, &mut od);
+        let reply = server.handle(od.drive.node, f, &mut od, now);
         let side = od.out;
         self.sdo = server;
         out.extend(reply);

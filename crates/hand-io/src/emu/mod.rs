@@ -8,7 +8,8 @@
 //! quick stop, halt and fault reaction option codes, torque slope,
 //! controlword/statusword, modes, position, torques) and a device name, an
 //! NMT state machine with boot-up, an SDO server with expedited and
-//! segmented transfers ([`SdoServer`](crate::canopen::sdo::SdoServer)), node guarding, the CiA 402
+//! segmented transfers ([`SdoServer`](crate::canopen::sdo::SdoServer), which aborts a transfer
+//! its client abandoned with 0x05040000), node guarding, the CiA 402
 //! state machine, PDOs (RPDO data acted on at the next SYNC; TPDOs of
 //! transmission type 0, 1–240 and 254/255), a heartbeat producer, and the
 //! drive-side watchdog: when the master's heartbeat stops for the consumer
@@ -400,6 +401,14 @@ impl Emulator {
             }
         }
         for d in &mut self.drives {
+            if let Some(abort) = d.sdo.poll(d.node, now) {
+                out.push(abort);
+                self.events.push(format!(
+                    "node {}: SDO transfer aborted (0x05040000): no request from the client for {} ms",
+                    d.node,
+                    d.sdo.timeout().as_millis()
+                ));
+            }
             if let Some(t) = d.next_heartbeat {
                 if now >= t {
                     out.push(nmt::heartbeat_frame(d.node, d.nmt));
@@ -489,7 +498,7 @@ impl Emulator {
                     && d.tpdo.transmission >= 254)
                     .then(|| d.event_tpdo_due_at())
                     .flatten();
-                [d.next_heartbeat, watchdog, guard, tpdo]
+                [d.next_heartbeat, watchdog, guard, tpdo, d.sdo.deadline()]
             })
             .flatten()
             .chain(self.free_run.map(|(start, done)| {
@@ -653,6 +662,40 @@ mod tests {
             out[1],
             sdo::abort_frame(2, 0x1006, 0, sdo::ABORT_TOGGLE, false)
         );
+    }
+
+    #[test]
+    fn a_segmented_upload_the_master_abandons_is_aborted_after_the_timeout() {
+        let (mut emu, t) = booted();
+        let mut out = Vec::new();
+        emu.on_frame(&sdo::upload_request(2, 0x1008, 0), t, &mut out);
+        assert_eq!(out[0].payload()[0], 0x41);
+        emu.take_events();
+        // The emulator's next work is the abort, unless a heartbeat comes
+        // first; nothing happens before it.
+        let abort_at = t + sdo::DEFAULT_SERVER_TIMEOUT;
+        assert!(emu.next_deadline().is_some_and(|d| d <= abort_at));
+        out.clear();
+        emu.poll(abort_at - Duration::from_millis(1), &mut out);
+        assert!(!out.iter().any(|f| f.cob_id() == Some(0x582)), "{out:?}");
+        emu.poll(abort_at, &mut out);
+        let aborts: Vec<_> = out.iter().filter(|f| f.cob_id() == Some(0x582)).collect();
+        assert_eq!(
+            aborts,
+            [&sdo::abort_frame(2, 0x1008, 0, sdo::ABORT_TIMEOUT, false)]
+        );
+        assert!(
+            emu.take_events()
+                .iter()
+                .any(|e| e.contains("node 2: SDO transfer aborted")),
+            "the abort is reported"
+        );
+        // Once: later polls send nothing more, and the next upload works.
+        out.clear();
+        emu.poll(abort_at + Duration::from_secs(5), &mut out);
+        assert!(!out.iter().any(|f| f.cob_id() == Some(0x582)), "{out:?}");
+        emu.on_frame(&sdo::upload_request(2, 0x1008, 0), abort_at, &mut out);
+        assert_eq!(out.last().unwrap().payload()[0], 0x41);
     }
 
     #[test]
