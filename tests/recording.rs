@@ -395,7 +395,9 @@ fn record_frames_records_every_rendered_frame_and_its_pixels_show_the_object() {
 }
 
 /// The estimator, run on a recorded frame's pixels, finds the θ_o that
-/// vision estimated from that frame (and recorded on /vision/estimate).
+/// vision estimated from that frame (and recorded on /vision/estimate):
+/// the estimate of its number, or of a later frame that shared its image
+/// (a number before the next recorded frame's).
 fn assert_frames_show_the_estimated_object(
     config: &Path,
     frames: &[Stamped<CameraFrame>],
@@ -411,8 +413,9 @@ fn assert_frames_show_the_estimated_object(
             .map(|e| (e.sample.frame_seq, e.sample.theta_o_measured))
             .collect();
     let mut compared = 0;
-    for f in frames.iter().take(10) {
-        let Some(&recorded) = estimates.get(&f.sample.seq) else {
+    for (i, f) in frames.iter().enumerate().take(10) {
+        let next = frames.get(i + 1).map_or(u64::MAX, |n| n.sample.seq);
+        let Some((_, &recorded)) = estimates.range(f.sample.seq..next).next() else {
             continue;
         };
         let pixels = f.sample.pixels().unwrap();
@@ -428,6 +431,53 @@ fn assert_frames_show_the_estimated_object(
         compared += 1;
     }
     assert!(compared >= 5, "only {compared} frames had their estimate");
+}
+
+/// Lockstep waits for the recorder: the frames of a camera faster than
+/// the loop (2.5 kHz against 1 kHz: two or three frames due in each step,
+/// one image for them) are recorded whole, none lost, and the numbers of
+/// the frames that shared an image are not counted as lost.
+#[test]
+fn lockstep_records_every_frame_of_a_camera_faster_than_the_loop() {
+    let dir = TempDir::new("rec-frames-ls");
+    let config = write_config(
+        &dir,
+        "fast.toml",
+        "[vision]\nestimator = \"image\"\nframe_rate_hz = 2500\n",
+    );
+    let (out, finished) = lockstep_into(
+        &dir,
+        "rec-frames-ls",
+        Some(&config),
+        "0.2",
+        &["--record-frames"],
+    );
+    assert_eq!(finished.code(), Some(0), "{}", finished.stderr);
+    assert!(
+        !finished.stderr.contains("--record-frames with a camera"),
+        "lockstep loses no frame, so it does not warn: {}",
+        finished.stderr
+    );
+    let s = summary(&out);
+    let (by_topic, cut) = messages_by_topic(&read(&out));
+    assert!(!cut);
+    let frames = decode_all::<CameraFrame>(&by_topic[format::VISION_FRAME.topic]);
+    // One image a step, each the first frame exposed in (t_k - 1 ms, t_k].
+    assert_eq!(s["estimator"]["frames_rendered"], 200);
+    assert_eq!(
+        reported_counts(&s)[format::VISION_FRAME.topic],
+        (200, Some(0))
+    );
+    let numbers: Vec<u64> = frames.iter().map(|f| f.sample.seq).collect();
+    let first_of_each_step: Vec<u64> = (0..200u64)
+        .map(|k| if k == 0 { 0 } else { (k - 1) * 10 / 4 + 1 })
+        .collect();
+    assert_eq!(numbers, first_of_each_step);
+    // Before frame i, its number less i frames went without an image.
+    for (i, f) in frames.iter().enumerate() {
+        assert_eq!(f.sample.frames_without_image, f.sample.seq - i as u64);
+    }
+    assert_frames_show_the_estimated_object(&config, &frames, &by_topic);
 }
 
 #[test]

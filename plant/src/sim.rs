@@ -26,8 +26,10 @@
 //! [`Deferred`]), for the run's `total_samples`, then a last state flagged
 //! `STOPPING`. The plant also waits for the
 //! supervisor's acknowledgement (its telemetry, `cycle` = rows written) so
-//! that it never runs more than [`LOCKSTEP_WINDOW`] samples ahead of the
-//! recording: no sample can be overwritten in a subscriber buffer. The
+//! that it never runs more than [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW) samples ahead of the
+//! recording (fewer with `--lockstep-window`, which the supervisor gives
+//! when it records the camera's frames): no sample can be overwritten in a
+//! subscriber buffer. The
 //! `[[faults]]` schedule applies: while the controller is stalled or down
 //! the plant does not wait for it and holds; a plant stall holds too (and
 //! the answers to its states are discarded); a plant kill ends the process
@@ -45,7 +47,7 @@ use hand_stack::alloc::AllocWindow;
 use hand_stack::child::{
     apply_realtime, die_as_scheduled, prepare_wait, print_line, stop_requested, wait_connected,
     wait_for_start, wait_strategy, ChildArgs, ChildError, DoneReport, Expect, ReadyReport,
-    LOCKSTEP_WINDOW, READY_PREFIX,
+    READY_PREFIX,
 };
 use hand_stack::closed_loop::{JointReading, PlantSim, StartPoint};
 use hand_stack::config::{Mode, RealtimeConfig, StackConfig};
@@ -136,7 +138,7 @@ pub fn run(cfg: &StackConfig, args: &ChildArgs) -> Result<DoneReport, ChildError
         allocs: AllocWindow::default(),
     };
     match args.mode {
-        Mode::Lockstep => lockstep(cfg, &plan, &mut plant, &mut done)?,
+        Mode::Lockstep => lockstep(cfg, &plan, &mut plant, args.lockstep_window, &mut done)?,
         Mode::Realtime => realtime(cfg, &mut plant, t0, &mut done)?,
     }
     plant.cmds.report(&mut done);
@@ -281,14 +283,16 @@ fn wait_for_peers(
     }
 }
 
-/// Lockstep flow control: waits until the recording is within
-/// [`LOCKSTEP_WINDOW`] samples of `k`. `false` on stop.
+/// Lockstep flow control: waits until the recording is within `window`
+/// samples of `k` (at most [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW), `--lockstep-window`).
+/// `false` on stop.
 fn wait_for_recording(
     acks: &Subscriber<CycleTelemetry>,
     acked: &mut u64,
     k: u64,
+    window: u64,
 ) -> Result<bool, ChildError> {
-    while k >= *acked + LOCKSTEP_WINDOW {
+    while k >= *acked + window {
         if let Some(a) = acks.receive_latest()? {
             *acked = (*acked).max(a.cycle);
             continue;
@@ -305,6 +309,7 @@ fn lockstep(
     cfg: &StackConfig,
     plan: &FaultPlan,
     plant: &mut Plant<'_>,
+    window: u64,
     done: &mut DoneReport,
 ) -> Result<(), ChildError> {
     let period = plant.period;
@@ -319,7 +324,7 @@ fn lockstep(
     let mut after = None;
     let mut deferred = Deferred::default();
     for k in 0..samples {
-        if !wait_for_recording(acks, &mut acked, k)? {
+        if !wait_for_recording(acks, &mut acked, k, window)? {
             deferred.publish(ports)?;
             return plant.finish(k, after.as_ref());
         }

@@ -47,9 +47,9 @@ use core::time::Duration;
 
 use camera_model::Estimate;
 use hand_bus::{
-    monotonic_ns, Bus, ControlReply, ControlRequest, CycleTelemetry, MissedCycles, PeriodicCycle,
-    PlantState, ProcessKind, Publisher, Subscriber, TelemetryPublisher, VisionEstimate,
-    VisionFrame,
+    monotonic_ns, Bus, ControlReply, ControlRequest, CycleTelemetry, FrameHeader, MissedCycles,
+    PeriodicCycle, PlantState, ProcessKind, Publisher, Subscriber, TelemetryPublisher,
+    VisionEstimate, VisionFrame,
 };
 use hand_stack::alloc::AllocWindow;
 use hand_stack::camera::{Camera, InjectionSource};
@@ -185,8 +185,18 @@ fn step_camera(
     let due = camera.frame_due(now_ns).zip(camera.image_size());
     match (&ports.frames, due) {
         (Some(frames), Some(((seq, capture_ns), (width, height)))) => {
+            let header = FrameHeader {
+                seq,
+                capture_time_ns: capture_ns,
+                // Through the previous step: the frames due with this
+                // one are counted by the step that renders it, and are
+                // reported by the next frame.
+                frames_without_image: camera.frames_without_own_image(),
+                width,
+                height,
+            };
             let mut estimate = None;
-            frames.publish_frame(seq, capture_ns, width, height, |pixels| {
+            frames.publish_frame(header, |pixels| {
                 estimate = camera.step(now_ns, pose, Some(pixels));
                 Ok::<(), ChildError>(())
             })?;

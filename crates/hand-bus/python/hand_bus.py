@@ -31,7 +31,7 @@ from typing import Iterator, Type
 import iceoryx2 as iox2
 
 #: The version of every layout below; part of each iceoryx2 type name.
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3
 
 #: A `u64` time or duration that holds no measurement.
 NOT_MEASURED = 2**64 - 1

@@ -74,9 +74,9 @@ pub use rt::{
     RtConfig, RtReport,
 };
 pub use samples::{
-    ControlReply, ControlRequest, CycleTelemetry, HistogramAggregate, PlantRecord, PlantState,
-    ProcessAggregate, ProcessKind, StackAggregates, TorqueCommand, VisionEstimate, VisionFrame,
-    AGGREGATE_HISTOGRAMS, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,
+    ControlReply, ControlRequest, CycleTelemetry, FrameHeader, HistogramAggregate, PlantRecord,
+    PlantState, ProcessAggregate, ProcessKind, StackAggregates, TorqueCommand, VisionEstimate,
+    VisionFrame, AGGREGATE_HISTOGRAMS, FRAME_PAYLOAD_BYTES, LAYOUT_VERSION, NOT_MEASURED,
 };
 pub use telemetry::TelemetryPublisher;
 pub use transport::{

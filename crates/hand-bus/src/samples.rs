@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 /// Version of the memory layout of every sample type of this module. It is
 /// part of each iceoryx2 type name, see the module documentation.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// Marker of a `u64` time or duration field that holds no measurement (for
 /// instance the estimate age before the first camera frame arrived).
@@ -96,7 +96,7 @@ impl core::fmt::Display for ProcessKind {
 /// Joint order everywhere is θ11, θ12, θ13 (finger 1, base to tip), θ21,
 /// θ22 (finger 2), as in the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hand_bus::PlantState@v2")]
+#[type_name("hand_bus::PlantState@v3")]
 #[repr(C)]
 pub struct PlantState {
     /// Step number, 0 for the initial grasp, +1 per published state.
@@ -258,7 +258,7 @@ impl PlantState {
 /// The orientation of the object as the (simulated) camera sees it,
 /// published by vision once per delivered frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hand_bus::VisionEstimate@v2")]
+#[type_name("hand_bus::VisionEstimate@v3")]
 #[repr(C)]
 pub struct VisionEstimate {
     /// Number of this estimate, +1 per published estimate.
@@ -306,7 +306,7 @@ impl VisionEstimate {
 
 /// The joint torques computed by the controller for one plant state.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hand_bus::TorqueCommand@v2")]
+#[type_name("hand_bus::TorqueCommand@v3")]
 #[repr(C)]
 pub struct TorqueCommand {
     /// Number of this command, +1 per published command.
@@ -393,7 +393,7 @@ impl TorqueCommand {
 /// step (the last one of a run before its `STOPPING` state), so that every
 /// sample of a run reaches the record whatever the other processes did.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hand_bus::PlantRecord@v2")]
+#[type_name("hand_bus::PlantRecord@v3")]
 #[repr(C)]
 pub struct PlantRecord {
     /// State k, as published (with the object's pose from the ground
@@ -427,7 +427,7 @@ impl PlantRecord {
 /// Build it with [`CycleTelemetry::from_cycle`] (real-time cycle) or
 /// [`CycleTelemetry::new`] (lockstep) and fill the process-specific fields.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hand_bus::CycleTelemetry@v2")]
+#[type_name("hand_bus::CycleTelemetry@v3")]
 #[repr(C)]
 pub struct CycleTelemetry {
     /// Index of the cycle, from 0 (gaps are cycles skipped or records lost).
@@ -507,7 +507,7 @@ impl CycleTelemetry {
 
 /// A live change of the vision delay, published by the supervisor.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hand_bus::ControlRequest@v2")]
+#[type_name("hand_bus::ControlRequest@v3")]
 #[repr(C)]
 pub struct ControlRequest {
     /// Number of the request; the reply carries it back.
@@ -545,7 +545,7 @@ impl ControlRequest {
 /// The answer to a [`ControlRequest`], published by the process that
 /// handles it (vision).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hand_bus::ControlReply@v2")]
+#[type_name("hand_bus::ControlReply@v3")]
 #[repr(C)]
 pub struct ControlReply {
     /// `seq` of the request answered.
@@ -624,7 +624,7 @@ pub const FRAME_PAYLOAD_BYTES: usize = 640 * 480;
 /// in place by a subscriber, never copied. Not `Copy`-sized in spirit: do
 /// not pass it by value.
 #[derive(Clone, Copy, ZeroCopySend)]
-#[type_name("hand_bus::VisionFrame@v2")]
+#[type_name("hand_bus::VisionFrame@v3")]
 #[repr(C)]
 pub struct VisionFrame {
     /// The camera's frame number (the delay line's `frame_seq`; it also
@@ -632,6 +632,12 @@ pub struct VisionFrame {
     pub seq: u64,
     /// Exposure time stamp (monotonic or simulated ns).
     pub capture_time_ns: u64,
+    /// Frames the camera captured before this one without an image of
+    /// their own (several frames due in one step share the first one's
+    /// image), since the process started: the frame numbers missing on
+    /// this topic that were never published, as a recorder must tell them
+    /// from frames it lost.
+    pub frames_without_image: u64,
     /// Columns of the image in `payload`.
     pub width: u32,
     /// Rows of the image in `payload`.
@@ -639,6 +645,23 @@ pub struct VisionFrame {
     /// Mono8 pixels, row-major, row 0 at the top: the first width · height
     /// bytes are the image, the rest is unspecified.
     pub payload: [u8; FRAME_PAYLOAD_BYTES],
+}
+
+/// A [`VisionFrame`] but its pixels: what
+/// [`Publisher::publish_frame`](crate::Publisher::publish_frame) writes
+/// before it hands the payload to the renderer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameHeader {
+    /// [`VisionFrame::seq`].
+    pub seq: u64,
+    /// [`VisionFrame::capture_time_ns`].
+    pub capture_time_ns: u64,
+    /// [`VisionFrame::frames_without_image`].
+    pub frames_without_image: u64,
+    /// [`VisionFrame::width`].
+    pub width: u32,
+    /// [`VisionFrame::height`].
+    pub height: u32,
 }
 
 impl VisionFrame {
@@ -656,6 +679,7 @@ impl core::fmt::Debug for VisionFrame {
         f.debug_struct("VisionFrame")
             .field("seq", &self.seq)
             .field("capture_time_ns", &self.capture_time_ns)
+            .field("frames_without_image", &self.frames_without_image)
             .field("width", &self.width)
             .field("height", &self.height)
             .finish_non_exhaustive()
@@ -677,7 +701,7 @@ pub const AGGREGATE_HISTOGRAMS: [&str; 8] = [
 
 /// What the supervisor knows of one child process, in a [`StackAggregates`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("hand_bus::ProcessAggregate@v2")]
+#[type_name("hand_bus::ProcessAggregate@v3")]
 #[repr(C)]
 pub struct ProcessAggregate {
     /// One of the `ProcessAggregate::STATE_*` values.
@@ -729,7 +753,7 @@ impl ProcessAggregate {
 /// One latency histogram in a [`StackAggregates`]: since the start and over
 /// the newest closed one-second interval, ns (0 when empty).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("hand_bus::HistogramAggregate@v2")]
+#[type_name("hand_bus::HistogramAggregate@v3")]
 #[repr(C)]
 pub struct HistogramAggregate {
     /// Values since the start.
@@ -758,7 +782,7 @@ pub struct HistogramAggregate {
 /// the report is written), so that a viewer attaching mid-run sees the
 /// whole run.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("hand_bus::StackAggregates@v2")]
+#[type_name("hand_bus::StackAggregates@v3")]
 #[repr(C)]
 pub struct StackAggregates {
     /// Number of this snapshot, +1 per snapshot.
@@ -811,7 +835,7 @@ const _: () = assert!(
 const _: () = assert!(core::mem::size_of::<CycleTelemetry>() == 9 * 8 + 8);
 const _: () = assert!(core::mem::size_of::<ControlRequest>() == 4 * 8);
 const _: () = assert!(core::mem::size_of::<ControlReply>() == 6 * 8 + 8);
-const _: () = assert!(core::mem::size_of::<VisionFrame>() == 2 * 8 + 2 * 4 + FRAME_PAYLOAD_BYTES);
+const _: () = assert!(core::mem::size_of::<VisionFrame>() == 3 * 8 + 2 * 4 + FRAME_PAYLOAD_BYTES);
 const _: () = assert!(core::mem::size_of::<ProcessAggregate>() == 2 * 4 + 7 * 8);
 const _: () = assert!(core::mem::size_of::<HistogramAggregate>() == 9 * 8);
 const _: () = assert!(

@@ -507,6 +507,17 @@ fn blocking_hand_off_between_processes_loses_no_wake_up() {
     );
 }
 
+/// Frame `seq`'s header, two frames without an image before each.
+fn header(seq: u64, capture_time_ns: u64, width: u32, height: u32) -> FrameHeader {
+    FrameHeader {
+        seq,
+        capture_time_ns,
+        frames_without_image: 2 * seq,
+        width,
+        height,
+    }
+}
+
 /// A frame is rendered in place into the loan and read in place by the
 /// subscriber: header and pixels arrive; a failing fill sends nothing; a
 /// frame larger than the payload is refused.
@@ -518,7 +529,7 @@ fn frames_are_written_and_read_in_place() {
     let publisher = bus.publisher(&topic).unwrap();
     for seq in 0..3u64 {
         let n = publisher
-            .publish_frame(seq, 100 + seq, 4, 3, |px| {
+            .publish_frame(header(seq, 100 + seq, 4, 3), |px| {
                 assert_eq!(px.len(), 12);
                 for (i, p) in px.iter_mut().enumerate() {
                     *p = (i as u64 + seq) as u8;
@@ -532,6 +543,7 @@ fn frames_are_written_and_read_in_place() {
                 (
                     f.seq,
                     f.capture_time_ns,
+                    f.frames_without_image,
                     f.width,
                     f.height,
                     f.image().to_vec(),
@@ -540,9 +552,9 @@ fn frames_are_written_and_read_in_place() {
             .unwrap()
             .expect("the frame arrived");
         let want: Vec<u8> = (0..12).map(|i| (i + seq) as u8).collect();
-        assert_eq!(got, (seq, 100 + seq, 4, 3, want));
+        assert_eq!(got, (seq, 100 + seq, 2 * seq, 4, 3, want));
     }
-    let failed = publisher.publish_frame(9, 0, 4, 3, |_| {
+    let failed = publisher.publish_frame(header(9, 0, 4, 3), |_| {
         Err(BusError::Transport {
             action: "rendering",
             service: "test".into(),
@@ -554,7 +566,7 @@ fn frames_are_written_and_read_in_place() {
         sub.receive_in_place(|f| f.seq).unwrap().is_none(),
         "nothing sent"
     );
-    let too_big = publisher.publish_frame(0, 0, 641, 480, |_| Ok::<(), BusError>(()));
+    let too_big = publisher.publish_frame(header(0, 0, 641, 480), |_| Ok::<(), BusError>(()));
     assert!(too_big.unwrap_err().to_string().contains("does not fit"));
 }
 

@@ -63,7 +63,7 @@ use crate::clock::monotonic_ns;
 use crate::contention::ContentionBackoff;
 use crate::error::BusError;
 use crate::names::{Qos, ServiceNames, Topic};
-use crate::samples::{VisionFrame, FRAME_PAYLOAD_BYTES};
+use crate::samples::{FrameHeader, VisionFrame, FRAME_PAYLOAD_BYTES};
 use crate::wake::{Wake, WakeWord};
 
 /// A type that can travel on the bus: `#[repr(C)]`, `Copy`, derived
@@ -593,12 +593,10 @@ impl Publisher<VisionFrame> {
     /// twice the memory traffic of the rendering itself.
     pub fn publish_frame<E: From<BusError>>(
         &self,
-        seq: u64,
-        capture_time_ns: u64,
-        width: u32,
-        height: u32,
+        header: FrameHeader,
         fill: impl FnOnce(&mut [u8]) -> Result<(), E>,
     ) -> Result<usize, E> {
+        let (width, height) = (header.width, header.height);
         let err = |action, detail: String| BusError::Transport {
             action,
             service: self.service.clone(),
@@ -631,8 +629,10 @@ impl Publisher<VisionFrame> {
         // pattern is a valid u8). The same holds for the bytes beyond `len`
         // that `fill` does not see, which is why `assume_init` is sound.
         let delivered = unsafe {
-            core::ptr::addr_of_mut!((*frame).seq).write(seq);
-            core::ptr::addr_of_mut!((*frame).capture_time_ns).write(capture_time_ns);
+            core::ptr::addr_of_mut!((*frame).seq).write(header.seq);
+            core::ptr::addr_of_mut!((*frame).capture_time_ns).write(header.capture_time_ns);
+            core::ptr::addr_of_mut!((*frame).frames_without_image)
+                .write(header.frames_without_image);
             core::ptr::addr_of_mut!((*frame).width).write(width);
             core::ptr::addr_of_mut!((*frame).height).write(height);
             let pixels = core::slice::from_raw_parts_mut(

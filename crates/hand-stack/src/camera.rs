@@ -341,6 +341,9 @@ pub struct Camera {
     live_limit_ms: f64,
     /// Frames delivered but lost to a camera loss.
     lost_to_faults: u64,
+    /// Frames captured in a call that rendered the image of an earlier
+    /// frame of the same call (see [`Camera::frames_without_own_image`]).
+    frames_without_own_image: u64,
     image: Option<ImagePath>,
     schedule: Vec<(u64, DelayChange)>,
     next_change: usize,
@@ -422,6 +425,7 @@ impl Camera {
             last_kept: None,
             live_limit_ms: f64::INFINITY,
             lost_to_faults: 0,
+            frames_without_own_image: 0,
             image,
             injections: Vec::with_capacity(schedule.len() + INJECTION_LOG_RESERVE),
             schedule,
@@ -460,20 +464,25 @@ impl Camera {
         frame: Option<&mut [u8]>,
     ) -> Option<Estimate> {
         self.apply_schedule(now_ns);
+        let first_seq = self.delay.next_frame_seq();
+        let rendered = self.image.is_some() && self.delay.next_capture_ns() <= now_ns;
         let theta = match &mut self.image {
-            Some(img) if self.delay.next_capture_ns() <= now_ns => {
-                img.measure(self.delay.next_frame_seq(), pose, frame)
-            }
+            Some(img) if rendered => img.measure(first_seq, pose, frame),
             _ => pose[2],
         };
         let newest = match &self.reference {
             Some(trajectory) => {
                 let t_s = now_ns.saturating_sub(self.run_start_ns) as f64 * 1e-9;
                 self.delay
-                    .step_with_reference(now_ns, theta, trajectory.desired(t_s))?
+                    .step_with_reference(now_ns, theta, trajectory.desired(t_s))
             }
-            None => self.delay.step(now_ns, theta)?,
+            None => self.delay.step(now_ns, theta),
         };
+        if rendered {
+            let captured = self.delay.next_frame_seq() - first_seq;
+            self.frames_without_own_image += captured.saturating_sub(1);
+        }
+        let newest = newest?;
         // A frame exposed during a camera loss never arrives: the newest
         // before it stays the newest.
         let exposed = newest.capture_ns.saturating_sub(self.run_start_ns);
@@ -488,6 +497,15 @@ impl Camera {
         }
         self.last_kept = Some(newest);
         Some(newest)
+    }
+
+    /// Frames captured so far that got no image of their own: when
+    /// several frames are due in one [`step`](Self::step), the image is
+    /// rendered (and published) for the first of them only, so the
+    /// numbers of the others never appear on the frame topic. A recorder
+    /// counts them as skipped, not lost.
+    pub fn frames_without_own_image(&self) -> u64 {
+        self.frames_without_own_image
     }
 
     /// Frames lost to the camera losses of the fault schedule.
@@ -716,5 +734,35 @@ mod tests {
         let r = cam.estimator_report().unwrap();
         assert_eq!((r.frames_rendered, r.estimates_failed), (20, 0));
         assert!(r.estimator_error_deg.max < 0.01, "{r:?}");
+    }
+
+    #[test]
+    fn frames_due_together_share_one_image_and_are_counted() {
+        // A 2.5 kHz camera (frame n exposed at 0.4 n ms) stepped every
+        // millisecond: frames {0}, {1, 2}, {3, 4, 5}, {6, 7}, ... are due
+        // together; the image is the first's.
+        let c = cfg("[vision]\nestimator = \"image\"\nframe_rate_hz = 2500.0\n");
+        let mut cam = Camera::new(&c);
+        let mut buf = vec![0u8; 640 * 480];
+        let mut rendered = Vec::new();
+        for k in 0..10u64 {
+            let t = k * 1_000_000;
+            if let Some((seq, _)) = cam.frame_due(t) {
+                rendered.push(seq);
+            }
+            cam.step(t, [0.0054, 0.094, 0.0], Some(&mut buf));
+        }
+        // 0..=22 captured by 9 ms (frame 22 at 8.8 ms): 10 images.
+        assert_eq!(rendered, [0, 1, 3, 6, 8, 11, 13, 16, 18, 21]);
+        let captured = cam.delay.next_frame_seq();
+        assert_eq!(captured, 23);
+        assert_eq!(cam.estimator_report().unwrap().frames_rendered, 10);
+        assert_eq!(cam.frames_without_own_image(), captured - 10);
+        // A camera slower than the steps renders every frame it captures.
+        let mut slow = Camera::new(&cfg("[vision]\nestimator = \"image\"\n"));
+        for k in 0..10u64 {
+            slow.step(k * 1_000_000, [0.0054, 0.094, 0.0], Some(&mut buf));
+        }
+        assert_eq!(slow.frames_without_own_image(), 0);
     }
 }

@@ -90,6 +90,13 @@ pub struct ChildArgs {
     /// in lockstep it also tells which scheduled kill it comes back from.
     #[arg(long, default_value_t = 0)]
     pub restart: u32,
+    /// The plant's lockstep flow control: how many samples it may run
+    /// ahead of the supervisor's recording. The supervisor lowers it when
+    /// it records a fast camera's frames, whose buffer holds only a few
+    /// (other processes ignore it).
+    #[arg(long, value_name = "SAMPLES", default_value_t = LOCKSTEP_WINDOW,
+          value_parser = clap::value_parser!(u64).range(1..=LOCKSTEP_WINDOW))]
+    pub lockstep_window: u64,
 }
 
 /// What a child obtained of the real-time set-up, as reported in its

@@ -284,6 +284,12 @@ pub struct CameraFrame {
     pub seq: u64,
     /// The exposure time stamp, ns (the `timestamp` in one number).
     pub capture_time_ns: u64,
+    /// Frames captured before this one without an image of their own
+    /// (`hand_bus::VisionFrame::frames_without_image`): frame numbers
+    /// missing from the channel that were never published. 0 in a
+    /// recording made before the field existed.
+    #[serde(default)]
+    pub frames_without_image: u64,
 }
 
 impl CameraFrame {
@@ -308,6 +314,7 @@ pub struct CameraFrameRef<'a> {
     data: &'a [u8],
     seq: u64,
     capture_time_ns: u64,
+    frames_without_image: u64,
 }
 
 impl<'a> CameraFrameRef<'a> {
@@ -323,6 +330,7 @@ impl<'a> CameraFrameRef<'a> {
             data: frame.image(),
             seq: frame.seq,
             capture_time_ns: frame.capture_time_ns,
+            frames_without_image: frame.frames_without_image,
         }
     }
 }
@@ -483,7 +491,9 @@ impl Recordable for CameraFrame {
         schema["description"] = json!(
             "A camera frame of the hand stack as foxglove.RawImage (mono8, data in base64), \
              stamped with the time the supervisor received it (ns) and its frame number, \
-             with its own frame number `seq` and exposure time `capture_time_ns`."
+             with its own frame number `seq`, exposure time `capture_time_ns`, and \
+             `frames_without_image`, the frames captured so far without an image of their \
+             own (their numbers are skipped, not lost)."
         );
     }
 }
@@ -611,6 +621,7 @@ mod tests {
         let mut frame = Box::new(VisionFrame {
             seq: 41,
             capture_time_ns: 3_000_000_007,
+            frames_without_image: 6,
             width: 5,
             height: 3,
             payload: [0; hand_bus::FRAME_PAYLOAD_BYTES],
@@ -623,8 +634,13 @@ mod tests {
         let back: Stamped<CameraFrame> = decode(&data).unwrap();
         let f = &back.sample;
         assert_eq!(
-            (back.sequence, f.seq, f.capture_time_ns),
-            (41, 41, 3_000_000_007)
+            (
+                back.sequence,
+                f.seq,
+                f.capture_time_ns,
+                f.frames_without_image
+            ),
+            (41, 41, 3_000_000_007, 6)
         );
         assert_eq!(f.timestamp, FoxgloveTime { sec: 3, nsec: 7 });
         assert_eq!((f.width, f.height, f.step), (5, 3, 5));

@@ -8,22 +8,21 @@ pub mod writer;
 
 pub use writer::{RecordingSummary, RecordingWriter};
 
+use hand_stack::child::LOCKSTEP_WINDOW;
 use hand_stack::config::Mode;
 
 /// The camera rate up to which `--record-frames` was measured to keep every
-/// frame, Hz, in real time and in lockstep. The recorder's frame
-/// subscription holds 2 frames (each more costs a frame of shared memory
-/// per subscriber) and the supervisor drains it every 2 ms (0.5 ms in
-/// lockstep), and nothing waits for it: a late drain loses frames. Release
-/// build, 2 vCPUs, 2–3 s runs. Real time: 250 Hz kept 753 of 753 frames,
-/// 500 Hz 1503 of 1505, 1000 Hz (the ideal camera) 1098 of 2013.
-/// Lockstep, which runs the frames about ten times faster than real time:
-/// 30 Hz kept 90 of 90 twice, 60 Hz lost 15–16 of 180, 100 Hz 104–121 of
-/// 300.
-pub fn frames_kept_up_to_hz(mode: Mode) -> f64 {
+/// frame in real time, Hz; `None` in lockstep, which keeps every frame at
+/// any rate ([`lockstep_window`]). In real time nothing waits for the
+/// recorder: its frame subscription holds 2 frames (each more costs a
+/// frame of shared memory per subscriber) and the supervisor drains it
+/// every 2 ms, so a late drain loses frames. Release build, 2 vCPUs, 2–3 s
+/// runs: 250 Hz kept 753 of 753 frames, 500 Hz 1503 of 1505, 1000 Hz (the
+/// ideal camera) 1098 of 2013.
+pub fn frames_kept_up_to_hz(mode: Mode) -> Option<f64> {
     match mode {
-        Mode::Realtime => 250.0,
-        Mode::Lockstep => 30.0,
+        Mode::Realtime => Some(250.0),
+        Mode::Lockstep => None,
     }
 }
 
@@ -32,22 +31,37 @@ pub fn frames_kept_up_to_hz(mode: Mode) -> f64 {
 /// else that frames will be lost, where that shows, and how to keep them
 /// all.
 pub fn frame_rate_warning(frame_rate_hz: f64, mode: Mode) -> Option<String> {
-    let limit = frames_kept_up_to_hz(mode);
+    let limit = frames_kept_up_to_hz(mode)?;
     (frame_rate_hz > limit).then(|| {
         let mb_per_s = frame_rate_hz * hand_bus::FRAME_PAYLOAD_BYTES as f64 / 1e6;
-        let time = match mode {
-            Mode::Realtime => "",
-            Mode::Lockstep => " of simulated time (lockstep runs faster than real time)",
-        };
         format!(
-            "--record-frames with a camera at {frame_rate_hz} frames/s{time} ({mb_per_s:.0} MB of \
+            "--record-frames with a camera at {frame_rate_hz} frames/s ({mb_per_s:.0} MB of \
              pixels a second): the recording keeps what the supervisor drains in time (every \
              frame up to {limit} frames/s in {mode}) and counts the rest as lost in \
              summary.json's recording section; to keep them all, set [vision] frame_rate_hz = \
-             {limit} or lower (or preset = \"camera30\") in --config",
+             {limit} or lower (or preset = \"camera30\") in --config, or run in lockstep, \
+             which keeps every frame",
             mode = mode.as_str(),
         )
     })
+}
+
+/// The plant's lockstep window (`--lockstep-window`) for a run that
+/// records the frames of a camera exposing one every `frame_period_ns`,
+/// stepped every `control_period_ns`, into a subscription of
+/// `buffer_frames`: the most samples the plant may run ahead of the
+/// recording such that the frames published meanwhile fit the buffer.
+/// Vision publishes at most one frame a step (frames due together share
+/// it): frame n at the first step at or after its exposure, step
+/// ⌈n · P⌉ for P = frame period / control period ≥ 1. Frames n to
+/// n + b then span at least ⌊b · P⌋ + 1 steps, so any ⌊b · P⌋ consecutive
+/// steps publish at most b frames (exactly the most when b · P is whole).
+/// Capped at [`LOCKSTEP_WINDOW`], at least 1. The supervisor acknowledges
+/// a row only once it has taken every frame published before it.
+pub fn lockstep_window(frame_period_ns: u64, control_period_ns: u64, buffer_frames: u64) -> u64 {
+    let frame_period = u128::from(frame_period_ns.max(control_period_ns));
+    let window = u128::from(buffer_frames) * frame_period / u128::from(control_period_ns.max(1));
+    (window.min(u128::from(LOCKSTEP_WINDOW)) as u64).max(1)
 }
 
 #[cfg(test)]
@@ -56,8 +70,9 @@ mod tests {
 
     #[test]
     fn a_camera_the_recorder_keeps_up_with_gets_no_warning() {
-        assert_eq!(frame_rate_warning(30.0, Mode::Lockstep), None);
         assert_eq!(frame_rate_warning(250.0, Mode::Realtime), None);
+        // Lockstep waits for the recorder: no rate loses frames.
+        assert_eq!(frame_rate_warning(100_000.0, Mode::Lockstep), None);
     }
 
     #[test]
@@ -68,17 +83,71 @@ mod tests {
             "307 MB of pixels a second",
             "lost",
             "frame_rate_hz = 250",
+            "lockstep",
         ] {
             assert!(w.contains(needle), "{needle:?} not in {w:?}");
         }
     }
 
+    /// The frames vision publishes in steps `from..from + w`: one at the
+    /// first step at or after each exposure, frames due together in one.
+    fn frames_published(frame_period_ns: u64, control_period_ns: u64, from: u64, w: u64) -> u64 {
+        let published = |k: u64| {
+            // Exposures in (t_{k-1}, t_k] (frame 0 at 0 in step 0).
+            let t = k * control_period_ns;
+            let before = if k == 0 {
+                0
+            } else {
+                ((k - 1) * control_period_ns) / frame_period_ns + 1
+            };
+            t / frame_period_ns + 1 > before
+        };
+        (from..from + w).filter(|&k| published(k)).count() as u64
+    }
+
     #[test]
-    fn lockstep_warns_of_a_rate_real_time_keeps_up_with() {
-        let w = frame_rate_warning(100.0, Mode::Lockstep).expect("lockstep loses frames at 100");
-        for needle in ["simulated time", "frame_rate_hz = 30", "in lockstep"] {
-            assert!(w.contains(needle), "{needle:?} not in {w:?}");
+    fn the_window_lets_no_more_frames_through_than_the_buffer_holds() {
+        let ms = 1_000_000;
+        // The ideal camera (one a step) and faster ones: 2 steps.
+        assert_eq!(lockstep_window(ms, ms, 2), 2);
+        assert_eq!(lockstep_window(ms / 4, ms, 2), 2);
+        // A frame every 2 steps: 4; 30 Hz and slower: the usual 48.
+        assert_eq!(lockstep_window(2 * ms, ms, 2), 4);
+        assert_eq!(lockstep_window(33_333_333, ms, 2), LOCKSTEP_WINDOW);
+        assert_eq!(lockstep_window(100 * ms, ms, 2), LOCKSTEP_WINDOW);
+        assert_eq!(lockstep_window(ms, ms, 1), 1);
+        // Checked against the frames published in every window position.
+        for (frame_period_ns, buffer) in [
+            (ms, 2),
+            (2 * ms, 2),
+            (3 * ms, 4),
+            (1_500_000, 2),
+            (2_500_000, 3),
+            (400_000, 2),
+            (7_300_000, 3),
+            (16_666_667, 2),
+            (33_333_333, 2),
+        ] {
+            let w = lockstep_window(frame_period_ns, ms, buffer);
+            let worst = (0..500)
+                .map(|from| frames_published(frame_period_ns, ms, from, w))
+                .max()
+                .unwrap();
+            assert!(
+                worst <= buffer,
+                "{frame_period_ns} ns: {worst} frames in {w} steps"
+            );
+            // For a whole number of steps a frame the bound is exact.
+            if w < LOCKSTEP_WINDOW && (buffer * frame_period_ns) % ms == 0 {
+                let more = (0..500)
+                    .map(|from| frames_published(frame_period_ns, ms, from, w + 1))
+                    .max()
+                    .unwrap();
+                assert!(
+                    more > buffer,
+                    "{frame_period_ns} ns: {w} is not the largest"
+                );
+            }
         }
-        assert_eq!(frame_rate_warning(100.0, Mode::Realtime), None);
     }
 }

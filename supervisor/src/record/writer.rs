@@ -213,7 +213,9 @@ impl RecordingWriter {
         let Some(t) = self.topics.get_mut(topic) else {
             return;
         };
-        t.counter.take(frame.seq, 0);
+        // The numbers of frames that shared an earlier frame's image were
+        // never published: skipped, not lost.
+        t.counter.take(frame.seq, frame.frames_without_image);
         self.put(topic, &CameraFrameRef::of(frame), frame.seq, received_ns);
     }
 

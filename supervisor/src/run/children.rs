@@ -206,6 +206,8 @@ struct Launch {
     config: PathBuf,
     instance: String,
     mode: Mode,
+    /// The plant's `--lockstep-window`, in lockstep.
+    lockstep_window: u64,
     events: Sender<Event>,
 }
 
@@ -213,6 +215,12 @@ fn spawn_child(launch: &Launch, index: usize, restart: u32) -> std::io::Result<C
     use std::os::unix::process::CommandExt;
     let binary = &launch.binaries[index];
     let events = &launch.events;
+    let window = (index == PLANT && launch.mode == Mode::Lockstep).then(|| {
+        [
+            "--lockstep-window".to_string(),
+            launch.lockstep_window.to_string(),
+        ]
+    });
     let mut process = OwnedChild::spawn(
         Command::new(binary)
             .arg("--config")
@@ -224,6 +232,7 @@ fn spawn_child(launch: &Launch, index: usize, restart: u32) -> std::io::Result<C
                 launch.mode.as_str(),
             ])
             .args(["--restart", &restart.to_string()])
+            .args(window.iter().flatten())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -320,13 +329,14 @@ pub(super) struct Children {
 
 impl Children {
     /// Starts `binaries` in order, each with the run's configuration file,
-    /// instance and mode; stops at the first that cannot start, which comes
-    /// back as the failure.
+    /// instance and mode (the plant in lockstep with `lockstep_window`);
+    /// stops at the first that cannot start, which comes back as the
+    /// failure.
     pub(super) fn start(
         binaries: &[PathBuf; 3],
         config: &Path,
         instance: &str,
-        mode: Mode,
+        (mode, lockstep_window): (Mode, u64),
     ) -> (Children, Option<ChildFailure>) {
         let (tx, events) = mpsc::channel();
         let launch = Launch {
@@ -334,6 +344,7 @@ impl Children {
             config: config.to_path_buf(),
             instance: instance.to_owned(),
             mode,
+            lockstep_window,
             events: tx,
         };
         let mut procs = Vec::new();

@@ -44,7 +44,11 @@
 //! writing, the supervisor publishes the number of rows written on its
 //! telemetry topic, and the plant never runs more than
 //! [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW) samples ahead
-//! of it, so no sample is ever overwritten in a buffer. The run ends when
+//! of it, so no sample is ever overwritten in a buffer. With
+//! `--record-frames` the window shrinks to what the frame subscription
+//! holds ([`crate::record::lockstep_window`]) and a row is acknowledged
+//! only once every frame published before it is taken: lockstep records
+//! every frame, at any camera rate. The run ends when
 //! every row is written (or the plant reports a lost grasp); the children
 //! exit by themselves on the plant's `STOPPING` state.
 //!
@@ -189,8 +193,12 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
     // their own while the supervisor opens its files; an error from here on
     // stops them (each is dropped with a signal and reaped).
     let setup_began = monotonic_ns();
-    let (mut children, failed_start) =
-        Children::start(&binaries, &dir.config_toml(), instance, mode);
+    let (mut children, failed_start) = Children::start(
+        &binaries,
+        &dir.config_toml(),
+        instance,
+        (mode, plant_lockstep_window(cfg, opts.record_frames)),
+    );
     children.announce(instance, mode);
     let writer = TimeseriesWriter::create(&dir.timeseries_csv(), cfg.control_period_ns())?;
     // In lockstep its thread runs on idle CPU time only (csv_thread).
@@ -236,6 +244,21 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome, RunError> {
             "{why}; the rest of the report could not be written either: {e}"
         )))),
     }
+}
+
+/// The plant's lockstep window: [`LOCKSTEP_WINDOW`] unless the camera's
+/// frames are recorded, then what their subscription holds.
+///
+/// [`LOCKSTEP_WINDOW`]: hand_stack::child::LOCKSTEP_WINDOW
+fn plant_lockstep_window(cfg: &StackConfig, record_frames: bool) -> u64 {
+    if !record_frames {
+        return hand_stack::child::LOCKSTEP_WINDOW;
+    }
+    crate::record::lockstep_window(
+        cfg.camera().frame_period_ns,
+        cfg.control_period_ns(),
+        hand_bus::Qos::FRAME.recorder_buffer as u64,
+    )
 }
 
 /// Removes the iceoryx2 resources that dead processes left, saying so.

@@ -114,11 +114,13 @@ pub(super) fn run_phases(
 
 /// Takes every sample that arrived into the recorder; a child whose
 /// telemetry arrived is alive.
+/// Takes what every topic holds; `true` when every recorded frame
+/// published so far is taken ([`Ports::drain_samples`]).
 fn take_samples(
     ports: &Ports,
     rec: &mut Recorder,
     children: &mut Children,
-) -> Result<(), BusError> {
+) -> Result<bool, BusError> {
     let now = monotonic_ns();
     let heard = ports.drain_telemetry(rec)?;
     children.heard_from(heard, now);
@@ -199,9 +201,12 @@ fn record(
     let mut watch = Watch::new(cfg, mode);
     let (mut rows_seen, mut last_record_ns) = (rec.next_row, monotonic_ns());
     let halt = loop {
-        if let Err(e) = take_samples(ports, rec, children) {
+        // A failed receive loses what it would have taken (the recording
+        // counts it): nothing left to wait for.
+        let frames_taken = take_samples(ports, rec, children).unwrap_or_else(|e| {
             eprintln!("supervisor: {e}");
-        }
+            true
+        });
         let _ = rec.write_rows();
         if rec.next_row != rows_seen {
             (rows_seen, last_record_ns) = (rec.next_row, monotonic_ns());
@@ -209,7 +214,7 @@ fn record(
         if rec.write_failure.is_some() {
             break Some(Halt::WriteFailed);
         }
-        if mode == Mode::Lockstep && rec.next_row > acked {
+        if mode == Mode::Lockstep && rec.next_row > acked && frames_taken {
             acked = rec.next_row;
             if let Err(e) = ports.acknowledge(acked) {
                 eprintln!("supervisor: {e}");

@@ -119,8 +119,11 @@ impl Ports {
     }
 
     /// Drains the states and the plant's records into the recorder, and
-    /// every other topic into the recording.
-    pub(super) fn drain_samples(&self, rec: &mut Recorder) -> Result<(), BusError> {
+    /// every other topic into the recording. `true` when every frame
+    /// published so far is taken (or none is recorded): then so is every
+    /// frame of the samples whose records were drained, which vision
+    /// published before the estimates those records' commands answer.
+    pub(super) fn drain_samples(&self, rec: &mut Recorder) -> Result<bool, BusError> {
         let now = monotonic_ns();
         self.states.drain(|s| {
             rec.take_state(s);
@@ -130,6 +133,7 @@ impl Ports {
             rec.record(&format::PLANT_RECORD, &r, now);
             rec.take_record(r);
         })?;
+        let mut frames_taken = true;
         if let Some(r) = &self.recorded_only {
             if let Some(s) = &r.plant_state {
                 s.drain(|s| rec.record(&format::PLANT_STATE, &s, now))?;
@@ -146,23 +150,28 @@ impl Ports {
                 // 300 KB each: read in place, never copied out. At most a
                 // buffer's worth per call: a recorder slower than the
                 // camera loses frames (counted) instead of starving every
-                // other topic and the run's supervision.
+                // other topic and the run's supervision (in lockstep the
+                // plant waits for the rest: see `Ports::acknowledge`).
+                frames_taken = false;
                 for _ in 0..hand_bus::Qos::FRAME.recorder_buffer {
                     if frames
                         .receive_in_place(|f| rec.record_frame(f, now))?
                         .is_none()
                     {
+                        frames_taken = true;
                         break;
                     }
                 }
             }
         }
         rec.flush_recording_if_due(now);
-        Ok(())
+        Ok(frames_taken)
     }
 
     /// Tells the plant that `rows` rows are written (lockstep: it never
-    /// runs further ahead than its window).
+    /// runs further ahead than its window). With the frames recorded, only
+    /// after a [`Ports::drain_samples`] that took every frame, so that the
+    /// frames of a window never outnumber their subscription's buffer.
     pub(super) fn acknowledge(&self, rows: u64) -> Result<(), BusError> {
         let mut ack = CycleTelemetry::new(ProcessKind::Supervisor, rows);
         ack.wake_ns = monotonic_ns();
