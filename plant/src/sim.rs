@@ -26,11 +26,11 @@
 //! [`Deferred`]), for the run's `total_samples`, then a last state flagged
 //! `STOPPING`. The plant also waits for the
 //! supervisor's acknowledgement (its telemetry, `cycle` = rows written) so
-//! that it never runs more than [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW) samples ahead of the
-//! recording (fewer with `--lockstep-window`, which the supervisor gives
-//! when it records the camera's frames): no sample can be overwritten in a
-//! subscriber buffer. The
-//! `[[faults]]` schedule applies: while the controller is stalled or down
+//! that it never runs more than
+//! [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW) samples ahead
+//! of the recording (fewer with `--lockstep-window`, which the supervisor
+//! gives when it records the camera's frames): no sample can be
+//! overwritten in a subscriber buffer. The `[[faults]]` schedule applies: while the controller is stalled or down
 //! the plant does not wait for it and holds; a plant stall holds too (and
 //! the answers to its states are discarded); a plant kill ends the process
 //! at the first sample of its window.
@@ -284,8 +284,9 @@ fn wait_for_peers(
 }
 
 /// Lockstep flow control: waits until the recording is within `window`
-/// samples of `k` (at most [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW), `--lockstep-window`).
-/// `false` on stop.
+/// samples of `k` (`--lockstep-window`, at most
+/// [`LOCKSTEP_WINDOW`](hand_stack::child::LOCKSTEP_WINDOW)). `false` on
+/// stop.
 fn wait_for_recording(
     acks: &Subscriber<CycleTelemetry>,
     acked: &mut u64,

@@ -113,9 +113,8 @@ pub(super) fn run_phases(
 }
 
 /// Takes every sample that arrived into the recorder; a child whose
-/// telemetry arrived is alive.
-/// Takes what every topic holds; `true` when every recorded frame
-/// published so far is taken ([`Ports::drain_samples`]).
+/// telemetry arrived is alive. `true` when every recorded frame published
+/// so far is taken ([`Ports::drain_samples`]).
 fn take_samples(
     ports: &Ports,
     rec: &mut Recorder,
