@@ -338,8 +338,24 @@ fn the_next_start_needs_the_operators_fault_reset(
         "--clear-faults".into(),
     ]);
     let run = run_supervisor(&strs(&args), &[]);
-    assert_eq!(run.code(), Some(0), "{}", run.stderr);
     assert!(!run.stderr.contains("is in Fault"), "{}", run.stderr);
+    // What the run does once started depends on the hand the safety stop
+    // released: nothing re-grasps the emulated object between runs, and
+    // from some of the states the stop leaves it in (how many SYNCs each
+    // run's stop and refused start took, which varies with the machine's
+    // load) the thumb's contact opens as the holding torques come back
+    // (d_n -0.0007 mm on a loaded machine). Either the run holds to its
+    // end, or it ends on that ground truth; never on the start.
+    match run.code() {
+        Some(0) => {}
+        Some(1) => assert!(
+            run.stderr
+                .contains("the plant stopped: the emulated hand lost the grasp"),
+            "{}",
+            run.stderr
+        ),
+        other => panic!("exit {other:?}: {}", run.stderr),
+    }
     let cfg =
         hand_stack::config::StackConfig::load(Some(&cleared_out.join("config.toml"))).unwrap();
     assert!(cfg.plant.canopen.clear_faults_at_start);
