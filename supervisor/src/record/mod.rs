@@ -89,20 +89,31 @@ mod tests {
         }
     }
 
-    /// The frames vision publishes in steps `from..from + w`: one at the
-    /// first step at or after each exposure, frames due together in one.
-    fn frames_published(frame_period_ns: u64, control_period_ns: u64, from: u64, w: u64) -> u64 {
-        let published = |k: u64| {
-            // Exposures in (t_{k-1}, t_k] (frame 0 at 0 in step 0).
-            let t = k * control_period_ns;
-            let before = if k == 0 {
-                0
-            } else {
-                ((k - 1) * control_period_ns) / frame_period_ns + 1
-            };
-            t / frame_period_ns + 1 > before
-        };
-        (from..from + w).filter(|&k| published(k)).count() as u64
+    /// Which of `steps` control steps of `control_period_ns` publish a
+    /// frame, by the camera's own delay line: a step publishes one when a
+    /// frame is due at it (vision renders the first of the frames due).
+    fn publishing_steps(frame_period_ns: u64, control_period_ns: u64, steps: u64) -> Vec<bool> {
+        let mut line = camera_model::DelayLine::new(camera_model::CameraConfig {
+            frame_period_ns,
+            ..Default::default()
+        });
+        (0..steps)
+            .map(|k| {
+                let t = k * control_period_ns;
+                let due = line.next_capture_ns() <= t;
+                line.step(t, 0.0);
+                due
+            })
+            .collect()
+    }
+
+    /// The most frames any `w` consecutive steps publish.
+    fn most_in_a_window(published: &[bool], w: u64) -> u64 {
+        published
+            .windows(w as usize)
+            .map(|s| s.iter().filter(|&&p| p).count() as u64)
+            .max()
+            .unwrap()
     }
 
     #[test]
@@ -129,20 +140,15 @@ mod tests {
             (33_333_333, 2),
         ] {
             let w = lockstep_window(frame_period_ns, ms, buffer);
-            let worst = (0..500)
-                .map(|from| frames_published(frame_period_ns, ms, from, w))
-                .max()
-                .unwrap();
+            let published = publishing_steps(frame_period_ns, ms, 600);
+            let worst = most_in_a_window(&published, w);
             assert!(
                 worst <= buffer,
                 "{frame_period_ns} ns: {worst} frames in {w} steps"
             );
             // For a whole number of steps a frame the bound is exact.
             if w < LOCKSTEP_WINDOW && (buffer * frame_period_ns) % ms == 0 {
-                let more = (0..500)
-                    .map(|from| frames_published(frame_period_ns, ms, from, w + 1))
-                    .max()
-                    .unwrap();
+                let more = most_in_a_window(&published, w + 1);
                 assert!(
                     more > buffer,
                     "{frame_period_ns} ns: {w} is not the largest"
