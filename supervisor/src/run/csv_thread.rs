@@ -254,11 +254,11 @@ mod tests {
         }
     }
 
-    fn temp_path(name: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("csv-thread-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir.join("timeseries.csv")
+    /// A fresh directory (removed when dropped) and its `timeseries.csv`.
+    fn temp_path() -> (tempfile::TempDir, std::path::PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("timeseries.csv");
+        (dir, path)
     }
 
     fn batch(rows: std::ops::Range<u64>) -> Batch {
@@ -267,7 +267,7 @@ mod tests {
 
     /// The file the writer makes in place, rows 0..n.
     fn direct(n: u64) -> Vec<u8> {
-        let path = temp_path(&format!("direct-{n}"));
+        let (_dir, path) = temp_path();
         let mut w = TimeseriesWriter::create(&path, 1_000_000).unwrap();
         for i in 0..n {
             w.write_row(i, &row(i)).unwrap();
@@ -282,7 +282,7 @@ mod tests {
     fn the_file_is_what_the_writer_writes_in_place() {
         let expected = direct(5000);
         for idle in [true, false] {
-            let path = temp_path(&format!("threaded-{idle}"));
+            let (_dir, path) = temp_path();
             let writer = TimeseriesWriter::create(&path, 1_000_000).unwrap();
             let mut out = TimeseriesOutput::start(writer, idle).unwrap();
             let mut next = 0;
@@ -302,7 +302,7 @@ mod tests {
     /// back and writes in place, the rows still in order.
     #[test]
     fn a_thread_left_behind_hands_the_writer_back() {
-        let path = temp_path("behind");
+        let (_dir, path) = temp_path();
         let writer = TimeseriesWriter::create(&path, 1_000_000).unwrap();
         let mut out = TimeseriesOutput::start(writer, true).unwrap();
         out.send(batch(0..10));
@@ -322,7 +322,7 @@ mod tests {
     /// rows handed over still reach the file.
     #[test]
     fn dropping_it_still_writes_every_row() {
-        let path = temp_path("dropped");
+        let (_dir, path) = temp_path();
         let writer = TimeseriesWriter::create(&path, 1_000_000).unwrap();
         let mut out = TimeseriesOutput::start(writer, true).unwrap();
         out.send(batch(0..100));
